@@ -1,0 +1,283 @@
+"""Typed, frozen configuration with the paper's values as defaults.
+
+Every recording carries the whole `EpisodeConfig` (as `to_dict`), so an episode can be re-run or
+re-planned from its recording alone. Overrides use dotted keys: `planner.queries=500`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Literal
+
+Scenario = Literal["right", "left"]
+PolicyName = Literal["ttc", "random", "pomcp", "go"]
+
+SCENARIOS: tuple[str, ...] = ("right", "left")
+POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go")
+
+
+class ConfigError(ValueError):
+    """A configuration value or override is invalid; the message says which and how to fix it."""
+
+
+@dataclass(frozen=True)
+class IDMConfig:
+    """SUMO's IDM parameters for the other drivers (Treiber et al. 2000)."""
+
+    accel: float = 2.6  # m/s^2, maximum acceleration
+    decel: float = 4.5  # m/s^2, comfortable deceleration
+    emergency_decel: float = 9.0  # m/s^2
+    tau: float = 1.0  # s, desired time headway
+    min_gap: float = 2.5  # m
+    delta: float = 4.0  # acceleration exponent
+    sigma: float = 0.0  # SUMO's driver imperfection (unused by IDM, kept explicit)
+    speed_factor: float = 1.0  # desired speed = speed_factor * speed limit
+    speed_dev: float = 0.1  # spread of speed_factor across drivers
+    length: float = 5.0  # m
+    width: float = 1.8  # m
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The T-junction and its traffic (Table I)."""
+
+    density: float = 0.2  # probability that a vehicle enters per second, PER DIRECTION
+    speed_limit: float = 13.88  # m/s, main and minor road
+    main_road_length: float = 150.0  # m, from the junction centre to each end of the main road
+    minor_road_length: float = 60.0  # m, from the junction centre to the minor road's end
+    lane_width: float = 3.2  # m
+    step_length: float = 0.05  # s, SUMO step
+    warmup: float = 40.0  # s of traffic simulated before the ego appears
+    timeout: float = 60.0  # s, episode ends as a timeout after this long
+    goal_margin: float = 5.0  # m the ego's rear must be past the junction exit for success
+    ego_length: float = 4.5  # m
+    ego_width: float = 1.8  # m
+    ego_max_speed: float = 13.88  # m/s, ego speed is kept in [0, ego_max_speed]
+    idm: IDMConfig = field(default_factory=IDMConfig)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Measurement noise of Table I; the ego's own state is exact, orientation exact."""
+
+    sigma_p: float = 0.1  # m, position noise (x and y)
+    sigma_v: float = 0.1  # m/s, speed noise
+    range: float = 100.0  # m, other cars farther than this from the junction centre are not seen
+
+
+@dataclass(frozen=True)
+class BeliefConfig:
+    """IMM tracker (Section II-B.5): CV and CA Kalman filters, switching matrix p."""
+
+    sigma_cv: float = 1.0  # m/s^2 / sqrt(Hz): spectral density of the CV white-noise acceleration
+    sigma_ca: float = 2.0  # m/s^3 / sqrt(Hz): spectral density of the CA white-noise jerk
+    p_stay: float = 0.95  # probability a model persists over one 0.25 s step (p_ii)
+    mu0_cv: float = 0.5  # prior probability of the CV model for a new track
+    prior_sigma_a: float = 2.0  # m/s^2, prior std of a new track's acceleration
+    horizons: int = 15  # prediction horizons in planner steps
+    prediction_dt: float = 0.25  # s per horizon step
+
+
+@dataclass(frozen=True)
+class TTCConfig:
+    """Time-to-collision threshold policy (Section IV-C)."""
+
+    threshold: float = 4.5  # s
+    consecutive: int = 2  # decisions in a row above threshold before crossing
+    period: float = 0.1  # s between decisions
+    idm_accel: float = 2.0  # m/s^2, ego IDM maximum acceleration while crossing
+    idm_decel: float = 4.0  # m/s^2, ego IDM comfortable deceleration
+    idm_tau: float = 1.0  # s
+    idm_min_gap: float = 2.0  # m
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward model (Table III)."""
+
+    collision: float = -2000.0
+    accelerate: float = -4.98  # action +2 m/s^2
+    maintain: float = -4.99  # action 0
+    moderate_brake: float = -5.0  # action -2
+    strong_brake: float = -5.02  # action -4
+    crossing: float = 100.0
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """POMCP with progressive widening (Table II)."""
+
+    queries: int = 2000
+    depth: int = 15
+    exploration: float = 20.0  # UCB constant c
+    pw_alpha: float = 0.2
+    pw_k: float = 4.0
+    discount: float = 0.95  # per 0.25 s step
+    period: float = 0.25  # s between decisions
+    rollout: Literal["ttc"] = "ttc"
+
+
+@dataclass(frozen=True)
+class RandomConfig:
+    period: float = 0.25  # s between decisions
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Everything that determines an episode, given its seed."""
+
+    scenario: Scenario = "right"
+    policy: PolicyName = "ttc"
+    actions: tuple[float, ...] = (-4.0, -2.0, 0.0, 2.0)  # m/s^2
+    world: WorldConfig = field(default_factory=WorldConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    belief: BeliefConfig = field(default_factory=BeliefConfig)
+    ttc: TTCConfig = field(default_factory=TTCConfig)
+    random: RandomConfig = field(default_factory=RandomConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def decision_period(self) -> float:
+        """Seconds between the active policy's decisions (and sensor measurements)."""
+        return {"ttc": self.ttc.period, "go": self.ttc.period, "random": self.random.period,
+                "pomcp": self.planner.period}[self.policy]
+
+    def validate(self) -> EpisodeConfig:
+        if self.scenario not in SCENARIOS:
+            raise ConfigError(f"unknown scenario {self.scenario!r}: use one of {', '.join(SCENARIOS)}")
+        if self.policy not in POLICIES:
+            raise ConfigError(f"unknown policy {self.policy!r}: use one of {', '.join(POLICIES)}")
+        if not 0.0 < self.world.density <= 1.0:
+            raise ConfigError(f"density {self.world.density} is outside (0, 1]: give a probability per second")
+        step = self.world.step_length
+        for name, period in (("ttc.period", self.ttc.period), ("random.period", self.random.period),
+                             ("planner.period", self.planner.period)):
+            ratio = period / step
+            if period <= 0 or abs(ratio - round(ratio)) > 1e-9:
+                raise ConfigError(f"{name}={period} must be a positive multiple of world.step_length={step}")
+        if self.planner.queries < 1 or self.planner.depth < 1:
+            raise ConfigError("planner.queries and planner.depth must be at least 1")
+        return self
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """The config as plain JSON-able data (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a table of fields, got {value!r}")
+        return _from_mapping(hint, value, key)
+    if origin is Literal:
+        if value not in typing.get_args(hint):
+            allowed = ", ".join(map(str, typing.get_args(hint)))
+            raise ConfigError(f"{key}={value!r} is not allowed: use one of {allowed}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        (item,) = typing.get_args(hint)[:1]
+        return tuple(_coerce(v, item, key) for v in value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+        return value
+    if hint is str:
+        return str(value)
+    if isinstance(hint, types.UnionType):
+        return value
+    return value
+
+
+def _from_mapping(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        key = f"{prefix}.{sorted(unknown)[0]}" if prefix else sorted(unknown)[0]
+        raise ConfigError(f"unknown config key {key!r}: known keys here are {', '.join(sorted(names))}")
+    kwargs = {k: _coerce(v, hints[k], f"{prefix}.{k}" if prefix else k) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def from_dict(data: dict[str, Any]) -> EpisodeConfig:
+    """Rebuild a config from `to_dict` output (for example, from a recording)."""
+    return _from_mapping(EpisodeConfig, data).validate()
+
+
+def parse_value(text: str) -> Any:
+    """A `--set` value: TOML scalar or array syntax, else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeConfig:
+    """Apply dotted-key overrides (`{"planner.queries": 500}`), checking keys and types."""
+    data = to_dict(config)
+    for key, value in overrides.items():
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise ConfigError(f"unknown config key {key!r}: see `intersect config` for all keys")
+            node = node[part]
+        if parts[-1] not in node or isinstance(node[parts[-1]], dict):
+            raise ConfigError(f"unknown config key {key!r}: see `intersect config` for all keys")
+        node[parts[-1]] = value
+    return from_dict(data)
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """`["planner.queries=500"]` -> `{"planner.queries": 500}`."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r} is not key=value: write for example --set planner.queries=500")
+        out[key.strip()] = parse_value(text.strip())
+    return out
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    """A TOML config file as dotted overrides."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+
+    flat: dict[str, Any] = {}
+
+    def walk(node: dict[str, Any], prefix: str) -> None:
+        for k, v in node.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                flat[f"{prefix}{k}"] = v
+
+    walk(data, "")
+    return flat
+
+
+def evolve(config: EpisodeConfig, **changes: Any) -> EpisodeConfig:
+    return replace(config, **changes).validate()
