@@ -75,11 +75,12 @@ class SensorConfig:
 class BeliefConfig:
     """IMM tracker (Section II-B.5): CV and CA Kalman filters, switching matrix p."""
 
-    sigma_cv: float = 1.0  # m/s^2 / sqrt(Hz): spectral density of the CV white-noise acceleration
-    sigma_ca: float = 2.0  # m/s^3 / sqrt(Hz): spectral density of the CA white-noise jerk
+    sigma_cv: float = 0.2  # m/s^2 / sqrt(Hz): spectral density of the CV white-noise acceleration
+    sigma_ca: float = 4.0  # m/s^3 / sqrt(Hz): spectral density of the CA white-noise jerk
     p_stay: float = 0.95  # probability a model persists over one 0.25 s step (p_ii)
     mu0_cv: float = 0.5  # prior probability of the CV model for a new track
     prior_sigma_a: float = 2.0  # m/s^2, prior std of a new track's acceleration
+    sigma_v_cross: float = 0.05  # m/s, velocity noise floor across the (exact) heading
     horizons: int = 15  # prediction horizons in planner steps
     prediction_dt: float = 0.25  # s per horizon step
 
