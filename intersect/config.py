@@ -41,13 +41,15 @@ class IDMConfig:
     speed_dev: float = 0.1  # spread of speed_factor across drivers
     length: float = 5.0  # m
     width: float = 1.8  # m
+    reaction_time: float = 0.5  # s: SUMO actionStepLength, how often a driver revises its speed
+    ignore_junction_foe_prob: float = 0.0  # SUMO jmIgnoreJunctionFoeProb: blind to cars in the junction
 
 
 @dataclass(frozen=True)
 class WorldConfig:
     """The T-junction and its traffic (Table I)."""
 
-    density: float = 0.2  # probability that a vehicle enters per second, PER DIRECTION
+    density: float = 0.2  # probability per second that a vehicle enters, both directions together
     speed_limit: float = 13.88  # m/s, main and minor road
     main_road_length: float = 150.0  # m, from the junction centre to each end of the main road
     minor_road_length: float = 60.0  # m, from the junction centre to the minor road's end
@@ -122,11 +124,18 @@ class PlannerConfig:
     discount: float = 0.95  # per 0.25 s step
     period: float = 0.25  # s between decisions
     rollout: Literal["ttc"] = "ttc"
+    # scale of the belief's process noise ACROSS each car's heading in the planner's imagined world:
+    # 1.0 = the IMM's isotropic CV/CA noise exactly; 0.0 = cars never drift out of their lane
+    lateral_noise: float = 1.0
 
 
 @dataclass(frozen=True)
 class RandomConfig:
-    period: float = 0.25  # s between decisions
+    """Uniform random actions. The paper does not give the random policy's period; at 0.1 s (the
+    TTC policy's) the ego's speed is a reflected random walk with drift -1 m/s^2 whose stationary
+    mean is about 0.25 m/s, so it mostly times out, as the paper's did (0.4% success)."""
+
+    period: float = 0.1  # s between decisions
 
 
 @dataclass(frozen=True)
@@ -181,7 +190,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     if origin is Literal:
         if value not in typing.get_args(hint):
             allowed = ", ".join(map(str, typing.get_args(hint)))
-            raise ConfigError(f"{key}={value!r} is not allowed: use one of {allowed}")
+            raise ConfigError(f"unknown {key.split('.')[-1]} {value!r}: use one of {allowed}")
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):

@@ -30,6 +30,15 @@ class EgoPath:
         heading = float(np.interp(s, self.s, np.unwrap(self.heading)))
         return x, y, heading
 
+    def body(self, s: float, length: float) -> tuple[float, float, float]:
+        """(x, y, heading) of the ego's rectangle when its front is at arc length s.
+
+        SUMO orients a car along the chord from its front to its back (both on the path), so the
+        rectangle's centre is the chord's midpoint, not the path point at s - length/2."""
+        fx, fy, _ = self.pose(s)
+        bx, by, _ = self.pose(s - length)
+        return (fx + bx) / 2, (fy + by) / 2, float(np.arctan2(fy - by, fx - bx))
+
     def to_dict(self) -> dict[str, object]:
         return {"s": self.s.tolist(), "x": self.x.tolist(), "y": self.y.tolist(),
                 "heading": self.heading.tolist(), "s_entry": self.s_entry,

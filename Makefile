@@ -1,0 +1,38 @@
+# Two commands do all set-up on a fresh machine: `make run` and `make test`.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-$(shell cat requirements.lock pyproject.toml | sha256sum | cut -c1-12)
+EPISODES ?= 20
+WORKERS ?= 2
+
+.PHONY: run test lint bench lock clean
+
+$(STAMP): requirements.lock pyproject.toml
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found: install Python 3.11 or pass PYTHON=..."; exit 2; }
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -r requirements.lock
+	$(BIN)/pip install --quiet --no-deps -e .
+	rm -f $(VENV)/.installed-*
+	touch $(STAMP)
+
+# The main job: a small batch of recorded POMCP and TTC episodes, then their metrics table.
+run: $(STAMP)
+	rm -rf runs/demo-ttc runs/demo-pomcp
+	$(BIN)/intersect run --scenario right --policy ttc --episodes $(EPISODES) --seed 1 --workers $(WORKERS) --out runs/demo-ttc
+	$(BIN)/intersect run --scenario right --policy pomcp --episodes $(EPISODES) --seed 1 --workers $(WORKERS) --out runs/demo-pomcp
+	$(BIN)/intersect metrics runs/demo-ttc runs/demo-pomcp
+
+test: $(STAMP)
+	$(BIN)/ruff check intersect recordings analysis cli tests scripts
+	$(BIN)/pytest -q -n 2
+
+bench: $(STAMP)
+	$(BIN)/intersect bench planner
+
+lock:
+	$(BIN)/pip freeze --exclude-editable > requirements.lock
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,130 @@
+"""The `intersect` command: run episodes, aggregate recordings, inspect and benchmark."""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+warnings.filterwarnings("ignore", message=".*pyarrow.*")
+
+from cli.errors import fail, guarded  # noqa: E402
+from intersect.config import (  # noqa: E402
+    POLICIES,
+    SCENARIOS,
+    EpisodeConfig,
+    load_toml,
+    parse_overrides,
+    to_dict,
+    with_overrides,
+)
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Belief-state planning at an unsignalized T-junction: run, record, analyse.")
+
+
+def build_config(scenario: str, policy: str, density: float | None, config_file: Path | None,
+                 sets: list[str]) -> EpisodeConfig:
+    overrides: dict[str, Any] = {}
+    if config_file is not None:
+        overrides.update(load_toml(config_file))
+    overrides["scenario"] = scenario
+    overrides["policy"] = policy
+    if density is not None:
+        overrides["world.density"] = density
+    overrides.update(parse_overrides(sets))
+    return with_overrides(EpisodeConfig(), overrides)
+
+
+@app.command()
+@guarded
+def run(
+    scenario: Annotated[str, typer.Option(help=f"One of: {', '.join(SCENARIOS)}")] = "right",
+    policy: Annotated[str, typer.Option(help=f"One of: {', '.join(POLICIES)}")] = "ttc",
+    episodes: Annotated[int, typer.Option(help="Number of episodes")] = 10,
+    seed: Annotated[int, typer.Option(help="Run seed: determines every episode's seeds")] = 0,
+    density: Annotated[float | None, typer.Option(help="Vehicles entering per second, per direction")] = None,
+    out: Annotated[Path, typer.Option(help="Run directory to write")] = Path("runs/latest"),
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="TOML file of config overrides")] = None,
+    workers: Annotated[int, typer.Option(help="Parallel worker processes")] = 1,
+    resume: Annotated[bool, typer.Option(help="Finish the missing episodes of an existing run")] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar")] = False,
+) -> None:
+    """Run episodes, record each to DIR/episodes/, then print the run's metrics table."""
+    from recordings.run import RunDirectory
+
+    cfg = build_config(scenario, policy, density, config, set_ or [])
+    if episodes < 1:
+        fail(f"--episodes {episodes}: give at least 1")
+    if workers < 1:
+        fail(f"--workers {workers}: give at least 1")
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} is a file: give a directory path")
+    run_dir = RunDirectory(out)
+    if run_dir.exists():
+        if not resume:
+            fail(f"{out} already holds a run: pass --resume to finish it, or choose another --out")
+        manifest = run_dir.manifest()
+        if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(
+                manifest["episodes"]) != episodes:
+            fail(f"{out} was run with other settings: --resume needs the same command")
+        planned = run_dir.missing()
+    else:
+        planned = run_dir.create(cfg, seed, episodes)
+    _run_with_progress(cfg, out, planned, workers, quiet)
+    _print_metrics([out], "table", ["policy", "scenario", "density"])
+
+
+def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: int, quiet: bool) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from recordings.batch import run_batch
+
+    failures = {"collision": 0, "timeout": 0}
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[failures]}"), TimeRemainingColumn(),
+                  disable=quiet, transient=False, console=None) as progress:
+        task = progress.add_task(f"{cfg.policy}/{cfg.scenario}", total=len(planned), failures="")
+
+        def done(summary: dict[str, Any]) -> None:
+            if summary["outcome"] in failures:
+                failures[summary["outcome"]] += 1
+            progress.update(task, advance=1, failures=f"collisions {failures['collision']} "
+                                                      f"timeouts {failures['timeout']}")
+
+        run_batch(cfg, out, planned, workers, on_done=done)
+
+
+def _print_metrics(dirs: list[Path], fmt: str, by: list[str]) -> None:
+    from analysis.tables import metrics_table, render
+
+    rows = metrics_table(dirs, by)
+    sys.stdout.write(render(rows, fmt))
+
+
+@app.command()
+@guarded
+def metrics(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
+    format: Annotated[str, typer.Option("--format", help="table, csv, json or markdown")] = "table",
+    by: Annotated[str, typer.Option(help="Comma-separated config fields to group by")] = "policy,scenario,density",
+) -> None:
+    """Aggregate recordings into the paper's metrics, per group, with 95% intervals."""
+    if format not in ("table", "csv", "json", "markdown"):
+        fail(f"--format {format}: use table, csv, json or markdown")
+    _print_metrics(dirs, format, [b.strip() for b in by.split(",") if b.strip()])
+
+
+@app.command("config")
+def show_config() -> None:
+    """Print the default configuration (every key `--set` accepts), as JSON."""
+    print(json.dumps(to_dict(EpisodeConfig()), indent=2))
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,26 @@
+"""Policies: TTC threshold, random, always-go, and POMCP, all behind one interface."""
+
+from __future__ import annotations
+
+from intersect.config import EpisodeConfig
+from intersect.policies.base import Decision, Policy
+
+__all__ = ["Decision", "Policy", "make_policy"]
+
+
+def make_policy(config: EpisodeConfig) -> Policy:
+    if config.policy == "ttc":
+        from intersect.policies.ttc import TTCPolicy
+
+        return TTCPolicy(config)
+    if config.policy == "random":
+        from intersect.policies.simple import RandomPolicy
+
+        return RandomPolicy(config)
+    if config.policy == "go":
+        from intersect.policies.simple import GoPolicy
+
+        return GoPolicy(config)
+    from intersect.policies.pomcp import PomcpPolicy
+
+    return PomcpPolicy(config)

@@ -1,0 +1,146 @@
+"""Episode -> .mcap with typed JSON channels; the file appears under its final name only when done."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
+from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent, check=False)
+        return out.stdout.strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+def _box(o: Any) -> dict[str, float]:
+    return {"x": o.x, "y": o.y, "heading": o.heading, "speed": o.speed, "accel": o.accel,
+            "length": o.length, "width": o.width}
+
+
+def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any]]]:
+    """The messages of one step, topic by topic: the one place a StepRecord becomes data."""
+    truth = rec.truth
+    stamp = {"t": truth.t, "step": truth.step}
+    out: list[tuple[str, dict[str, Any]]] = [("/truth", {
+        **stamp, "ego": {"s": truth.ego.s, **_box(truth.ego)},
+        "cars": [{"id": c.id, **_box(c)} for c in truth.cars]})]
+    if rec.observation is not None:
+        out.append(("/observation", {**stamp, "measurements": [
+            {"id": m.id, "x": m.x, "y": m.y, "heading": m.heading, "speed": m.speed,
+             "length": m.length, "width": m.width} for m in rec.observation.measurements]}))
+    if rec.belief is not None:
+        out.append(("/belief", {**stamp, "decision": rec.decision_index, "tracks": [
+            {"id": k.id, "mean": k.mean.tolist(), "cov": k.cov.ravel().tolist(), "mu_cv": float(k.mu[0]),
+             "mu_ca": float(k.mu[1]), "heading": k.heading, "length": k.length, "width": k.width,
+             "age": k.age} for k in rec.belief.tracks]}))
+    if rec.predictions is not None:
+        out.append(("/prediction", {**stamp, "decision": rec.decision_index, "dt": None, "tracks": [
+            {"id": tid, "x": p[:, 0].tolist(), "y": p[:, 1].tolist()}
+            for tid, p in sorted(rec.predictions.items())]}))
+    if rec.prediction_errors:
+        out.append(("/prediction_error", {**stamp, "errors": [
+            {"t_made": e.t_made, "id": e.track_id, "horizon": e.horizon, "pred_x": e.pred_x,
+             "pred_y": e.pred_y, "true_x": e.true_x, "true_y": e.true_y, "error": e.error_m}
+            for e in rec.prediction_errors]}))
+    if rec.decision is not None:
+        out.append(("/decision", {**stamp, "decision": rec.decision_index, "policy": policy,
+                                  "accel": rec.decision.accel, "info": rec.decision.info}))
+    for ev in rec.events:
+        out.append(("/event", {**stamp, "kind": ev.kind, "other_id": ev.other_id, "x": ev.x, "y": ev.y,
+                               "relative_speed": ev.relative_speed, "detail": ev.detail}))
+    return out
+
+
+class McapRecorder:
+    """Writes one episode to `path` (via `path.part`, renamed on success; deleted on abort)."""
+
+    def __init__(self, path: Path, chunk_size: int = 256 * 1024) -> None:
+        self.path = Path(path)
+        self.part = self.path.with_name(self.path.name + ".part")
+        self.chunk_size = chunk_size
+        self._file: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._policy = ""
+        self._prediction_dt = 0.0
+        self._encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+    def begin(self, header: EpisodeHeader) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.part, "wb")  # noqa: SIM115 - closed in end()/abort()
+        self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="intersect")
+        for topic, schema in SCHEMAS.items():
+            sid = self._writer.register_schema(name=f"intersect{topic.replace('/', '.')}",
+                                               encoding="jsonschema",
+                                               data=json.dumps(schema).encode())
+            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
+                                                                  schema_id=sid)
+        self._policy = header.config["policy"]
+        self._prediction_dt = header.config["belief"]["prediction_dt"]
+        self._writer.add_metadata(META_HEADER, {
+            "format": FORMAT, "episode_id": header.episode_id, "config": json.dumps(header.config),
+            "seeds": json.dumps(header.seeds.to_dict()), "path": json.dumps(header.path.to_dict()),
+            "versions": json.dumps(header.versions), "git_commit": git_commit(),
+            "started_at": repr(header.started_at)})
+
+    def _write(self, topic: str, t: float, message: dict[str, Any]) -> None:
+        assert self._writer is not None
+        stamp = int(round(t * 1e9))
+        data = self._encoder.encode(_clean(message, DECIMALS.get(topic))).encode()
+        self._writer.add_message(self._channels[topic], log_time=stamp, data=data, publish_time=stamp)
+
+    def on_step(self, record: StepRecord) -> None:
+        for topic, message in step_messages(record, self._policy):
+            if topic == "/prediction":
+                message["dt"] = self._prediction_dt
+            self._write(topic, record.truth.t, message)
+
+    def end(self, result: EpisodeResult) -> None:
+        assert self._writer is not None and self._file is not None
+        self._write("/episode", result.t_end, {
+            "episode_id": result.episode_id, "outcome": result.outcome, "t_end": result.t_end,
+            "time_to_cross": result.time_to_cross, "collision_with": result.collision_with,
+            "steps": result.steps, "decisions": result.decisions, "wall_time": result.wall_time})
+        self._writer.add_metadata(META_RESULT, {"outcome": result.outcome, "ended_at": repr(time.time())})
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        os.replace(self.part, self.path)
+
+    def abort(self) -> None:
+        if self._file is not None and not self._file.closed:
+            self._file.close()
+        self.part.unlink(missing_ok=True)
+
+
+# Decimal places kept per topic: 0.1 mm and 0.1 mm/s are far below the sensor's noise. The belief
+# and decision keep full precision: re-planning from a recording must see exactly what the planner saw.
+DECIMALS = {"/truth": 4, "/observation": 4, "/prediction": 4, "/prediction_error": 4}
+
+
+def _clean(value: Any, decimals: int | None = None) -> Any:
+    """Non-finite floats become null (JSON has no inf/nan); floats rounded to `decimals`."""
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return None
+        return round(value, decimals) if decimals is not None else value
+    if isinstance(value, dict):
+        return {k: _clean(v, decimals) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v, decimals) for v in value]
+    return value

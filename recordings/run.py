@@ -1,0 +1,91 @@
+"""A run directory: manifest.json (config, seeds, versions, one entry per episode) + episodes/."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from intersect.config import EpisodeConfig, to_dict
+from intersect.episode import software_versions
+from intersect.seeds import episode_seed
+
+MANIFEST = "manifest.json"
+RUN_FORMAT = "intersect-run/1"
+
+
+class RunError(Exception):
+    """A run directory is unusable; the message says why and what to do."""
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+@dataclass(frozen=True)
+class PlannedEpisode:
+    index: int
+    episode_id: str
+    seed: int
+    file: str  # relative to the run directory
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"index": self.index, "episode_id": self.episode_id, "seed": self.seed, "file": self.file}
+
+
+def plan_episodes(run_seed: int, episodes: int) -> list[PlannedEpisode]:
+    return [PlannedEpisode(i, f"ep-{i:05d}", episode_seed(run_seed, i), f"episodes/ep-{i:05d}.mcap")
+            for i in range(episodes)]
+
+
+class RunDirectory:
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / MANIFEST
+
+    def exists(self) -> bool:
+        return self.manifest_path.exists()
+
+    def create(self, config: EpisodeConfig, run_seed: int, episodes: int) -> list[PlannedEpisode]:
+        if self.root.exists() and not self.root.is_dir():
+            raise RunError(f"output path {self.root} is a file: give a directory")
+        planned = plan_episodes(run_seed, episodes)
+        (self.root / "episodes").mkdir(parents=True, exist_ok=True)
+        manifest = {"format": RUN_FORMAT, "run_seed": run_seed, "config": to_dict(config),
+                    "versions": software_versions(), "created_at": time.time(),
+                    "episodes": [p.to_dict() for p in planned]}
+        atomic_write_text(self.manifest_path, json.dumps(manifest, indent=1))
+        return planned
+
+    def manifest(self) -> dict[str, Any]:
+        try:
+            data = json.loads(self.manifest_path.read_text())
+        except FileNotFoundError:
+            raise RunError(f"{self.root} holds no run (no {MANIFEST}): give a directory written by "
+                           "`intersect run`") from None
+        except json.JSONDecodeError as err:
+            raise RunError(f"{self.manifest_path} is not valid JSON ({err})") from None
+        if data.get("format") != RUN_FORMAT:
+            raise RunError(f"{self.manifest_path} is not an intersect run manifest")
+        return data
+
+    def planned(self) -> list[PlannedEpisode]:
+        return [PlannedEpisode(**e) for e in self.manifest()["episodes"]]
+
+    def completed(self) -> list[Path]:
+        return [self.root / p.file for p in self.planned() if (self.root / p.file).exists()]
+
+    def missing(self) -> list[PlannedEpisode]:
+        return [p for p in self.planned() if not (self.root / p.file).exists()]

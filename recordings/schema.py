@@ -1,0 +1,55 @@
+"""What a recording contains: MCAP topics, their JSON Schemas, and the metadata records.
+
+Units: metres, seconds, m/s, m/s^2, radians (counter-clockwise from east). Frame: x east, y north,
+origin at the junction centre. Positions of cars are their rectangle's centre. See
+docs/recording-format.md for every field.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+FORMAT = "intersect-episode/1"
+
+NUM = {"type": "number"}
+NUM_OR_NULL = {"type": ["number", "null"]}
+STR = {"type": "string"}
+INT = {"type": "integer"}
+STR_OR_NULL = {"type": ["string", "null"]}
+
+
+def _obj(props: dict[str, Any], required: list[str] | None = None) -> dict[str, Any]:
+    return {"type": "object", "properties": props, "required": required or list(props)}
+
+
+def _arr(items: dict[str, Any]) -> dict[str, Any]:
+    return {"type": "array", "items": items}
+
+
+BOX = {"x": NUM, "y": NUM, "heading": NUM, "speed": NUM, "accel": NUM, "length": NUM, "width": NUM}
+STAMP = {"t": NUM, "step": INT}
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "/truth": _obj({**STAMP, "ego": _obj({"s": NUM, **BOX}), "cars": _arr(_obj({"id": STR, **BOX}))}),
+    "/observation": _obj({**STAMP, "measurements": _arr(_obj(
+        {"id": STR, "x": NUM, "y": NUM, "heading": NUM, "speed": NUM, "length": NUM, "width": NUM}))}),
+    "/belief": _obj({**STAMP, "decision": INT, "tracks": _arr(_obj(
+        {"id": STR, "mean": _arr(NUM), "cov": _arr(NUM), "mu_cv": NUM, "mu_ca": NUM, "heading": NUM,
+         "length": NUM, "width": NUM, "age": INT}))}),
+    "/prediction": _obj({**STAMP, "decision": INT, "dt": NUM, "tracks": _arr(_obj(
+        {"id": STR, "x": _arr(NUM), "y": _arr(NUM)}))}),
+    "/prediction_error": _obj({**STAMP, "errors": _arr(_obj(
+        {"t_made": NUM, "id": STR, "horizon": INT, "pred_x": NUM, "pred_y": NUM, "true_x": NUM,
+         "true_y": NUM, "error": NUM}))}),
+    "/decision": _obj({**STAMP, "decision": INT, "policy": STR, "accel": NUM,
+                       "info": {"type": "object"}}),
+    "/event": _obj({**STAMP, "kind": STR, "other_id": STR_OR_NULL, "x": NUM_OR_NULL, "y": NUM_OR_NULL,
+                    "relative_speed": NUM_OR_NULL, "detail": STR}),
+    "/episode": _obj({"episode_id": STR, "outcome": STR, "t_end": NUM, "time_to_cross": NUM_OR_NULL,
+                      "collision_with": STR_OR_NULL, "steps": INT, "decisions": INT, "wall_time": NUM}),
+}
+
+TOPICS = tuple(SCHEMAS)
+# Metadata records (string -> string maps; values that are structures are JSON text).
+META_HEADER = "episode"  # format, episode_id, config, seeds, path, versions, git_commit, started_at
+META_RESULT = "result"  # outcome, ended_at: written last, so its presence marks a finished episode

@@ -1,0 +1,87 @@
+"""The CLI: names, errors (one line, exit 2, nothing written) and determinism."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--policy", "nope"], "unknown policy"),
+    (["--scenario", "up"], "scenario"),
+    (["--density", "0"], "density"),
+    (["--density", "1.5"], "density"),
+    (["--episodes", "0"], "episodes"),
+    (["--set", "planner.nothing=3"], "unknown config key"),
+    (["--set", "planner.queries=many"], "must be an integer"),
+    (["--set", "noequals"], "key=value"),
+])
+def test_bad_run_input_is_one_line_exit_2_and_writes_nothing(tmp_path: Path, args: list[str],
+                                                              words: str) -> None:
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["run", "--out", str(out), "--quiet", *args])
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.output
+    assert not out.exists()
+
+
+def test_output_path_that_is_a_file(tmp_path: Path) -> None:
+    target = tmp_path / "file"
+    target.write_text("x")
+    result = runner.invoke(app, ["run", "--out", str(target), "--episodes", "1", "--quiet"])
+    assert result.exit_code == 2 and "is a file" in result.stderr
+    assert target.read_text() == "x"
+
+
+def test_metrics_of_a_directory_without_a_run(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["metrics", str(tmp_path)])
+    assert result.exit_code == 2 and "holds no run" in result.stderr
+    result = runner.invoke(app, ["metrics", str(tmp_path / "missing")])
+    assert result.exit_code == 2 and "not a directory" in result.stderr
+
+
+def test_two_identical_runs_give_identical_metrics(tmp_path: Path) -> None:
+    outputs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        result = runner.invoke(app, ["run", "--policy", "random", "--scenario", "left", "--episodes", "3",
+                                     "--seed", "11", "--out", str(out), "--quiet"])
+        assert result.exit_code == 0, result.output
+        metrics = runner.invoke(app, ["metrics", str(out), "--format", "json"])
+        assert metrics.exit_code == 0
+        outputs.append(metrics.stdout)
+    assert outputs[0] == outputs[1]
+    row = json.loads(outputs[0].splitlines()[0])
+    for key in ("policy", "scenario", "density", "episodes", "collision_rate", "success_rate",
+                "timeout_rate", "time_to_cross_mean", "braking_time_mean", "waiting_time_mean"):
+        assert key in row
+    assert row["episodes"] == 3 and row["policy"] == "random"
+    assert 0.0 <= row["collision_rate"] <= 1.0
+
+
+def test_parallel_workers_give_the_same_recordings_as_one(tmp_path: Path) -> None:
+    outs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        result = runner.invoke(app, ["run", "--episodes", "3", "--seed", "5", "--workers", str(workers),
+                                     "--out", str(out), "--quiet"])
+        assert result.exit_code == 0, result.output
+        outs[workers] = runner.invoke(app, ["metrics", str(out), "--format", "json"]).stdout
+    assert outs[1] == outs[2]
+
+
+def test_resume_needs_the_same_command(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    assert runner.invoke(app, ["run", "--episodes", "1", "--out", str(out), "--quiet"]).exit_code == 0
+    again = runner.invoke(app, ["run", "--episodes", "1", "--out", str(out), "--quiet"])
+    assert again.exit_code == 2 and "--resume" in again.stderr
+    other = runner.invoke(app, ["run", "--episodes", "2", "--out", str(out), "--quiet", "--resume"])
+    assert other.exit_code == 2 and "other settings" in other.stderr

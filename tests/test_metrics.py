@@ -1,0 +1,75 @@
+"""Metrics on recordings whose answers are known: synthetic steps through the real MCAP writer."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis.metrics import braking_time, episodes_frame, group_metrics, mean_ci, waiting_time, wilson
+from intersect.config import EpisodeConfig, to_dict
+from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
+from intersect.geometry import EgoPath
+from intersect.seeds import EpisodeSeeds
+from intersect.state import CarState, EgoState, WorldState
+from recordings.mcap_reader import read_episode
+from recordings.mcap_writer import McapRecorder
+
+DT = 0.05
+
+
+def _write(path: Path, accels: list[float], speeds: list[float], outcome: str = "success",
+           policy: str = "ttc") -> None:
+    config = EpisodeConfig(policy=policy)  # type: ignore[arg-type]
+    recorder = McapRecorder(path)
+    line = np.linspace(-10, 30, 81)
+    ego_path = EgoPath(line, np.full(81, 1.6), line, np.full(81, math.pi / 2), 0.0, 10.0, 20.0)
+    recorder.begin(EpisodeHeader(path.stem, to_dict(config), EpisodeSeeds.derive(1), ego_path, {}, 0.0))
+    for k, (a, v) in enumerate(zip(accels, speeds, strict=True)):
+        ego = EgoState(0.0, 1.6, -9.45, math.pi / 2, 0.0, 0.0, 4.5, 1.8)
+        cars = (CarState("a", -20.0, -1.6, 0.0, v, a, 5.0, 1.8),
+                CarState("b", 40.0, 1.6, math.pi, 13.0, 0.0, 5.0, 1.8))
+        events = (Event(k * DT, k, outcome),) if k == len(accels) - 1 else ()
+        recorder.on_step(StepRecord(WorldState(round(k * DT, 9), k, ego, cars), events=events))
+    t_end = (len(accels) - 1) * DT
+    recorder.end(EpisodeResult(path.stem, outcome, t_end,  # type: ignore[arg-type]
+                               t_end if outcome == "success" else None,
+                               "a" if outcome == "collision" else None, len(accels) - 1, 0, 0.1))
+
+
+def test_braking_and_waiting_time_count_steps(tmp_path: Path) -> None:
+    accels = [0.0] * 10 + [-3.0] * 7 + [-0.5] * 5 + [0.0] * 8  # 7 steps braking harder than 1 m/s^2
+    speeds = [10.0] * 20 + [0.0] * 4 + [1.0] * 6  # 4 steps stopped
+    _write(tmp_path / "e.mcap", accels, speeds)
+    truth = read_episode(tmp_path / "e.mcap").frame("/truth")
+    assert braking_time(truth, DT) == pytest.approx(7 * DT)
+    assert waiting_time(truth, DT) == pytest.approx(4 * DT)
+
+
+def test_episode_rows_and_group_rates(tmp_path: Path) -> None:
+    flat = [0.0] * 20
+    for i, outcome in enumerate(["success", "success", "collision", "timeout"]):
+        _write(tmp_path / f"e{i}.mcap", flat, [10.0] * 20, outcome)
+    _write(tmp_path / "r.mcap", flat, [10.0] * 20, "success", policy="random")
+    frame = episodes_frame(sorted(tmp_path.glob("*.mcap")))
+    rows = {r["policy"]: r for r in group_metrics(frame, ["policy"])}
+    ttc = rows["ttc"]
+    assert ttc["episodes"] == 4
+    assert ttc["collision_rate"] == 0.25 and ttc["success_rate"] == 0.5 and ttc["timeout_rate"] == 0.25
+    assert ttc["time_to_cross_mean"] == pytest.approx(19 * DT)  # over successes only
+    lo, hi = ttc["collision_rate_ci"]
+    assert lo < 0.25 < hi
+    assert rows["random"]["episodes"] == 1
+    with pytest.raises(KeyError):
+        group_metrics(frame, ["no_such_field"])
+    by_queries = group_metrics(frame, ["planner.queries"])
+    assert [r["episodes"] for r in by_queries] == [5]
+
+
+def test_intervals() -> None:
+    lo, hi = wilson(0, 100)
+    assert lo == pytest.approx(0.0, abs=1e-12) and 0.03 < hi < 0.04  # rule of three, roughly
+    m, lo, hi = mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0 and lo == pytest.approx(2 - 1.959963984540054 / math.sqrt(3))
