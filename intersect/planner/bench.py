@@ -1,0 +1,100 @@
+"""Planner latency bench: POMCP at the paper's settings against bare compiled rollouts of the same model."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from intersect.config import EpisodeConfig
+from intersect.planner.model import model_arrays, run_bare_rollouts
+from intersect.planner.pomcp import run_search
+from intersect.planner.synthetic import six_track_belief, turn_path
+
+_COLD_SNIPPET = """
+import time
+start = time.perf_counter()
+from intersect.config import EpisodeConfig
+from intersect.planner.synthetic import six_track_belief, turn_path
+from intersect.policies.pomcp import plan
+config = EpisodeConfig(policy="pomcp")
+path = turn_path("right")
+plan(six_track_belief(path, config), path, config, seed=1)
+print(time.perf_counter() - start)
+"""
+
+
+def first_decision_seconds(cache_dir: str | None = None) -> float:
+    """Seconds from a fresh interpreter's start of imports to its first planned decision.
+
+    With cache_dir=None numba's on-disk cache is used (the normal case); with a fresh empty
+    directory everything is compiled from scratch.
+    """
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    out = subprocess.run([sys.executable, "-c", _COLD_SNIPPET], env=env, check=True,
+                         capture_output=True, text=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def bench_planner(queries: int = 2000, repeats: int = 30, scenario: str = "right",
+                  measure_cold: bool = True, measure_compile: bool = False) -> dict[str, Any]:
+    """Plan `repeats` times from a fixed 6-track belief and time each decision (after compilation).
+
+    Alternates each planned decision with a run of `queries` bare rollouts of the full depth from
+    the same belief (same compiled model, no tree), so both see the same machine state.
+    """
+    config = EpisodeConfig(policy="pomcp")
+    config = replace(config, planner=replace(config.planner, queries=queries))
+    p = config.planner
+    path = turn_path(scenario)
+    belief = six_track_belief(path, config)
+    model = model_arrays(belief, path, config)
+    run_search(model, 10, p.depth, p.exploration, p.pw_k, p.pw_alpha, 0)  # compile or load
+    run_bare_rollouts(model, 10, p.depth, 0)
+    plan_ms, bare_ms, nodes, depths = [], [], [], []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        tree = run_search(model, queries, p.depth, p.exploration, p.pw_k, p.pw_alpha, i)
+        t1 = time.perf_counter()
+        run_bare_rollouts(model, queries, p.depth, i)
+        t2 = time.perf_counter()
+        plan_ms.append((t1 - t0) * 1e3)
+        bare_ms.append((t2 - t1) * 1e3)
+        nodes.append(tree.nodes)
+        depths.append(tree.max_depth)
+    median = float(np.median(plan_ms))
+    bare = float(np.median(bare_ms))
+    result: dict[str, Any] = {
+        "median_ms": round(median, 3),
+        "p95_ms": round(float(np.percentile(plan_ms, 95)), 3),
+        "queries": queries,
+        "tracks": len(belief.tracks),
+        "depth": p.depth,
+        "repeats": repeats,
+        "bare_rollouts_ms": round(bare, 3),
+        "ratio": round(median / bare, 3),
+        "mean_nodes": float(np.mean(nodes)),
+        "mean_max_depth": float(np.mean(depths)),
+        "scenario": scenario,
+    }
+    if measure_cold:
+        result["cold_first_decision_s"] = round(first_decision_seconds(), 3)
+    if measure_compile:
+        with tempfile.TemporaryDirectory() as empty:
+            result["compile_first_decision_s"] = round(first_decision_seconds(empty), 3)
+    return result
+
+
+def format_result(result: dict[str, Any], as_json: bool) -> str:
+    if as_json:
+        return json.dumps(result)
+    return "\n".join(f"{key:>26}: {value}" for key, value in result.items())
