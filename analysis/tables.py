@@ -12,28 +12,23 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from analysis.metrics import episodes_frame, group_metrics
-from recordings.run import RunDirectory, RunError
+from analysis.cache import episodes, run_recordings
+from analysis.metrics import group_metrics
 
 RATE_COLUMNS = ("collision_rate", "success_rate", "timeout_rate")
 MEAN_COLUMNS = ("time_to_cross_mean", "braking_time_mean", "waiting_time_mean", "duration_mean")
+EXTRA_COLUMNS = (("min TTC (s)", "min_ttc_mean"), ("min PET (s)", "min_pet_mean"),
+                 ("peak decel (m/s2)", "ego_max_decel_mean"))
 
 
 def recording_paths(dirs: Sequence[Path]) -> list[Path]:
-    paths: list[Path] = []
-    for d in dirs:
-        if not Path(d).is_dir():
-            raise RunError(f"{d} is not a directory: give run directories written by `intersect run`")
-        run = RunDirectory(Path(d))
-        done = run.completed()
-        if not done:
-            raise RunError(f"{d} holds no finished episode recordings")
-        paths.extend(done)
-    return paths
+    """Every finished episode file of the run directories, in order."""
+    return [p for d in dirs for p in run_recordings(Path(d))]
 
 
-def metrics_table(dirs: Sequence[Path], by: Sequence[str]) -> list[dict[str, Any]]:
-    return group_metrics(episodes_frame(recording_paths(dirs)), by)
+def metrics_table(dirs: Sequence[Path], by: Sequence[str], use_cache: bool = True) -> list[dict[str, Any]]:
+    """Grouped metrics of the run directories' recordings (per-episode rows cached beside each run)."""
+    return group_metrics(episodes(dirs, use_cache=use_cache), by)
 
 
 def _fmt(value: Any, ci: Any = None, percent: bool = False) -> str:
@@ -46,15 +41,23 @@ def _fmt(value: Any, ci: Any = None, percent: bool = False) -> str:
     return text
 
 
+def group_keys(row: dict[str, Any]) -> list[str]:
+    """The grouping fields of a row: those before "episodes"."""
+    keys = list(row)
+    return keys[:keys.index("episodes")]
+
+
 def _display_rows(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
-    keys = [k for k in rows[0] if k != "episodes" and not k.endswith(("_rate", "_ci", "_mean"))]
+    keys = group_keys(rows[0])
     header = keys + ["N", "collision %", "success %", "timeout %", "time to cross (s)",
-                     "braking (s)", "waiting (s)"]
+                     "braking (s)", "waiting (s)", "duration (s)", "at-fault %"] + [h for h, _ in EXTRA_COLUMNS]
     body = []
     for r in rows:
         body.append([str(r[k]) for k in keys] + [str(r["episodes"])]
                     + [_fmt(r[c], r[f"{c}_ci"], percent=True) for c in RATE_COLUMNS]
-                    + [_fmt(r[c], r[f"{c}_ci"]) for c in MEAN_COLUMNS[:3]])
+                    + [_fmt(r[c], r[f"{c}_ci"]) for c in MEAN_COLUMNS]
+                    + [_fmt(r["ego_at_fault_rate"], percent=True)]
+                    + [_fmt(r.get(c)) for _, c in EXTRA_COLUMNS])
     return header, body
 
 
@@ -78,6 +81,6 @@ def render(rows: list[dict[str, Any]], fmt: str) -> str:
         table.add_column(h)
     for row in body:
         table.add_row(*row)
-    console = Console(file=io.StringIO(), width=200, force_terminal=False)
+    console = Console(file=io.StringIO(), width=260, force_terminal=False)
     console.print(table)
     return console.file.getvalue()  # type: ignore[attr-defined]

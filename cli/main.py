@@ -126,5 +126,9 @@ def show_config() -> None:
     print(json.dumps(to_dict(EpisodeConfig()), indent=2))
 
 
+from cli import analysis_cmds  # noqa: E402
+
+analysis_cmds.register(app)
+
 if __name__ == "__main__":
     app()

@@ -1,0 +1,273 @@
+"""Failure forensics: every failed episode with its time, the car involved, the ego's state and a
+failure class (docs/metrics.md, "Failure classes"), and the decision-by-decision account of the last
+seconds before one failure.
+
+Collision classes, checked in this order:
+- hit_while_stopped: the ego was stopped (speed < STOPPED_SPEED) when it was hit.
+- belief_wrong: at some decision of the last WINDOW seconds the belief about the car involved was
+  wrong: no track of it, its true position outside the track's 2-sigma ellipse (squared Mahalanobis
+  distance above CHI2_2D_95), or the wrong motion model (the car accelerating or braking harder than
+  BRAKING_THRESHOLD while mu_CA < 0.5).
+- planner_chose_go: the belief was right at every decision of the window and the ego still went.
+Timeout classes:
+- timeout_waiting: at the timeout the ego's front is at or behind the stop line (+ STOP_LINE_TOL).
+- timeout_blocked: the ego had entered the junction but was stuck short of its goal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from analysis.metrics import BRAKING_THRESHOLD, collision_type
+from recordings.mcap_reader import EpisodeRecording, read_episode
+
+WINDOW = 2.0  # s before a collision in which the belief is checked
+CHI2_2D_95 = 5.991  # 95% quantile of chi-squared with 2 degrees of freedom: the 2-sigma-like ellipse
+STOP_LINE_TOL = 0.5  # m past the stop line that still counts as waiting at it
+EXPLAIN_TOPICS = ("/truth", "/belief", "/prediction", "/decision", "/event", "/episode")
+KINDS = ("collision", "timeout")
+
+
+@dataclass(frozen=True)
+class Failure:
+    episode_id: str
+    file: str
+    kind: str  # collision | timeout
+    t: float  # s
+    car: str | None
+    ego_s: float
+    ego_speed: float
+    ego_accel: float
+    failure_class: str
+    detail: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrackCheck:
+    """The belief about one car at one decision, against the truth."""
+
+    t: float
+    tracked: bool
+    est_x: float | None = None
+    est_y: float | None = None
+    sigma2_x: float | None = None  # 2-sigma half-widths (m)
+    sigma2_y: float | None = None
+    true_x: float | None = None
+    true_y: float | None = None
+    true_accel: float | None = None
+    mahalanobis: float | None = None  # in sigmas
+    mu_ca: float | None = None
+
+    @property
+    def position_wrong(self) -> bool:
+        return not self.tracked or (self.mahalanobis is not None and self.mahalanobis**2 > CHI2_2D_95)
+
+    @property
+    def model_wrong(self) -> bool:
+        return (self.tracked and self.true_accel is not None and self.mu_ca is not None
+                and abs(self.true_accel) > BRAKING_THRESHOLD and self.mu_ca < 0.5)
+
+
+def track_check(t: float, track: dict[str, Any] | None, car: dict[str, Any] | None) -> TrackCheck:
+    """Compare a /belief track with the car's /truth box at the same step."""
+    if track is None or car is None:
+        return TrackCheck(t, tracked=track is not None)
+    mean = np.asarray(track["mean"], float)
+    cov = np.asarray(track["cov"], float).reshape(6, 6)[np.ix_([0, 3], [0, 3])]
+    delta = np.array([car["x"] - mean[0], car["y"] - mean[3]])
+    m2 = float(delta @ np.linalg.solve(cov, delta)) if np.linalg.det(cov) > 0 else math.inf
+    return TrackCheck(t, True, float(mean[0]), float(mean[3]), 2 * math.sqrt(cov[0, 0]), 2 * math.sqrt(cov[1, 1]),
+                      car["x"], car["y"], car["accel"], math.sqrt(m2), track["mu_ca"])
+
+
+def by_step(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    return {r["step"]: r for r in records}
+
+
+def find(items: list[dict[str, Any]], car_id: str | None) -> dict[str, Any] | None:
+    return next((c for c in items if c["id"] == car_id), None)
+
+
+def belief_checks(recording: EpisodeRecording, car_id: str, t_from: float, t_to: float) -> list[TrackCheck]:
+    """The belief about `car_id` at every decision in [t_from, t_to], against the truth."""
+    truth = by_step(recording.records("/truth"))
+    checks = []
+    for b in recording.records("/belief"):
+        if t_from - 1e-9 <= b["t"] <= t_to + 1e-9:
+            checks.append(track_check(b["t"], find(b["tracks"], car_id), find(truth[b["step"]]["cars"], car_id)))
+    return checks
+
+
+def collision_class(ego: dict[str, Any], car: dict[str, Any], checks: list[TrackCheck]) -> tuple[str, str]:
+    if collision_type(ego, car) == "ego_stopped":
+        return "hit_while_stopped", f"ego speed {ego['speed']:.2f} m/s when {car['id']} hit it"
+    wrong = [c for c in checks if c.position_wrong or c.model_wrong]
+    if wrong:
+        c = wrong[0]
+        if not c.tracked:
+            why = "no track of the car"
+        elif c.position_wrong:
+            why = f"true position {c.mahalanobis:.1f} sigma from the estimate"
+        else:
+            why = f"car accelerating {c.true_accel:+.1f} m/s^2 while mu_CA={c.mu_ca:.2f}"
+        return "belief_wrong", f"at t={c.t:.2f} s: {why}"
+    return "planner_chose_go", f"belief within 2 sigma at all {len(checks)} decisions of the last {WINDOW:g} s"
+
+
+def nearest_car(row: dict[str, Any]) -> str | None:
+    ego = row["ego"]
+    cars = row["cars"]
+    if not cars:
+        return None
+    return min(cars, key=lambda c: math.hypot(c["x"] - ego["x"], c["y"] - ego["y"]))["id"]
+
+
+def timeout_class(ego: dict[str, Any], path: dict[str, Any]) -> tuple[str, str]:
+    if ego["s"] <= path["s_entry"] + STOP_LINE_TOL:
+        return "timeout_waiting", f"ego front {ego['s']:.1f} m past the stop line at the timeout"
+    return "timeout_blocked", (f"ego inside at s={ego['s']:.1f} m (junction exit {path['s_exit']:.1f} m, "
+                               f"goal {path['s_goal']:.1f} m), speed {ego['speed']:.2f} m/s")
+
+
+def classify(recording: EpisodeRecording) -> Failure | None:
+    """The failure of one recorded episode, or None if it succeeded."""
+    summary = recording.summary
+    if summary["outcome"] not in KINDS:
+        return None
+    event = next(e for e in recording.records("/event") if e["kind"] == summary["outcome"])
+    final = by_step(recording.records("/truth"))[event["step"]]
+    ego = final["ego"]
+    if summary["outcome"] == "collision":
+        car_id = event["other_id"]
+        checks = belief_checks(recording, car_id, event["t"] - WINDOW, event["t"])
+        cls, detail = collision_class(ego, find(final["cars"], car_id) or {}, checks)
+    else:
+        car_id = nearest_car(final)
+        cls, detail = timeout_class(ego, recording.header["path"])
+    return Failure(summary["episode_id"], str(recording.path), summary["outcome"], event["t"], car_id, ego["s"],
+                   ego["speed"], ego["accel"], cls, detail)
+
+
+def failures(paths: list[Path], kind: str | None = None) -> list[Failure]:
+    """Every failed episode among `paths` (optionally only collisions or only timeouts)."""
+    out = []
+    for path in paths:
+        failure = classify(read_episode(path, topics=("/truth", "/belief", "/event", "/episode")))
+        if failure is not None and (kind is None or failure.kind == kind):
+            out.append(failure)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# --explain: the last seconds, decision by decision
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DecisionStep:
+    t: float
+    ego_s: float
+    ego_speed: float
+    accel: float  # commanded
+    check: TrackCheck
+    predicted: tuple[float, float] | None  # the car's predicted (x, y) at the failure time
+    q: list[float] | None
+    n: list[int] | None
+    info: dict[str, Any]
+
+
+def predicted_at(prediction: dict[str, Any] | None, car_id: str | None, t_made: float,
+                 t_at: float) -> tuple[float, float] | None:
+    """The car's position predicted at `t_made` for time `t_at` (nearest horizon, within the 15)."""
+    if prediction is None:
+        return None
+    track = find(prediction["tracks"], car_id)
+    k = round((t_at - t_made) / prediction["dt"])
+    if track is None or not 1 <= k <= len(track["x"]):
+        return None
+    return track["x"][k - 1], track["y"][k - 1]
+
+
+def explain_steps(recording: EpisodeRecording, seconds: float) -> tuple[Failure, list[DecisionStep]]:
+    failure = classify(recording)
+    if failure is None:
+        raise ValueError(f"{recording.path} did not fail: it succeeded")
+    truth = by_step(recording.records("/truth"))
+    beliefs = by_step(recording.records("/belief"))
+    predictions = by_step(recording.records("/prediction"))
+    steps = []
+    for d in recording.records("/decision"):
+        if not failure.t - seconds - 1e-9 <= d["t"] <= failure.t + 1e-9:
+            continue
+        row, belief = truth[d["step"]], beliefs.get(d["step"])
+        check = track_check(d["t"], find(belief["tracks"], failure.car) if belief else None,
+                            find(row["cars"], failure.car))
+        prediction = next((predictions[s] for s in range(d["step"], d["step"] - 10, -1) if s in predictions), None)
+        made = prediction["t"] if prediction else d["t"]
+        steps.append(DecisionStep(d["t"], row["ego"]["s"], row["ego"]["speed"], d["accel"], check,
+                                  predicted_at(prediction, failure.car, made, failure.t),
+                                  d["info"].get("q"), d["info"].get("n"), d["info"]))
+    return failure, steps
+
+
+def true_position(recording: EpisodeRecording, car_id: str | None, t: float) -> tuple[float, float] | None:
+    for row in recording.records("/truth"):
+        if abs(row["t"] - t) < 1e-6:
+            car = find(row["cars"], car_id)
+            return (car["x"], car["y"]) if car else None
+    return None
+
+
+def viewer_command(recording_path: Path, t: float) -> str:
+    rrd = Path(recording_path).with_suffix(".rrd")
+    return f"intersect view {rrd} --at {max(0.0, t - 0.5):.2f}"
+
+
+def _fmt(v: float | None, spec: str = ".2f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def explain_text(recording: EpisodeRecording, seconds: float = 3.0) -> str:
+    """The decision-by-decision account of the last `seconds` before the failure, as text."""
+    failure, steps = explain_steps(recording, seconds)
+    at = true_position(recording, failure.car, failure.t)
+    lines = [f"{failure.episode_id} ({failure.file}): {failure.kind} at t={failure.t:.2f} s with {failure.car}",
+             f"class: {failure.failure_class} ({failure.detail})",
+             f"ego at the failure: s={failure.ego_s:.2f} m, v={failure.ego_speed:.2f} m/s, "
+             f"a={failure.ego_accel:+.2f} m/s^2; {failure.car} truly at {_xy(at)}",
+             "",
+             f"{'t':>6} {'ego s':>6} {'ego v':>6} {'action':>6} | {'belief x,y (±2σ)':>28} {'truth x,y':>15} "
+             f"{'σ':>5} {'mu_CA':>5} | {'pred@fail':>15} {'err':>5} | root Q / N"]
+    for s in steps:
+        c = s.check
+        belief = (f"{c.est_x:7.2f},{c.est_y:6.2f} (±{c.sigma2_x:.2f},{c.sigma2_y:.2f})" if c.est_x is not None
+                  else "not tracked")
+        truth = f"{c.true_x:7.2f},{c.true_y:6.2f}" if c.true_x is not None else "-"
+        err = math.dist(s.predicted, at) if s.predicted and at else None
+        q = (" ".join(f"{v:8.1f}" for v in s.q) + " / " + " ".join(str(n) for n in s.n or [])) if s.q else (
+            ", ".join(f"{k}={_short(v)}" for k, v in s.info.items()) or "-")
+        lines.append(f"{s.t:6.2f} {s.ego_s:6.2f} {s.ego_speed:6.2f} {s.accel:+6.1f} | {belief:>28} {truth:>15} "
+                     f"{_fmt(c.mahalanobis, '5.1f'):>5} {_fmt(c.mu_ca):>5} | {_xy(s.predicted):>15} "
+                     f"{_fmt(err, '5.2f'):>5} | {q}")
+    lines += ["", f"open the viewer at that moment: {viewer_command(recording.path, failure.t)}"]
+    return "\n".join(lines)
+
+
+def _xy(p: tuple[float, float] | None) -> str:
+    return "-" if p is None else f"{p[0]:7.2f},{p[1]:6.2f}"
+
+
+def _short(v: Any) -> str:
+    return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def explain(path: Path, seconds: float = 3.0) -> str:
+    return explain_text(read_episode(path, topics=EXPLAIN_TOPICS), seconds)

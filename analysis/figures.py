@@ -1,0 +1,208 @@
+"""The paper's figures from whatever the runs hold, each a PNG with the CSV behind it:
+
+- fig4_ttc_threshold: collision rate, success rate, time to cross, braking time against the TTC
+  threshold (TTC policy, right turn);
+- fig5_tradeoff: collision rate against time to cross, as the TTC threshold and POMCP's action cost
+  (reward.maintain) vary (right turn);
+- fig6_density: success rate, time to cross, braking and waiting time against density, per policy
+  (right turn);
+- prediction_error: mean prediction error against horizon, with the paper's 2.15 m at 2.5 s.
+Bands and bars are the 95% intervals of analysis.metrics (Wilson for rates, normal for means).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import polars as pl  # noqa: E402
+
+from analysis.cache import episodes, run_recordings  # noqa: E402
+from analysis.metrics import Z95, group_metrics  # noqa: E402
+
+PAPER_ERROR_M = 2.15
+PAPER_HORIZON_S = 2.5
+PANELS = {"collision_rate": "collision rate (%)", "success_rate": "success rate (%)",
+          "time_to_cross_mean": "time to cross (s)", "braking_time_mean": "braking time (s)",
+          "waiting_time_mean": "waiting time (s)"}
+MAX_PREDICTION_FILES = 40  # recordings per run read for the prediction-error curve
+
+
+def metric_rows(frame: pl.DataFrame, by: Sequence[str]) -> pl.DataFrame:
+    """group_metrics as a flat frame: each interval as `<metric>_lo` / `<metric>_hi` columns."""
+    rows = []
+    for r in group_metrics(frame, by):
+        flat: dict[str, Any] = {}
+        for k, v in r.items():
+            if k.endswith("_ci"):
+                flat[k[:-3] + "_lo"], flat[k[:-3] + "_hi"] = v
+            else:
+                flat[k] = v
+        rows.append(flat)
+    return pl.DataFrame(rows, infer_schema_length=None)
+
+
+def subset(frame: pl.DataFrame, **equal: Any) -> pl.DataFrame:
+    for column, value in equal.items():
+        frame = frame.filter(pl.col(column) == value)
+    return frame
+
+
+def _scale(name: str) -> float:
+    return 100.0 if name.endswith("_rate") else 1.0
+
+
+def band(ax: Any, table: pl.DataFrame, x: str, name: str, label: str) -> None:
+    """A line with its 95% band."""
+    s = _scale(name)
+    t = table.sort(x).filter(pl.col(name).is_not_null())
+    if t.is_empty():
+        return
+    xs = t[x].to_list()
+    ax.plot(xs, [v * s for v in t[name]], marker="o", label=label)
+    lo, hi = t[f"{name}_lo"].fill_null(t[name]), t[f"{name}_hi"].fill_null(t[name])
+    ax.fill_between(xs, [v * s for v in lo], [v * s for v in hi], alpha=0.25)
+
+
+def save(fig: Any, table: pl.DataFrame, out: Path, name: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    png, csv = out / f"{name}.png", out / f"{name}.csv"
+    fig.tight_layout()
+    fig.savefig(png, dpi=130)
+    plt.close(fig)
+    table.write_csv(csv)
+    return [png, csv]
+
+
+def panels(table: pl.DataFrame, x: str, xlabel: str, names: Sequence[str], series: str | None,
+           title: str) -> Any:
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    for ax, name in zip(axes.flat, names, strict=True):
+        groups = table.partition_by(series, as_dict=True) if series else {("all",): table}
+        for key, part in sorted(groups.items()):
+            band(ax, part, x, name, str(key[0]))
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(PANELS[name])
+        ax.grid(alpha=0.3)
+        if series:
+            ax.legend(title=series)
+    fig.suptitle(title)
+    return fig
+
+
+def fig4(frame: pl.DataFrame, out: Path) -> list[Path]:
+    data = subset(frame, policy="ttc", scenario="right")
+    table = metric_rows(data, ["config.ttc.threshold", "density"]) if data.height else pl.DataFrame()
+    if table.is_empty() or table["ttc.threshold"].n_unique() < 2:
+        return []
+    table = table.filter(pl.col("density") == table["density"].mode()[0])
+    fig = panels(table, "ttc.threshold", "TTC threshold (s)",
+                 ["collision_rate", "success_rate", "time_to_cross_mean", "braking_time_mean"], None,
+                 f"Fig. 4: TTC policy, right turn, density {table['density'][0]} (95% intervals)")
+    return save(fig, table, out, "fig4_ttc_threshold")
+
+
+def fig5(frame: pl.DataFrame, out: Path) -> list[Path]:
+    right = subset(frame, scenario="right")
+    ttc = metric_rows(subset(right, policy="ttc"), ["policy", "config.ttc.threshold"]) if right.height else None
+    pomcp = subset(right, policy="pomcp")
+    pomcp_rows = metric_rows(pomcp, ["policy", "config.reward.maintain"]) if pomcp.height else None
+    if ttc is None or ttc.height + (pomcp_rows.height if pomcp_rows is not None else 0) < 3:
+        return []
+    fig, ax = plt.subplots(figsize=(7, 5))
+    tables = []
+    for table, key, label in ((ttc, "ttc.threshold", "TTC (threshold, s)"),
+                              (pomcp_rows, "reward.maintain", "POMCP (action cost)")):
+        if table is None or table.is_empty():
+            continue
+        t = table.filter(pl.col("time_to_cross_mean").is_not_null()).sort("time_to_cross_mean")
+        xerr = [[m - lo for m, lo in zip(t["time_to_cross_mean"], t["time_to_cross_mean_lo"].fill_null(
+                    t["time_to_cross_mean"]), strict=True)],
+                [hi - m for m, hi in zip(t["time_to_cross_mean"], t["time_to_cross_mean_hi"].fill_null(
+                    t["time_to_cross_mean"]), strict=True)]]
+        yerr = [[100 * (m - lo) for m, lo in zip(t["collision_rate"], t["collision_rate_lo"], strict=True)],
+                [100 * (hi - m) for m, hi in zip(t["collision_rate"], t["collision_rate_hi"], strict=True)]]
+        ax.errorbar(t["time_to_cross_mean"], [100 * v for v in t["collision_rate"]], xerr=xerr, yerr=yerr,
+                    marker="o", capsize=3, label=label)
+        for x, y, k in zip(t["time_to_cross_mean"], t["collision_rate"], t[key], strict=True):
+            ax.annotate(f"{k:g}", (x, 100 * y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        tables.append(t.rename({key: "parameter"}).with_columns(pl.lit(key).alias("parameter_name")))
+    ax.set_xlabel("mean time to cross (s)")
+    ax.set_ylabel("collision rate (%)")
+    ax.set_title("Fig. 5: collision rate vs time to cross, right turn (95% intervals)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return save(fig, pl.concat(tables, how="diagonal_relaxed"), out, "fig5_tradeoff")
+
+
+def fig6(frame: pl.DataFrame, out: Path) -> list[Path]:
+    data = subset(frame, scenario="right").filter(pl.col("policy").is_in(["ttc", "pomcp"]))
+    if data.is_empty():
+        return []
+    # the paper's policies at their chosen settings: TTC threshold 4.5 s, Table III costs
+    data = data.filter((pl.col("policy") != "ttc") | (pl.col("config.ttc.threshold") == 4.5))
+    data = data.filter((pl.col("policy") != "pomcp") | (pl.col("config.reward.maintain") == -4.99))
+    table = metric_rows(data, ["policy", "density"])
+    if table["density"].n_unique() < 2:
+        return []
+    fig = panels(table, "density", "traffic density (vehicles entering per s)",
+                 ["success_rate", "time_to_cross_mean", "braking_time_mean", "waiting_time_mean"], "policy",
+                 "Fig. 6: metrics against traffic density, right turn (95% intervals)")
+    return save(fig, table, out, "fig6_density")
+
+
+def error_curve(paths: Sequence[Path]) -> pl.DataFrame:
+    """Mean prediction error and its 95% interval per horizon, over the recordings."""
+    from analysis.prediction import load_errors
+
+    errors = load_errors(list(paths)[:MAX_PREDICTION_FILES])
+    curve = errors.group_by("horizon").agg(pl.col("seconds").first(), pl.col("error").mean().alias("mean_m"),
+                                           pl.col("error").std().alias("sd_m"), pl.len().alias("n"))
+    half = Z95 * pl.col("sd_m") / pl.col("n").cast(pl.Float64).sqrt()
+    return curve.with_columns((pl.col("mean_m") - half).alias("lo_m"), (pl.col("mean_m") + half).alias("hi_m")
+                              ).sort("horizon")
+
+
+def prediction_figure(dirs: Sequence[Path], frame: pl.DataFrame, out: Path) -> list[Path]:
+    fig, ax = plt.subplots(figsize=(7, 5))
+    tables = []
+    for d in dirs:
+        label = f"{Path(d).name}"
+        try:
+            curve = error_curve(run_recordings(Path(d))).with_columns(pl.lit(label).alias("run"))
+        except Exception:  # noqa: BLE001 - a run without prediction errors is skipped
+            continue
+        ax.plot(curve["seconds"], curve["mean_m"], marker=".", label=label)
+        ax.fill_between(curve["seconds"], curve["lo_m"], curve["hi_m"], alpha=0.2)
+        tables.append(curve)
+    if not tables:
+        plt.close(fig)
+        return []
+    ax.scatter([PAPER_HORIZON_S], [PAPER_ERROR_M], marker="*", s=200, color="k", zorder=5,
+               label="paper: 2.15 m at 2.5 s")
+    ax.set_xlabel("prediction horizon (s)")
+    ax.set_ylabel("mean position error (m)")
+    ax.set_title("Prediction error against horizon (95% intervals of the mean)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return save(fig, pl.concat(tables), out, "prediction_error")
+
+
+def write_figures(dirs: Sequence[Path], out: Path) -> list[Path]:
+    """Every figure the runs can support; returns the files written."""
+    frame = episodes([Path(d) for d in dirs])
+    written: list[Path] = []
+    for make in (fig4, fig5, fig6):
+        written += make(frame, out)
+    written += prediction_figure(dirs, frame, out)
+    return written
+
+
+def _finite(x: float | None) -> bool:
+    return x is not None and math.isfinite(x)

@@ -1,0 +1,137 @@
+"""Re-plan a recorded POMCP decision from the recording alone: its config (metadata), the belief at
+that decision (/belief, full precision), the ego's state (/truth at that step), the path (metadata)
+and the planner seed (/decision info). With the recorded seed the search reproduces the recorded
+action; with other seeds (and `--set` overrides, e.g. more queries) it shows how robust it was."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from intersect.config import EpisodeConfig, from_dict, with_overrides
+from intersect.geometry import EgoPath
+from intersect.state import Belief, EgoState, Track
+from recordings.mcap_reader import EpisodeRecording, read_episode
+
+REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
+
+
+class ReplanError(ValueError):
+    """The recording has no POMCP decision to re-plan at that time."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    seed: int
+    action_index: int
+    accel: float
+    q: list[float]
+    n: list[int]
+
+
+@dataclass(frozen=True)
+class Replan:
+    t: float
+    decision: int
+    recorded: Plan
+    plans: list[Plan]  # plans[0] uses the recorded seed
+    actions: tuple[float, ...]
+    overrides: dict[str, Any]
+
+
+def decision_at(recording: EpisodeRecording, at: float) -> dict[str, Any]:
+    """The last /decision at or before `at` seconds (the one in force at that moment)."""
+    decisions = [d for d in recording.records("/decision") if d["t"] <= at + 1e-9]
+    if not decisions:
+        raise ReplanError(f"{recording.path}: no decision at or before t={at} s")
+    d = decisions[-1]
+    if "planner_seed" not in d["info"]:
+        raise ReplanError(f"{recording.path}: the decision at t={d['t']} s is from policy {d['policy']!r}, "
+                          "not POMCP (no planner_seed): only POMCP decisions can be re-planned")
+    return d
+
+
+def track(record: dict[str, Any]) -> Track:
+    return Track(record["id"], np.asarray(record["mean"], float), np.asarray(record["cov"], float).reshape(6, 6),
+                 np.array([record["mu_cv"], record["mu_ca"]], float), record["heading"], record["length"],
+                 record["width"], record["age"])
+
+
+def ego_state(record: dict[str, Any]) -> EgoState:
+    e = record["ego"]
+    return EgoState(e["s"], e["x"], e["y"], e["heading"], e["speed"], e["accel"], e["length"], e["width"])
+
+
+def belief_at(recording: EpisodeRecording, step: int) -> Belief:
+    """The belief the planner saw at `step`: its tracks, and the ego's state from /truth."""
+    belief = next((b for b in recording.records("/belief") if b["step"] == step), None)
+    truth = next((r for r in recording.records("/truth") if r["step"] == step), None)
+    if belief is None or truth is None:
+        raise ReplanError(f"{recording.path}: no /belief or /truth at step {step}")
+    return Belief(belief["t"], ego_state(truth), tuple(track(k) for k in belief["tracks"]))
+
+
+def plan_of(decision: Any, seed: int) -> Plan:
+    info = decision.info
+    return Plan(seed, int(info["action_index"]), float(decision.accel), list(info["q"]), list(info["n"]))
+
+
+def recorded_plan(d: dict[str, Any]) -> Plan:
+    info = d["info"]
+    return Plan(int(info["planner_seed"]), int(info["action_index"]), float(d["accel"]), list(info["q"]),
+                list(info["n"]))
+
+
+def other_seeds(seed: int, count: int) -> list[int]:
+    """`count` further planner seeds derived from the recorded one (deterministic)."""
+    return [int(s) for s in np.random.SeedSequence([seed, 1]).generate_state(count, np.uint32)] if count else []
+
+
+def replan(path: Path, at: float, overrides: dict[str, Any] | None = None, repeats: int = 10) -> Replan:
+    """Re-plan the decision in force at `at` s: once with the recorded seed, then `repeats - 1` others."""
+    from intersect.policies.pomcp import plan
+
+    recording = read_episode(path, topics=REPLAN_TOPICS)
+    d = decision_at(recording, at)
+    config: EpisodeConfig = from_dict(recording.header["config"])
+    if overrides:
+        config = with_overrides(config, overrides)
+    belief = belief_at(recording, d["step"])
+    ego_path = EgoPath.from_dict(recording.header["path"])
+    recorded = recorded_plan(d)
+    seeds = [recorded.seed, *other_seeds(recorded.seed, max(0, repeats - 1))]
+    plans = [plan_of(plan(belief, ego_path, config, s), s) for s in seeds]
+    return Replan(d["t"], d["decision"], recorded, plans, tuple(config.actions), dict(overrides or {}))
+
+
+def action_summary(result: Replan) -> list[dict[str, Any]]:
+    """Per action: the recorded root Q/N, and over the re-plans how often it was chosen and its mean Q."""
+    rows = []
+    for i, accel in enumerate(result.actions):
+        qs = [p.q[i] for p in result.plans]
+        mean = sum(qs) / len(qs)
+        sd = math.sqrt(sum((q - mean) ** 2 for q in qs) / (len(qs) - 1)) if len(qs) > 1 else 0.0
+        rows.append({"action": accel, "recorded_q": result.recorded.q[i], "recorded_n": result.recorded.n[i],
+                     "recorded_choice": i == result.recorded.action_index,
+                     "chosen": sum(p.action_index == i for p in result.plans) / len(result.plans),
+                     "q_mean": mean, "q_sd": sd})
+    return rows
+
+
+def replan_text(result: Replan) -> str:
+    same = result.plans[0].action_index == result.recorded.action_index
+    lines = [f"decision {result.decision} at t={result.t:.2f} s; recorded action "
+             f"{result.recorded.accel:+.1f} m/s^2 (seed {result.recorded.seed})",
+             f"re-planned with the recorded seed: {result.plans[0].accel:+.1f} m/s^2 "
+             f"({'same' if same else 'DIFFERENT'})" + (f"; overrides {result.overrides}" if result.overrides else ""),
+             f"{len(result.plans)} re-plans:",
+             f"{'action':>7} {'rec Q':>9} {'rec N':>6} {'chosen':>7} {'Q mean':>9} {'Q sd':>7}"]
+    for r in action_summary(result):
+        mark = " <- recorded" if r["recorded_choice"] else ""
+        lines.append(f"{r['action']:+7.1f} {r['recorded_q']:9.2f} {r['recorded_n']:6d} {r['chosen']:7.0%} "
+                     f"{r['q_mean']:9.2f} {r['q_sd']:7.2f}{mark}")
+    return "\n".join(lines)

@@ -1,0 +1,93 @@
+"""`intersect figures`, `intersect failures` and `intersect replan`: analysis of recordings only."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli.errors import fail, guarded
+
+
+def figures(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
+    out: Annotated[Path, typer.Option(help="Directory for the PNGs and their CSVs")] = Path("docs/figures"),
+) -> None:
+    """Fig. 4, 5, 6 and prediction error vs horizon, from whatever the runs hold (PNG + CSV each)."""
+    from analysis.figures import write_figures
+
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} is a file: give a directory")
+    for path in write_figures(dirs, out):
+        print(path)
+
+
+def failures(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
+    kind: Annotated[str | None, typer.Option(help="collision or timeout")] = None,
+    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+    explain: Annotated[str | None, typer.Option(help="Episode id (ep-00003) or .mcap file to explain")] = None,
+    seconds: Annotated[float, typer.Option(help="With --explain: seconds before the failure")] = 3.0,
+) -> None:
+    """Every failed episode with its time, car, ego state and failure class; or --explain one."""
+    from analysis import failures as forensics
+    from analysis.tables import recording_paths
+
+    if kind not in (None, *forensics.KINDS):
+        fail(f"--kind {kind}: use collision or timeout")
+    if format not in ("table", "json"):
+        fail(f"--format {format}: use table or json")
+    paths = recording_paths(dirs)
+    if explain is not None:
+        match = [p for p in paths if p.stem == explain or str(p) == explain or p.name == explain]
+        if not match:
+            fail(f"--explain {explain}: no such episode in {', '.join(map(str, dirs))}")
+        try:
+            print(forensics.explain(match[0], seconds))
+        except ValueError as err:
+            fail(str(err))
+        return
+    found = forensics.failures(paths, kind)
+    if format == "json":
+        sys.stdout.write("".join(json.dumps(f.to_dict()) + "\n" for f in found))
+        return
+    print(f"{'episode':<10} {'kind':<9} {'t (s)':>6} {'car':<14} {'ego s':>6} {'ego v':>6} {'class':<17} detail")
+    for f in found:
+        print(f"{f.episode_id:<10} {f.kind:<9} {f.t:6.2f} {f.car or '-':<14} {f.ego_s:6.2f} {f.ego_speed:6.2f} "
+              f"{f.failure_class:<17} {f.detail}")
+    print(f"{len(found)} failed of {len(paths)} episodes")
+
+
+def replan(
+    episode: Annotated[Path, typer.Argument(help="An episode's .mcap recording")],
+    at: Annotated[float, typer.Option(help="Seconds into the episode: the decision in force then")],
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value")] = None,
+    repeats: Annotated[int, typer.Option(help="Re-plans (the first with the recorded seed)")] = 10,
+    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+) -> None:
+    """Re-plan a recorded POMCP decision from the recording alone, as often as asked."""
+    from dataclasses import asdict
+
+    from analysis.replan import ReplanError, replan_text
+    from analysis.replan import replan as run_replan
+    from intersect.config import parse_overrides
+
+    if repeats < 1:
+        fail(f"--repeats {repeats}: give at least 1")
+    try:
+        result = run_replan(episode, at, parse_overrides(set_ or []), repeats)
+    except ReplanError as err:
+        fail(str(err))
+    if format == "json":
+        print(json.dumps(asdict(result)))
+    else:
+        print(replan_text(result))
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(guarded(figures))
+    app.command()(guarded(failures))
+    app.command()(guarded(replan))

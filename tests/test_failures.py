@@ -1,0 +1,69 @@
+"""Failure classes on real failing episodes (real SUMO), --explain, and re-planning a recorded POMCP
+decision with its recorded seed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from analysis.failures import KINDS, STOP_LINE_TOL, classify, explain_text
+from analysis.replan import replan
+from intersect.config import EpisodeConfig, with_overrides
+from intersect.episode import run_episode
+from recordings.mcap_reader import read_episode
+from recordings.mcap_writer import McapRecorder
+
+# episode seeds of the always-go policy on the left turn that collide (found in a 20-episode run, seed 23)
+GO_COLLISIONS = {9078745306458131784: "planner_chose_go", 2868855918316572770: "belief_wrong"}
+
+
+def _record(tmp: Path, config: EpisodeConfig, seed: int, name: str) -> Path:
+    path = tmp / f"{name}.mcap"
+    run_episode(config, seed, [McapRecorder(path)], episode_id=name)
+    return path
+
+
+@pytest.fixture(scope="module")
+def go_collisions(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
+    tmp = tmp_path_factory.mktemp("go")
+    config = EpisodeConfig(scenario="left", policy="go").validate()
+    return {seed: _record(tmp, config, seed, f"go-{i}") for i, seed in enumerate(GO_COLLISIONS)}
+
+
+def test_collision_classes_on_real_crashes(go_collisions: dict[int, Path]) -> None:
+    for seed, path in go_collisions.items():
+        failure = classify(read_episode(path))
+        assert failure is not None and failure.kind == "collision"
+        assert failure.failure_class == GO_COLLISIONS[seed], failure.detail
+        assert failure.car is not None and failure.ego_speed > 0
+
+
+def test_explain_ends_with_the_viewer_command(go_collisions: dict[int, Path]) -> None:
+    path = next(iter(go_collisions.values()))
+    text = explain_text(read_episode(path), seconds=1.0)
+    assert "planner_chose_go" in text and "belief x,y" in text
+    assert text.splitlines()[-1].startswith("open the viewer at that moment: intersect view ")
+    assert str(path.with_suffix(".rrd")) in text.splitlines()[-1]
+
+
+def test_random_policy_times_out_waiting_or_blocked(tmp_path: Path) -> None:
+    config = with_overrides(EpisodeConfig(), {"policy": "random", "scenario": "left", "world.timeout": 8.0})
+    path = _record(tmp_path, config, 5, "random")
+    recording = read_episode(path)
+    failure = classify(recording)
+    assert failure is not None and failure.kind in KINDS and failure.kind == "timeout"
+    waiting = failure.ego_s <= recording.header["path"]["s_entry"] + STOP_LINE_TOL
+    assert failure.failure_class == ("timeout_waiting" if waiting else "timeout_blocked")
+
+
+def test_replan_with_the_recorded_seed_reproduces_the_recorded_action(tmp_path: Path) -> None:
+    pytest.importorskip("intersect.policies.pomcp")
+    config = with_overrides(EpisodeConfig(), {"policy": "pomcp", "world.timeout": 2.0})
+    path = _record(tmp_path, config, 11, "pomcp")
+    decisions = read_episode(path).records("/decision")
+    for d in decisions[:: max(1, len(decisions) // 3)]:
+        result = replan(path, d["t"], repeats=2)
+        assert result.plans[0].action_index == result.recorded.action_index
+        assert result.plans[0].q == pytest.approx(result.recorded.q, rel=1e-9)
+        assert len(result.plans) == 2
