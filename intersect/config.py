@@ -124,9 +124,16 @@ class PlannerConfig:
     discount: float = 0.95  # per 0.25 s step
     period: float = 0.25  # s between decisions
     rollout: Literal["ttc"] = "ttc"
-    # scale of the belief's process noise ACROSS each car's heading in the planner's imagined world:
-    # 1.0 = the IMM's isotropic CV/CA noise exactly; 0.0 = cars never drift out of their lane
-    lateral_noise: float = 1.0
+    # Where the planner's crossing reward is paid: "exit" = the ego's front leaves the junction
+    # (its conflict zone), "goal" = the episode's success point (exit + ego length + goal margin).
+    # From rest at +2 m/s^2 the goal lies beyond the 15-step horizon (4.3 s on the right turn), so
+    # with "goal" no simulation from the stop line ever sees the reward.
+    crossing_at: Literal["exit", "goal"] = "exit"
+    # Scale of the belief's process noise ACROSS each car's heading in the planner's imagined world.
+    # The paper's car state (x, y, theta, v, a) moves along its known heading theta, so its noise is
+    # along-track only: 0.0. With 1.0 (the IMM's isotropic noise) imagined CA cars spread ~5 m
+    # sideways in 2 s and "hit" an ego standing at the stop line (docs/planner.md).
+    lateral_noise: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -369,7 +369,7 @@ def model_arrays(belief: Belief, path: EgoPath, config: EpisodeConfig) -> ModelA
     scalars[P_EGO_LENGTH] = belief.ego.length
     scalars[P_EGO_WIDTH] = belief.ego.width
     scalars[P_S_ENTRY] = path.s_entry
-    scalars[P_S_GOAL] = path.s_goal
+    scalars[P_S_GOAL] = path.s_goal if planner.crossing_at == "goal" else path.s_exit
     scalars[P_S_EXIT] = path.s_exit
     scalars[P_COLLISION] = reward.collision
     scalars[P_CROSSING] = reward.crossing
