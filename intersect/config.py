@@ -77,8 +77,9 @@ class SensorConfig:
 class BeliefConfig:
     """IMM tracker (Section II-B.5): CV and CA Kalman filters, switching matrix p."""
 
-    sigma_cv: float = 0.2  # m/s^2 / sqrt(Hz): spectral density of the CV white-noise acceleration
-    sigma_ca: float = 4.0  # m/s^3 / sqrt(Hz): spectral density of the CA white-noise jerk
+    # sigma_cv, sigma_ca, p_stay: fitted on SUMO traffic by `intersect fit-belief` (docs/belief.md)
+    sigma_cv: float = 0.05  # m/s^2 / sqrt(Hz): spectral density of the CV white-noise acceleration
+    sigma_ca: float = 0.5  # m/s^3 / sqrt(Hz): spectral density of the CA white-noise jerk
     p_stay: float = 0.95  # probability a model persists over one 0.25 s step (p_ii)
     mu0_cv: float = 0.5  # prior probability of the CV model for a new track
     prior_sigma_a: float = 2.0  # m/s^2, prior std of a new track's acceleration
@@ -134,6 +135,11 @@ class PlannerConfig:
     # along-track only: 0.0. With 1.0 (the IMM's isotropic noise) imagined CA cars spread ~5 m
     # sideways in 2 s and "hit" an ego standing at the stop line (docs/planner.md).
     lateral_noise: float = 0.0
+    # Beyond the paper: imagined drivers brake for the ego when it stands in their lane ahead (up
+    # to yield_max_decel, reacting one step late), as SUMO's do. False = the paper's independent cars.
+    yielding: bool = False
+    yield_min_gap: float = 2.5  # m, the IDM drivers' minGap
+    yield_max_decel: float = 4.5  # m/s^2, the IDM drivers' comfortable deceleration
 
 
 @dataclass(frozen=True)

@@ -140,6 +140,56 @@ def step_ego(s: float, v: float, accel: float, dt: float, v_max: float) -> tuple
     return s + v * dt + 0.5 * accel * dt * dt, v_next
 
 
+@njit(cache=True)
+def work_space(n_cars: int) -> np.ndarray:
+    """The scratch array step_world needs: 2 rows for step_cars, one per car for yielding."""
+    return np.empty((2 + n_cars, STATE_SIZE + 1))
+
+
+@njit(cache=True, inline="always")
+def yield_decel(car: np.ndarray, heading: float, length: float, width: float, ego_x: float, ego_y: float,
+                ego_heading: float, ego_length: float, ego_width: float, min_gap: float,
+                max_decel: float) -> float:
+    """Deceleration (>= 0) a driver applies for the ego standing in its lane ahead, or 0.
+
+    The interaction the paper's independent CV/CA cars lack (scalar P_YIELD enables it): a car whose
+    forward corridor holds the ego's rectangle brakes to stop `min_gap` short of it, as SUMO's
+    drivers do for a car on the junction, but never harder than `max_decel`, so a car too close to
+    stop still collides.
+    """
+    c, s = math.cos(heading), math.sin(heading)
+    dx, dy = ego_x - car[X], ego_y - car[Y]
+    along = c * dx + s * dy
+    lateral = -s * dx + c * dy
+    rel = ego_heading - heading
+    half_along = 0.5 * ego_length * abs(math.cos(rel)) + 0.5 * ego_width * abs(math.sin(rel))
+    half_across = 0.5 * ego_length * abs(math.sin(rel)) + 0.5 * ego_width * abs(math.cos(rel))
+    if along <= 0.0 or abs(lateral) > half_across + 0.5 * width:
+        return 0.0
+    gap = along - half_along - 0.5 * length - min_gap
+    v = c * car[VX] + s * car[VY]
+    if v <= 0.0:
+        return 0.0
+    needed = v * v / (2.0 * max(gap, 0.05))
+    return min(needed, max_decel) if needed > 0.5 else 0.0
+
+
+@njit(cache=True, inline="always")
+def brake_along_heading(car: np.ndarray, heading: float, decel: float, dt: float) -> None:
+    """Deterministic braking at `decel` along the heading for dt (stops, never reverses)."""
+    c, s = math.cos(heading), math.sin(heading)
+    v = max(c * car[VX] + s * car[VY], 0.0)
+    t_stop = v / decel
+    if t_stop < dt:
+        advance, v_next = 0.5 * v * t_stop, 0.0
+    else:
+        advance, v_next = v * dt - 0.5 * decel * dt * dt, v - decel * dt
+    car[X] += advance * c
+    car[Y] += advance * s
+    car[VX], car[VY] = v_next * c, v_next * s
+    car[AX], car[AY] = -decel * c, -decel * s
+
+
 @njit(cache=True, inline="always")
 def step_cars(cars: np.ndarray, models: np.ndarray, transition: np.ndarray, noise_factor: np.ndarray,
               switching: np.ndarray, scratch: np.ndarray) -> None:
@@ -264,8 +314,9 @@ def ttc_rollout_action(s: float, v: float, path_s: np.ndarray, path_x: np.ndarra
 
 # Indices into the `scalars` array handed to compiled code.
 (P_DT, P_V_MAX, P_EGO_LENGTH, P_EGO_WIDTH, P_S_ENTRY, P_S_GOAL, P_COLLISION, P_CROSSING,
- P_DISCOUNT, P_TTC_THRESHOLD, P_SIGMA_P, P_SIGMA_V, P_S_EXIT) = range(13)
-N_SCALARS = 13
+ P_DISCOUNT, P_TTC_THRESHOLD, P_SIGMA_P, P_SIGMA_V, P_S_EXIT, P_YIELD, P_YIELD_GAP,
+ P_YIELD_DECEL) = range(16)
+N_SCALARS = 16
 
 
 @dataclass(frozen=True)
@@ -377,6 +428,9 @@ def model_arrays(belief: Belief, path: EgoPath, config: EpisodeConfig) -> ModelA
     scalars[P_TTC_THRESHOLD] = config.ttc.threshold
     scalars[P_SIGMA_P] = config.sensor.sigma_p
     scalars[P_SIGMA_V] = config.sensor.sigma_v
+    scalars[P_YIELD] = 1.0 if planner.yielding else 0.0
+    scalars[P_YIELD_GAP] = planner.yield_min_gap
+    scalars[P_YIELD_DECEL] = planner.yield_max_decel
     transition, noise, switching = dynamics_arrays(config)
     tracks = belief.tracks
     n = len(tracks)
@@ -427,10 +481,24 @@ def step_world(ego_s: float, ego_v: float, action: int, cars: np.ndarray, models
     Returns (ego_s', ego_v', reward, terminal). Collision is tested before crossing: a step that
     both collides and reaches the goal is a collision.
     """
+    length, width = scalars[P_EGO_LENGTH], scalars[P_EGO_WIDTH]
+    if scalars[P_YIELD] > 0.0:
+        # Drivers react to where the ego is at the start of the step (a reaction time of one step).
+        # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
+        px, py, ph = ego_box(path_s, path_x, path_y, path_heading, ego_s, length)
+        for i in range(cars.shape[0]):
+            scratch[2 + i, STATE_SIZE] = yield_decel(
+                cars[i], car_heading[i], car_length[i], car_width[i], px, py, ph, length, width,
+                scalars[P_YIELD_GAP], scalars[P_YIELD_DECEL])
+            scratch[2 + i, :STATE_SIZE] = cars[i]
     s, v = step_ego(ego_s, ego_v, actions[action], scalars[P_DT], scalars[P_V_MAX])
     step_cars(cars, models, transition, noise_factor, switching, scratch)
+    if scalars[P_YIELD] > 0.0:
+        for i in range(cars.shape[0]):
+            if scratch[2 + i, STATE_SIZE] > 0.0:
+                cars[i] = scratch[2 + i, :STATE_SIZE]
+                brake_along_heading(cars[i], car_heading[i], scratch[2 + i, STATE_SIZE], scalars[P_DT])
     reward = action_cost[action]
-    length, width = scalars[P_EGO_LENGTH], scalars[P_EGO_WIDTH]
     ex, ey, eh = ego_box(path_s, path_x, path_y, path_heading, s, length)
     if ego_collides(ex, ey, eh, length, width, cars, car_heading, car_length, car_width, corners):
         return s, v, reward + scalars[P_COLLISION], True
@@ -484,7 +552,7 @@ def bare_rollouts(count: int, steps: int, seed: int, ego_s: float, ego_v: float,
     n = track_mean.shape[0]
     cars = np.empty((n, STATE_SIZE))
     models = np.empty(n, dtype=np.int64)
-    scratch = np.empty((2, STATE_SIZE))
+    scratch = work_space(track_mean.shape[0])
     corners = np.empty((2, 4, 2))
     total = 0.0
     for _ in range(count):

@@ -52,6 +52,7 @@ from intersect.planner.model import (
     rollout,
     sample_initial_state,
     step_world,
+    work_space,
 )
 
 NO_NODE = -1
@@ -128,7 +129,7 @@ def search(queries: int, depth: int, exploration: float, pw_k: float, pw_alpha: 
 
     cars = np.empty((n_cars, STATE_SIZE))
     models = np.empty(n_cars, dtype=np.int64)
-    scratch = np.empty((2, STATE_SIZE))
+    scratch = work_space(n_cars)
     corners = np.empty((2, 4, 2))
     path_nodes = np.empty(depth + 1, dtype=np.int64)
     path_actions = np.empty(depth + 1, dtype=np.int64)
