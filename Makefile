@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-$(shell cat requirements.lock pyproject.toml | sha25
 EPISODES ?= 20
 WORKERS ?= 2
 
-.PHONY: run test lint bench lock clean
+.PHONY: run test lint bench lock clean vulkan
 
 $(STAMP): requirements.lock pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found: install Python 3.11 or pass PYTHON=..."; exit 2; }
@@ -24,9 +24,15 @@ run: $(STAMP)
 	$(BIN)/intersect run --scenario right --policy pomcp --episodes $(EPISODES) --seed 1 --workers $(WORKERS) --out runs/demo-pomcp
 	$(BIN)/intersect metrics runs/demo-ttc runs/demo-pomcp
 
-test: $(STAMP)
+test: $(STAMP) vulkan
 	$(BIN)/ruff check intersect recordings analysis cli tests scripts
 	$(BIN)/pytest -q -n 2
+
+# Software Vulkan for the headless-viewer test (skipped, with its reason, when it cannot install).
+vulkan:
+	@dpkg -s mesa-vulkan-drivers libvulkan1 >/dev/null 2>&1 || { command -v apt-get >/dev/null 2>&1 && \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1; } || \
+	  echo "warning: could not install mesa-vulkan-drivers libvulkan1: the headless-viewer test will be skipped"
 
 bench: $(STAMP)
 	$(BIN)/intersect bench planner

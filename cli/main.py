@@ -54,6 +54,7 @@ def run(
     workers: Annotated[int, typer.Option(help="Parallel worker processes")] = 1,
     resume: Annotated[bool, typer.Option(help="Finish the missing episodes of an existing run")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar")] = False,
+    rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="Also record a Rerun .rrd per episode")] = True,
 ) -> None:
     """Run episodes, record each to DIR/episodes/, then print the run's metrics table."""
     from recordings.run import RunDirectory
@@ -73,14 +74,16 @@ def run(
         if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(
                 manifest["episodes"]) != episodes:
             fail(f"{out} was run with other settings: --resume needs the same command")
-        planned = run_dir.missing()
+        planned, rrd = run_dir.missing(), run_dir.rrd
+        run_dir.remove_partials()
     else:
-        planned = run_dir.create(cfg, seed, episodes)
-    _run_with_progress(cfg, out, planned, workers, quiet)
+        planned = run_dir.create(cfg, seed, episodes, rrd=rrd)
+    _run_with_progress(cfg, out, planned, workers, quiet, rrd)
     _print_metrics([out], "table", ["policy", "scenario", "density"])
 
 
-def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: int, quiet: bool) -> None:
+def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: int, quiet: bool,
+                       rrd: bool = True) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from recordings.batch import run_batch
@@ -97,7 +100,7 @@ def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: in
             progress.update(task, advance=1, failures=f"collisions {failures['collision']} "
                                                       f"timeouts {failures['timeout']}")
 
-        run_batch(cfg, out, planned, workers, on_done=done)
+        run_batch(cfg, out, planned, workers, on_done=done, rrd=rrd)
 
 
 def _print_metrics(dirs: list[Path], fmt: str, by: list[str]) -> None:
@@ -129,6 +132,10 @@ def show_config() -> None:
 from cli import analysis_cmds  # noqa: E402
 
 analysis_cmds.register(app)
+
+from cli import recording_cmds  # noqa: E402
+
+recording_cmds.register(app)
 
 if __name__ == "__main__":
     app()

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 from collections import defaultdict
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,3 +74,16 @@ def read_episode(path: str | Path, topics: tuple[str, ...] = TOPICS) -> EpisodeR
     if META_HEADER not in metadata or META_RESULT not in metadata:
         raise RecordingError(f"{path}: recording has no episode header or result; it was not finished")
     return EpisodeRecording(path, metadata, dict(messages))
+
+
+def iter_episodes(paths: Iterable[str | Path], topics: tuple[str, ...] = TOPICS,
+                  skip_corrupt: bool = False) -> Iterator[EpisodeRecording]:
+    """One recording at a time (never all in memory). A damaged file raises RecordingError naming
+    it, or with `skip_corrupt=True` is skipped with a warning naming it."""
+    for path in paths:
+        try:
+            yield read_episode(path, topics)
+        except RecordingError as err:
+            if not skip_corrupt:
+                raise
+            warnings.warn(f"skipping {err}", RuntimeWarning, stacklevel=2)

@@ -13,6 +13,7 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
+from recordings.interactions import Interaction, InteractionTracker
 from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS
 
 
@@ -64,6 +65,22 @@ def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any
     return out
 
 
+def interaction_messages(rec: StepRecord, current: tuple[Interaction, ...],
+                         onsets: tuple[Interaction, ...]) -> list[tuple[str, dict[str, Any]]]:
+    """/interaction when some car brakes or stands for the ego; an /event at each onset."""
+    if not current:
+        return []
+    stamp = {"t": rec.truth.t, "step": rec.truth.step}
+    cars = {c.id: c for c in rec.truth.cars}
+    out: list[tuple[str, dict[str, Any]]] = [("/interaction", {**stamp, "cars": [
+        {"id": i.id, "kind": i.kind, "gap": i.gap, "speed": i.speed, "accel": i.accel} for i in current]})]
+    for i in onsets:
+        out.append(("/event", {**stamp, "kind": f"{i.kind}_for_ego", "other_id": i.id, "x": cars[i.id].x,
+                               "y": cars[i.id].y, "relative_speed": None,
+                               "detail": f"gap {i.gap:.2f} m, speed {i.speed:.2f} m/s, accel {i.accel:.2f} m/s^2"}))
+    return out
+
+
 class McapRecorder:
     """Writes one episode to `path` (via `path.part`, renamed on success; deleted on abort)."""
 
@@ -77,6 +94,7 @@ class McapRecorder:
         self._policy = ""
         self._prediction_dt = 0.0
         self._encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+        self._interactions = InteractionTracker(3.2)
 
     def begin(self, header: EpisodeHeader) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -91,6 +109,7 @@ class McapRecorder:
                                                                   schema_id=sid)
         self._policy = header.config["policy"]
         self._prediction_dt = header.config["belief"]["prediction_dt"]
+        self._interactions = InteractionTracker(header.config["world"]["lane_width"])
         self._writer.add_metadata(META_HEADER, {
             "format": FORMAT, "episode_id": header.episode_id, "config": json.dumps(header.config),
             "seeds": json.dumps(header.seeds.to_dict()), "path": json.dumps(header.path.to_dict()),
@@ -104,7 +123,8 @@ class McapRecorder:
         self._writer.add_message(self._channels[topic], log_time=stamp, data=data, publish_time=stamp)
 
     def on_step(self, record: StepRecord) -> None:
-        for topic, message in step_messages(record, self._policy):
+        current, onsets = self._interactions.update(record.truth)
+        for topic, message in step_messages(record, self._policy) + interaction_messages(record, current, onsets):
             if topic == "/prediction":
                 message["dt"] = self._prediction_dt
             self._write(topic, record.truth.t, message)
@@ -130,7 +150,7 @@ class McapRecorder:
 
 # Decimal places kept per topic: 0.1 mm and 0.1 mm/s are far below the sensor's noise. The belief
 # and decision keep full precision: re-planning from a recording must see exactly what the planner saw.
-DECIMALS = {"/truth": 4, "/observation": 4, "/prediction": 4, "/prediction_error": 4}
+DECIMALS = {"/truth": 4, "/observation": 4, "/prediction": 4, "/prediction_error": 4, "/interaction": 4}
 
 
 def _clean(value: Any, decimals: int | None = None) -> Any:

@@ -42,6 +42,11 @@ class PlannedEpisode:
         return {"index": self.index, "episode_id": self.episode_id, "seed": self.seed, "file": self.file}
 
 
+def rrd_file(mcap_file: str) -> str:
+    """The .rrd beside an episode's .mcap (same name, other suffix)."""
+    return mcap_file.removesuffix(".mcap") + ".rrd"
+
+
 def plan_episodes(run_seed: int, episodes: int) -> list[PlannedEpisode]:
     return [PlannedEpisode(i, f"ep-{i:05d}", episode_seed(run_seed, i), f"episodes/ep-{i:05d}.mcap")
             for i in range(episodes)]
@@ -58,14 +63,15 @@ class RunDirectory:
     def exists(self) -> bool:
         return self.manifest_path.exists()
 
-    def create(self, config: EpisodeConfig, run_seed: int, episodes: int) -> list[PlannedEpisode]:
+    def create(self, config: EpisodeConfig, run_seed: int, episodes: int,
+               rrd: bool = True) -> list[PlannedEpisode]:
         if self.root.exists() and not self.root.is_dir():
             raise RunError(f"output path {self.root} is a file: give a directory")
         planned = plan_episodes(run_seed, episodes)
         (self.root / "episodes").mkdir(parents=True, exist_ok=True)
         manifest = {"format": RUN_FORMAT, "run_seed": run_seed, "config": to_dict(config),
                     "versions": software_versions(), "created_at": time.time(),
-                    "episodes": [p.to_dict() for p in planned]}
+                    "rrd": rrd, "episodes": [p.to_dict() for p in planned]}
         atomic_write_text(self.manifest_path, json.dumps(manifest, indent=1))
         return planned
 
@@ -84,8 +90,28 @@ class RunDirectory:
     def planned(self) -> list[PlannedEpisode]:
         return [PlannedEpisode(**e) for e in self.manifest()["episodes"]]
 
+    @property
+    def rrd(self) -> bool:
+        """Whether this run records a Rerun .rrd beside each .mcap (runs made before: no)."""
+        return bool(self.manifest().get("rrd", False))
+
+    def episode_files(self, planned: PlannedEpisode, rrd: bool) -> list[Path]:
+        return [self.root / planned.file, *([self.root / rrd_file(planned.file)] if rrd else [])]
+
     def completed(self) -> list[Path]:
-        return [self.root / p.file for p in self.planned() if (self.root / p.file).exists()]
+        """The .mcap of every episode whose files all exist under their final names."""
+        rrd = self.rrd
+        return [self.root / p.file for p in self.planned()
+                if all(f.exists() for f in self.episode_files(p, rrd))]
 
     def missing(self) -> list[PlannedEpisode]:
-        return [p for p in self.planned() if not (self.root / p.file).exists()]
+        """Planned episodes with some file missing: `--resume` runs exactly these, same seeds."""
+        rrd = self.rrd
+        return [p for p in self.planned() if not all(f.exists() for f in self.episode_files(p, rrd))]
+
+    def remove_partials(self) -> list[Path]:
+        """Delete the `.part` files a killed run left behind; returns what it deleted."""
+        stale = sorted((self.root / "episodes").glob("*.part"))
+        for path in stale:
+            path.unlink(missing_ok=True)
+        return stale

@@ -45,6 +45,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                        "info": {"type": "object"}}),
     "/event": _obj({**STAMP, "kind": STR, "other_id": STR_OR_NULL, "x": NUM_OR_NULL, "y": NUM_OR_NULL,
                     "relative_speed": NUM_OR_NULL, "detail": STR}),
+    "/interaction": _obj({**STAMP, "cars": _arr(_obj(
+        {"id": STR, "kind": STR, "gap": NUM, "speed": NUM, "accel": NUM}))}),
     "/episode": _obj({"episode_id": STR, "outcome": STR, "t_end": NUM, "time_to_cross": NUM_OR_NULL,
                       "collision_with": STR_OR_NULL, "steps": INT, "decisions": INT, "wall_time": NUM}),
 }

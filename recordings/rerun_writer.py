@@ -1,0 +1,449 @@
+"""Episode -> .rrd for the Rerun viewer: buffered per episode, logged columnwise when it ends.
+
+Nothing touches the disk until `end()`: the episode is then written to `<name>.part` in one go
+(static map, per-step columns, properties, default blueprint), closed, and renamed. An aborted or
+killed episode leaves at most a `.part` file, never a final-named one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
+from intersect.geometry import EgoPath
+from recordings.blueprint import LOG, PLOTS, WORLD, default_blueprint
+from recordings.interactions import Interaction, InteractionTracker
+from recordings.mcap_writer import git_commit
+
+APP_ID = "intersect"
+EGO_COLOUR = (30, 144, 255)
+CAR_COLOUR = (205, 205, 205)
+KIND_COLOUR = {"braking": (255, 165, 0), "stopped": (230, 40, 40), "collision": (255, 0, 255)}
+CV_COLOUR, CA_COLOUR = np.array([40, 120, 255]), np.array([255, 60, 40])
+ELLIPSE_POINTS = 32
+SIGMAS = 2.0
+
+
+def recording_id(episode_id: str, seed: int) -> str:
+    return f"{episode_id}-{seed}"
+
+
+CLOSED_BOX = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1], [1, 1]], float) / 2
+
+
+def box_strips(boxes: np.ndarray) -> np.ndarray:
+    """Closed (n, 5, 2) outlines of oriented rectangles given as rows (x, y, heading, length, width);
+    the corners of `intersect.geometry.rectangle_corners`, first corner repeated."""
+    x, y, heading, length, width = (boxes[:, i, None] for i in range(5))
+    hx, hy = CLOSED_BOX[None, :, 0] * length, CLOSED_BOX[None, :, 1] * width
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([x + hx * c - hy * s, y + hx * s + hy * c], axis=-1)
+
+
+def covariance_ellipses(centres: np.ndarray, covs: np.ndarray, sigmas: float = SIGMAS) -> np.ndarray:
+    """Closed (n, ELLIPSE_POINTS + 1, 2) outlines of the `sigmas`-sigma ellipses of (n, 2, 2)
+    position covariances around (n, 2) centres."""
+    values, vectors = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    radii = sigmas * np.sqrt(np.clip(values, 0.0, None))  # (n, 2)
+    angle = np.linspace(0.0, 2 * math.pi, ELLIPSE_POINTS + 1)
+    unit = np.stack([np.cos(angle), np.sin(angle)])  # (2, P)
+    return np.einsum("nij,njp->npi", vectors, radii[:, :, None] * unit[None]) + centres[:, None, :]
+
+
+def mu_colours(mu_ca: np.ndarray) -> np.ndarray:
+    """(n, 3) colours: blue for a track believed constant-velocity, red for constant-acceleration."""
+    mix = np.clip(np.asarray(mu_ca, float), 0.0, 1.0)[:, None]
+    return (CV_COLOUR + mix * (CA_COLOUR - CV_COLOUR)).astype(np.uint8)
+
+
+def colours(rgbs: list[tuple[int, int, int]]) -> np.ndarray:
+    return np.array(rgbs, np.uint8).reshape(-1, 3)
+
+
+@dataclass
+class Batches:
+    """Rows of one entity: per row a step, a time and any number of instances. Numeric components
+    arrive as arrays, one row of instances each, and are joined once: rerun converts one (n, P, 2)
+    array of strips some 50 times faster than a list of n small arrays."""
+
+    steps: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    values: dict[str, list[Any]] = field(default_factory=lambda: defaultdict(list))
+
+    def add(self, step: int, t: float, **instances: Any) -> None:
+        counts = {len(v) for v in instances.values()}
+        assert len(counts) == 1, "every component of a row needs one value per instance"
+        if self.steps and self.steps[-1] == step:  # one row per step: readers see one row per time
+            self._extend_last(counts.pop(), instances)
+            return
+        self.steps.append(step)
+        self.times.append(t)
+        self.lengths.append(counts.pop())
+        for name, items in instances.items():
+            self.values[name].append(items)
+
+    def _extend_last(self, count: int, instances: dict[str, Any]) -> None:
+        self.lengths[-1] += count
+        for name, items in instances.items():
+            last = self.values[name][-1]
+            self.values[name][-1] = np.concatenate([last, items]) if isinstance(last, np.ndarray) else [*last, *items]
+
+    def columns(self) -> dict[str, Any]:
+        """Every component joined over the rows: arrays concatenated, lists of text chained."""
+        out: dict[str, Any] = {}
+        for name, rows in self.values.items():
+            if isinstance(rows[0], np.ndarray):
+                out[name] = np.concatenate(rows)
+            else:
+                out[name] = [item for row in rows for item in row]
+        return out
+
+    def indexes(self) -> list[rr.TimeColumn]:
+        return [rr.TimeColumn("step", sequence=self.steps), rr.TimeColumn("sim_time", duration=self.times)]
+
+
+@dataclass
+class Series:
+    """One scalar over time."""
+
+    steps: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    values: list[float] = field(default_factory=list)
+
+    def add(self, step: int, t: float, value: float | None) -> None:
+        self.steps.append(step)
+        self.times.append(t)
+        self.values.append(math.nan if value is None else float(value))
+
+
+@dataclass
+class EpisodeBuffer:
+    """Everything one episode sends, entity by entity, in columns."""
+
+    ego: Batches = field(default_factory=Batches)
+    cars: Batches = field(default_factory=Batches)
+    measurements: Batches = field(default_factory=Batches)
+    estimates: Batches = field(default_factory=Batches)
+    covariances: Batches = field(default_factory=Batches)
+    predictions: Batches = field(default_factory=Batches)
+    events: Batches = field(default_factory=Batches)
+    log: Batches = field(default_factory=Batches)
+    series: dict[str, Series] = field(default_factory=lambda: defaultdict(Series))
+
+
+class RerunRecorder:
+    """Writes one episode to `path` (.rrd) with the default blueprint, via `path.part`."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.part = self.path.with_name(self.path.name + ".part")
+        self._header: EpisodeHeader | None = None
+        self._buffer = EpisodeBuffer()
+        self._interactions = InteractionTracker(3.2)
+        self._actions: tuple[float, ...] = ()
+        self._horizons = 15
+
+    def begin(self, header: EpisodeHeader) -> None:
+        self._header = header
+        self._buffer = EpisodeBuffer()
+        self._interactions = InteractionTracker(header.config["world"]["lane_width"])
+        self._actions = tuple(header.config["actions"])
+        self._horizons = header.config["belief"]["horizons"]
+
+    def on_step(self, record: StepRecord) -> None:
+        current, onsets = self._interactions.update(record.truth)
+        self._add_truth(record, current)
+        if record.observation is not None:
+            self._add_measurements(record)
+        if record.belief is not None:
+            self._add_belief(record)
+        if record.predictions is not None:
+            self._add_predictions(record)
+        if record.decision is not None:
+            self._add_decision(record)
+        self._add_prediction_errors(record)
+        self._add_events(record, onsets)
+
+    # -- buffering ---------------------------------------------------------------------------------
+
+    def _add_truth(self, record: StepRecord, current: tuple[Interaction, ...]) -> None:
+        truth, b = record.truth, self._buffer
+        step, t, ego = truth.step, truth.t, truth.ego
+        b.ego.add(step, t, strips=box_strips(np.array([[ego.x, ego.y, ego.heading, ego.length, ego.width]])),
+                  labels=["ego"], colors=colours([EGO_COLOUR]))
+        kinds = {i.id: i.kind for i in current}
+        kinds.update({e.other_id: "collision" for e in record.events if e.kind == "collision" and e.other_id})
+        boxes = np.array([[c.x, c.y, c.heading, c.length, c.width] for c in truth.cars]).reshape(-1, 5)
+        b.cars.add(step, t, strips=box_strips(boxes), labels=[c.id for c in truth.cars],
+                   colors=colours([KIND_COLOUR.get(kinds.get(c.id, ""), CAR_COLOUR) for c in truth.cars]))
+        b.series["ego/speed"].add(step, t, ego.speed)
+        b.series["ego/accel"].add(step, t, ego.accel)
+
+    def _add_measurements(self, record: StepRecord) -> None:
+        assert record.observation is not None
+        ms = record.observation.measurements
+        self._buffer.measurements.add(record.truth.step, record.truth.t,
+                                      positions=np.array([(m.x, m.y) for m in ms]).reshape(-1, 2),
+                                      labels=[m.id for m in ms])
+
+    def _add_belief(self, record: StepRecord) -> None:
+        assert record.belief is not None
+        step, t, tracks = record.truth.step, record.truth.t, record.belief.tracks
+        mu_ca = np.array([k.mu[1] for k in tracks], float)
+        centres = np.array([(k.mean[0], k.mean[3]) for k in tracks], float).reshape(-1, 2)
+        covs = np.array([k.cov[np.ix_([0, 3], [0, 3])] for k in tracks], float).reshape(-1, 2, 2)
+        self._buffer.estimates.add(step, t, positions=centres, labels=[k.id for k in tracks],
+                                   colors=mu_colours(mu_ca))
+        self._buffer.covariances.add(step, t, strips=covariance_ellipses(centres, covs),
+                                     colors=mu_colours(mu_ca))
+        for k in tracks:
+            self._buffer.series[f"mu_ca/{k.id}"].add(step, t, float(k.mu[1]))
+
+    def _add_predictions(self, record: StepRecord) -> None:
+        assert record.predictions is not None and record.belief is not None
+        tracks = {k.id: k for k in record.belief.tracks}
+        ids = sorted(record.predictions)
+        horizons = self._horizons
+        strips = np.zeros((len(ids), horizons + 1, 2))
+        for n, i in enumerate(ids):
+            strips[n, 0] = (tracks[i].mean[0], tracks[i].mean[3]) if i in tracks else record.predictions[i][0]
+            strips[n, 1:] = record.predictions[i]
+        mu_ca = np.array([tracks[i].mu[1] if i in tracks else 0.0 for i in ids], float)
+        self._buffer.predictions.add(record.truth.step, record.truth.t, strips=strips, colors=mu_colours(mu_ca))
+
+    def _add_decision(self, record: StepRecord) -> None:
+        assert record.decision is not None
+        step, t, info = record.truth.step, record.truth.t, record.decision.info
+        series = self._buffer.series
+        series["decision/action"].add(step, t, record.decision.accel)
+        for index, q in enumerate(info.get("q", [])):
+            series[f"decision/q/{self._action_name(index)}"].add(step, t, q)
+        for index, n in enumerate(info.get("n", [])):
+            series[f"planner/n/{self._action_name(index)}"].add(step, t, n)
+        for key in ("nodes", "max_depth", "plan_ms"):
+            if key in info:
+                series[f"planner/{key}"].add(step, t, info[key])
+        if "min_ttc" in info:
+            series["decision/min_ttc"].add(step, t, info["min_ttc"])
+        for car, ttc in info.get("ttc", {}).items():
+            series[f"ttc/{car}"].add(step, t, ttc)
+        text = (f"decision {record.decision_index}: accel {record.decision.accel:+.2f} m/s^2 "
+                f"{json.dumps(info, separators=(',', ':'), default=float)}")
+        self._buffer.log.add(step, t, text=[text], level=["DEBUG"])
+
+    def _action_name(self, index: int) -> str:
+        return f"a{index}_{self._actions[index]:+g}" if index < len(self._actions) else f"a{index}"
+
+    def _add_prediction_errors(self, record: StepRecord) -> None:
+        by_horizon: dict[int, list[float]] = defaultdict(list)
+        for e in record.prediction_errors:
+            by_horizon[e.horizon].append(e.error_m)
+        for horizon, errors in sorted(by_horizon.items()):
+            self._buffer.series[f"prediction_error/h{horizon:02d}"].add(
+                record.truth.step, record.truth.t, float(np.mean(errors)))
+
+    def _add_events(self, record: StepRecord, onsets: tuple[Interaction, ...]) -> None:
+        step, t, b = record.truth.step, record.truth.t, self._buffer
+        cars = {c.id: c for c in record.truth.cars}
+        for ev in record.events:
+            b.log.add(step, t, text=[event_text(ev)], level=["WARN" if ev.kind == "collision" else "INFO"])
+            if ev.x is not None and ev.y is not None:
+                b.events.add(step, t, positions=np.array([(ev.x, ev.y)]), labels=[ev.kind],
+                             colors=colours([KIND_COLOUR.get(ev.kind, (60, 200, 60))]))
+        for i in onsets:
+            car = cars[i.id]
+            b.log.add(step, t, text=[f"{i.id} {i.kind} for the ego: gap {i.gap:.1f} m, speed "
+                                     f"{i.speed:.2f} m/s, accel {i.accel:+.2f} m/s^2 at ({car.x:.1f}, "
+                                     f"{car.y:.1f})"], level=["INFO"])
+
+    # -- writing -----------------------------------------------------------------------------------
+
+    def end(self, result: EpisodeResult) -> None:
+        assert self._header is not None
+        header = self._header
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        rec = rr.RecordingStream(APP_ID, recording_id=recording_id(header.episode_id, header.seeds.episode),
+                                 send_properties=False)
+        try:
+            save_with_blueprint(rec, self.part)
+            rec.send_recording_name(header.episode_id)
+            log_static_map(rec, header.path, header.config)
+            send_buffer(rec, self._buffer)
+            send_metadata(rec, header, result)
+            rec.flush()
+            rec.disconnect()
+        finally:
+            del rec
+            cleanup_recordings()
+        _fsync(self.part)
+        os.replace(self.part, self.path)
+        self._buffer = EpisodeBuffer()
+
+    def abort(self) -> None:
+        self._buffer = EpisodeBuffer()
+        self.part.unlink(missing_ok=True)
+
+
+def save_with_blueprint(rec: rr.RecordingStream, path: Path) -> None:
+    """`rec.save(path, default_blueprint=...)` without its leak: `save` builds the blueprint in a
+    stream of its own that nothing ever closes (8 threads and ~2 MiB per episode in 0.41), so the
+    blueprint stream is built here, and closed as soon as the file sink holds its contents."""
+    from rerun import bindings
+    from rerun.recording_stream import RecordingStream
+
+    stream = RecordingStream._from_native(bindings.new_blueprint(
+        application_id=APP_ID, make_default=False, make_thread_default=False, default_enabled=True))
+    try:
+        stream.set_time("blueprint", sequence=0)
+        default_blueprint().to_blueprint()._log_to_stream(stream)
+        memory = stream.memory_recording()
+        bindings.save(path=str(path), default_blueprint=memory.storage, recording=rec.to_native(),
+                      write_footer=True)
+        del memory
+    finally:
+        stream.disconnect()
+        del stream
+
+
+def cleanup_recordings() -> None:
+    """Free the threads and memory a finished RecordingStream leaves behind (rerun 0.41 leak)."""
+    from rerun_bindings import flush_and_cleanup_orphaned_recordings
+
+    flush_and_cleanup_orphaned_recordings()
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def event_text(ev: Event) -> str:
+    if ev.kind == "collision":
+        return (f"COLLISION with {ev.other_id} at ({ev.x:.1f}, {ev.y:.1f}), relative speed "
+                f"{ev.relative_speed:.2f} m/s")
+    return f"{ev.kind.upper()} at t={ev.t:.2f} s {ev.detail}".rstrip()
+
+
+# -- the static map ------------------------------------------------------------------------------
+
+
+def road_edges(main: float, minor: float, lane: float) -> list[np.ndarray]:
+    """Kerbs of the two-lane main road (along x) and the two-lane minor road (from the south)."""
+    return [np.array([[-main, lane], [main, lane]]),
+            np.array([[-main, -lane], [-lane, -lane], [-lane, -minor]]),
+            np.array([[main, -lane], [lane, -lane], [lane, -minor]])]
+
+
+def lane_lines(main: float, minor: float, lane: float) -> list[np.ndarray]:
+    return [np.array([[-main, 0.0], [main, 0.0]]), np.array([[0.0, -lane], [0.0, -minor]])]
+
+
+def line_across(path: EgoPath, s: float, half_width: float) -> np.ndarray:
+    """A segment across the path at arc length s, `half_width` to each side."""
+    x, y, heading = path.pose(s)
+    nx, ny = -math.sin(heading), math.cos(heading)
+    return np.array([[x - half_width * nx, y - half_width * ny], [x + half_width * nx, y + half_width * ny]])
+
+
+def log_static_map(rec: rr.RecordingStream, path: EgoPath, config: dict[str, Any]) -> None:
+    world = config["world"]
+    main, minor, lane = world["main_road_length"], world["minor_road_length"], world["lane_width"]
+    rec.log(WORLD, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+    rec.log(f"{WORLD}/road/edges", rr.LineStrips2D(road_edges(main, minor, lane), colors=[(120, 120, 120)],
+                                                   radii=[0.15], draw_order=1.0), static=True)
+    rec.log(f"{WORLD}/road/lane_lines", rr.LineStrips2D(lane_lines(main, minor, lane),
+                                                        colors=[(235, 235, 140)], radii=[0.06],
+                                                        draw_order=1.0), static=True)
+    rec.log(f"{WORLD}/stop_line", rr.LineStrips2D([line_across(path, 0.0, lane / 2)], colors=[(255, 255, 255)],
+                                                  radii=[0.25], labels=["stop line"], draw_order=2.0),
+            static=True)
+    zone = np.array([[-lane, -lane], [lane, -lane], [lane, lane], [-lane, lane], [-lane, -lane]])
+    rec.log(f"{WORLD}/conflict_zone", rr.LineStrips2D([zone], colors=[(255, 120, 0)], radii=[0.12],
+                                                      labels=["conflict zone"], draw_order=2.0), static=True)
+    rec.log(f"{WORLD}/goal", rr.LineStrips2D([line_across(path, path.s_goal, lane / 2)], colors=[(60, 200, 60)],
+                                             radii=[0.25], labels=["goal"], draw_order=2.0), static=True)
+    rec.log(f"{WORLD}/ego_path", rr.LineStrips2D([np.stack([path.x, path.y], axis=1)], colors=[(30, 144, 255)],
+                                                 radii=[0.08], draw_order=1.5), static=True)
+
+
+# -- columns -------------------------------------------------------------------------------------
+
+STRIP_ENTITIES = {"ego": ("ego", 0.12, 10.0), "cars": ("cars", 0.12, 9.0),
+                  "covariances": ("tracks/covariance", 0.06, 7.0), "predictions": ("tracks/prediction", 0.05, 6.0)}
+POINT_ENTITIES = {"measurements": ("measurements", 0.35, 8.0), "estimates": ("tracks/estimate", 0.25, 8.5),
+                  "events": ("events", 1.2, 11.0)}
+
+
+def send_buffer(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
+    for attr, (name, radius, order) in STRIP_ENTITIES.items():
+        batches: Batches = getattr(buffer, attr)
+        if batches.steps:
+            send_shapes(rec, f"{WORLD}/{name}", rr.LineStrips2D, batches, radius, order)
+    for attr, (name, radius, order) in POINT_ENTITIES.items():
+        batches = getattr(buffer, attr)
+        if batches.steps:
+            send_shapes(rec, f"{WORLD}/{name}", rr.Points2D, batches, radius, order)
+    if buffer.log.steps:
+        rec.send_columns(LOG, indexes=buffer.log.indexes(),
+                         columns=rr.TextLog.columns(**buffer.log.columns()).partition(buffer.log.lengths))
+    for name, series in buffer.series.items():
+        rec.send_columns(f"{PLOTS}/{name}", indexes=[rr.TimeColumn("step", sequence=series.steps),
+                                                     rr.TimeColumn("sim_time", duration=series.times)],
+                         columns=rr.Scalars.columns(scalars=series.values))
+
+
+def send_shapes(rec: rr.RecordingStream, entity: str, archetype: Any, batches: Batches, radius: float,
+                order: float) -> None:
+    """Strips or points of every step in one `send_columns`, one partition per step."""
+    values = batches.columns()
+    n = len(values.get("strips", values.get("positions", [])))
+    columns = archetype.columns(**values, radii=np.full(n, radius, np.float32),
+                                draw_order=np.full(n, order, np.float32))
+    rec.send_columns(entity, indexes=batches.indexes(), columns=columns.partition(batches.lengths))
+
+
+def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def send_metadata(rec: rr.RecordingStream, header: EpisodeHeader, result: EpisodeResult) -> None:
+    """Config, seeds, versions, commit and wall clock as recording properties."""
+    send_property(rec, "episode", {
+        "episode_id": header.episode_id, "outcome": result.outcome, "t_end": result.t_end,
+        "time_to_cross": math.nan if result.time_to_cross is None else result.time_to_cross,
+        "collision_with": result.collision_with or "", "steps": result.steps, "decisions": result.decisions,
+        "wall_time": result.wall_time, "started_at": header.started_at, "ended_at": time.time(),
+        "git_commit": git_commit(), "policy": header.config["policy"], "scenario": header.config["scenario"],
+        "recording_id": recording_id(header.episode_id, header.seeds.episode)})
+    send_property(rec, "config", {"json": json.dumps(header.config), **{
+        k: v for k, v in flatten(header.config).items() if not isinstance(v, list)}})
+    send_property(rec, "seeds", header.seeds.to_dict())
+    send_property(rec, "versions", header.versions)
+    send_property(rec, "ego_path", {"json": json.dumps(header.path.to_dict())})
+
+
+def send_property(rec: rr.RecordingStream, group: str, values: dict[str, Any]) -> None:
+    """One property group. Every property lands on the same entity, where components of the same
+    name collide across groups (a seed named `policy` vanished beside the config's `policy`): so
+    each name carries its group, `seeds.policy`, and readers strip it."""
+    rec.send_property(group, rr.AnyValues(**{f"{group}.{k}": v for k, v in values.items()}))

@@ -1,0 +1,76 @@
+"""Read an episode's .rrd back (entity columns as polars frames, recording properties), with clear
+errors on damaged files. Needs rerun-sdk[catalog]."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from recordings.mcap_reader import RecordingError
+
+
+@dataclass
+class RrdRecording:
+    path: Path
+    store: Any  # rerun.chunk.ChunkStore
+
+    def entity(self, contents: str, index: str | None = "step") -> pl.DataFrame:
+        """The columns of the entities matching `contents` (e.g. "/world/cars", "/plots/**"),
+        one row per `index` value (None: static data)."""
+        table = self.store.reader(index=index, contents=contents).to_arrow_table()
+        return pl.from_arrow(table)  # type: ignore[return-value]
+
+    def properties(self) -> dict[str, dict[str, Any]]:
+        """Recording properties: {"episode": {...}, "config": {...}, "seeds": {...}, ...}."""
+        frame = self.entity("/__properties/**", index=None)
+        out: dict[str, dict[str, Any]] = {}
+        for column in frame.columns:
+            if not column.startswith("property:"):
+                continue
+            _, group, name = column.split(":", 2)
+            name = name.removeprefix(f"{group}.")
+            value = frame[column][0]
+            out.setdefault(group, {})[name] = value[0] if isinstance(value, pl.Series) and len(value) == 1 else value
+        return out
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return json.loads(self.properties()["config"]["json"])
+
+
+def read_rrd(path: str | Path) -> RrdRecording:
+    """Load one .rrd into memory; a missing, truncated or foreign file raises RecordingError."""
+    import rerun as rr
+
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such recording")
+    try:
+        store = rr.chunk.RrdReader(path).stream().collect()
+    except Exception as err:  # noqa: BLE001 - rerun raises plain exceptions of several kinds
+        raise RecordingError(f"{path}: not a readable Rerun recording ({type(err).__name__}: {err})") from None
+    return RrdRecording(path, store)
+
+
+def verify_rrd(path: str | Path) -> None:
+    """Run `rerun rrd verify` on the file; RecordingError naming it when it fails."""
+    import subprocess
+
+    from recordings.viewer import viewer_binary
+
+    out = subprocess.run([str(viewer_binary()), "rrd", "verify", str(path)], capture_output=True, text=True,
+                         check=False, env=_quiet_env())
+    if out.returncode != 0:
+        raise RecordingError(f"{path}: rerun rrd verify failed: {(out.stderr or out.stdout).strip()[-500:]}")
+
+
+def _quiet_env() -> dict[str, str]:
+    import os
+
+    env = dict(os.environ)
+    env.setdefault("XDG_CONFIG_HOME", "/tmp/intersect-viewer-config")
+    return env

@@ -1,0 +1,156 @@
+"""Open an episode's .rrd in the Rerun viewer, or render it headless to a PNG (software Vulkan).
+
+Headless: the viewer binary from the `rerun_cli` package is started directly (the `rerun` console
+script is a Python shim whose child would outlive a kill), with `WGPU_BACKEND=vulkan` so Mesa's
+lavapipe renders without a GPU; it is driven over gRPC with `rerun.experimental.ViewerClient`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from recordings.mcap_reader import RecordingError
+
+VULKAN_PACKAGES = ("mesa-vulkan-drivers", "libvulkan1")
+LOAD_TIMEOUT = 60.0  # s
+
+
+class ViewerError(Exception):
+    """The viewer could not be started or did not answer; the message says why."""
+
+
+@dataclass(frozen=True)
+class Screenshot:
+    png: bytes
+    view_reports: dict[str, list[str]]  # view name -> its warnings and errors (empty when fine)
+    at: float  # s of simulation time shown
+
+
+def rrd_for(episode: str | Path) -> Path:
+    """The .rrd of an episode given as its .rrd, its .mcap, or its path without suffix."""
+    path = Path(episode)
+    candidates = [path] if path.suffix == ".rrd" else [path.with_suffix(".rrd"), Path(f"{path}.rrd")]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise RecordingError(f"{path}: no Rerun recording (.rrd) for this episode; was it run with --no-rrd?")
+
+
+def viewer_binary() -> Path:
+    """The real viewer executable shipped in rerun-sdk's `rerun_cli` package."""
+    import rerun_cli
+
+    binary = Path(rerun_cli.__file__).parent / "rerun"
+    if not binary.is_file():
+        raise ViewerError(f"the rerun viewer binary is missing ({binary}): reinstall rerun-sdk")
+    return binary
+
+
+def vulkan_missing() -> str | None:
+    """Why headless rendering cannot work here (a sentence), or None when it should."""
+    icds = Path("/usr/share/vulkan/icd.d")
+    if not any(icds.glob("lvp_icd*.json")) and not any(icds.glob("*.json")):
+        return (f"no Vulkan driver found in {icds}: install {' '.join(VULKAN_PACKAGES)} "
+                "(apt-get install -y mesa-vulkan-drivers libvulkan1)")
+    if shutil.which("ldconfig") and b"libvulkan.so.1" not in subprocess.run(
+            ["ldconfig", "-p"], capture_output=True, check=False).stdout:
+        return "libvulkan.so.1 is not installed: apt-get install -y libvulkan1"
+    return None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _viewer_env() -> dict[str, str]:
+    env = dict(os.environ, WGPU_BACKEND="vulkan")
+    env.setdefault("XDG_CONFIG_HOME", "/tmp/intersect-viewer-config")  # no analytics notice
+    return env
+
+
+def _connect(port: int, process: subprocess.Popen[bytes]):  # noqa: ANN202 - experimental type
+    from rerun.experimental import ViewerClient
+
+    deadline = time.monotonic() + 30.0
+    while True:
+        if process.poll() is not None:
+            raise ViewerError(f"the headless viewer exited with code {process.returncode} before answering")
+        try:
+            client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+            client.get_state()
+            return client
+        except Exception as err:  # noqa: BLE001 - not up yet: retry until the deadline
+            if time.monotonic() > deadline:
+                raise ViewerError(f"the headless viewer did not answer on port {port}: {err}") from None
+            time.sleep(0.2)
+
+
+def _wait_loaded(client) -> None:  # noqa: ANN001 - experimental type
+    deadline = time.monotonic() + LOAD_TIMEOUT
+    while True:
+        state = client.get_state()
+        if not state.loading and state.recordings and state.views:
+            return
+        if time.monotonic() > deadline:
+            raise ViewerError("the viewer did not finish loading the recording")
+        time.sleep(0.1)
+
+
+def screenshot(episode: str | Path, at: float, size: str = "1600x900") -> Screenshot:
+    """Render the episode at `at` seconds of simulation time in a headless viewer."""
+    rrd = rrd_for(episode).resolve()
+    reason = vulkan_missing()
+    if reason:
+        raise ViewerError(reason)
+    port = free_port()
+    process = subprocess.Popen(
+        [str(viewer_binary()), "--headless", "--bind", "127.0.0.1", "--port", str(port),
+         "--hide-welcome-screen", "--window-size", size],
+        env=_viewer_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        client = _connect(port, process)
+        client.open(str(rrd))
+        _wait_loaded(client)
+        client.set_time("sim_time", duration=float(at), play_state="paused")
+        client.take_screenshot()  # the first frame after a time change can still show the old time
+        png = client.take_screenshot()
+        reports = {v.name: [f"{r.severity}: {r.summary}" for r in v.reports] for v in client.get_state().views}
+        return Screenshot(png, reports, at)
+    finally:
+        _stop(process)
+
+
+def _stop(process: subprocess.Popen[bytes]) -> None:
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def open_viewer(episode: str | Path, at: float | None = None) -> None:
+    """Open the episode in a (windowed) Rerun viewer, at `at` seconds if given."""
+    from rerun.experimental import ViewerClient
+
+    rrd = rrd_for(episode).resolve()
+    try:
+        client = ViewerClient.spawn(port=free_port(), hide_welcome_screen=True, detach_process=True,
+                                    executable_path=str(viewer_binary()))
+        client.open(str(rrd))
+        if at is not None:
+            _wait_loaded(client)
+            client.set_time("sim_time", duration=float(at), play_state="paused")
+    except ViewerError:
+        raise
+    except Exception as err:  # noqa: BLE001 - no display, no GPU: say so in one line
+        raise ViewerError(f"could not open the viewer ({err}); without a screen use --screenshot OUT.png") from None
