@@ -137,5 +137,9 @@ from cli import recording_cmds  # noqa: E402
 
 recording_cmds.register(app)
 
+from cli import prediction_cmds  # noqa: E402
+
+prediction_cmds.register(app)
+
 if __name__ == "__main__":
     app()

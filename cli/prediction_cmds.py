@@ -1,0 +1,131 @@
+"""`intersect prediction` (error against horizon over runs) and `intersect fit-belief` (the IMM fit)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from cli.errors import fail, guarded
+
+FORMATS = ("table", "json")
+
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        fail(f"{name} {text!r}: give comma-separated numbers")
+    if not values:
+        fail(f"{name} {text!r}: give at least one number")
+    return values
+
+
+def _table(rows: list[dict[str, Any]], title: str) -> str:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for key in rows[0]:
+        table.add_column(key, justify="left" if isinstance(rows[0][key], str) else "right")
+    for row in rows:
+        table.add_row(*[f"{v:.3f}" if isinstance(v, float) else str(v) for v in row.values()])
+    console = Console(file=None, force_terminal=False, width=140)
+    with console.capture() as capture:
+        console.print(table)
+    return capture.get()
+
+
+def _check_plot_path(plot: Path | None) -> None:
+    if plot is not None and not plot.parent.is_dir():
+        fail(f"--plot {plot}: directory {plot.parent} does not exist")
+
+
+def prediction(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
+    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+    by: Annotated[str, typer.Option(help="Breakdown: comma-separated model, speed_band, distance_band")] = "",
+    plot: Annotated[Path | None, typer.Option(help="Write the curve (with the paper's 2.15 m) to this PNG")] = None,
+) -> None:
+    """Prediction error against horizon over runs: mean and 95th percentile per horizon.
+
+    JSON: one object per line, per horizon (and per --by group): horizon, seconds, mean_m, p95_m, n.
+    The table also shows the breakdowns by dominant model, speed band and distance band at 1, 4,
+    10 and 15 steps.
+    """
+    import polars as pl
+
+    from analysis.prediction import GROUPS, by_horizon, load_errors, plot_curve, records
+    from analysis.tables import recording_paths
+
+    if format not in FORMATS:
+        fail(f"--format {format}: use {' or '.join(FORMATS)}")
+    _check_plot_path(plot)
+    groups = [b.strip() for b in by.split(",") if b.strip()]
+    errors = load_errors(recording_paths(dirs))
+    curve = by_horizon(errors, groups)
+    if format == "json":
+        sys.stdout.write("".join(json.dumps(r) + "\n" for r in records(curve)))
+    else:
+        title = "Prediction error (m) against horizon" + (f" by {', '.join(groups)}" if groups else "")
+        sys.stdout.write(_table(records(curve), title))
+        if not groups:
+            for group in GROUPS:
+                part = by_horizon(errors, [group]).filter(pl.col("horizon").is_in([1, 4, 10, 15]))
+                sys.stdout.write(_table(records(part), f"by {group} at 1, 4, 10, 15 steps"))
+    if plot is not None:
+        plot_curve(errors, plot)
+
+
+def fit_belief(
+    dirs: Annotated[list[Path], typer.Argument(help="Training run directories")],
+    holdout: Annotated[list[Path] | None, typer.Option(help="Held-out run directory (repeatable)")] = None,
+    sigma_cv: Annotated[str, typer.Option(help="Grid of sigma_cv, comma-separated")] = "0.05,0.1,0.2,0.5,1.0",
+    sigma_ca: Annotated[str, typer.Option(help="Grid of sigma_ca, comma-separated")] = "0.5,1,2,4,8",
+    p_stay: Annotated[str, typer.Option(help="Grid of p_stay (per 0.25 s), comma-separated")] = "0.8,0.9,0.95,0.99",
+    objective: Annotated[str, typer.Option(help="mean (over horizons 1..15) or h10 (at ten steps)")] = "mean",
+    period: Annotated[float | None, typer.Option(help="Measurement period of the replay, s")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the replay's sensor noise")] = 0,
+    workers: Annotated[int, typer.Option(help="Parallel processes")] = 1,
+    top: Annotated[int, typer.Option(help="Rows of the sweep to print")] = 10,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Write the whole result as JSON here")] = None,
+) -> None:
+    """Choose sigma_cv, sigma_ca, p_stay by replaying the IMM over recorded true trajectories."""
+    from analysis.prediction import PAPER_HORIZON, fit, grid
+    from analysis.tables import recording_paths
+    from intersect.config import BeliefConfig
+
+    if workers < 1:
+        fail(f"--workers {workers}: give at least 1")
+    if period is not None and period <= 0:
+        fail(f"--period {period}: give a positive number of seconds")
+    points = grid(_floats(sigma_cv, "--sigma-cv"), _floats(sigma_ca, "--sigma-ca"), _floats(p_stay, "--p-stay"))
+    result = fit(recording_paths(dirs), points, BeliefConfig(), recording_paths(holdout) if holdout else (),
+                 period=period, target=objective, seed=seed, workers=workers)
+    if json_out is not None:
+        json_out.write_text(json.dumps(result, indent=1))
+    ranked = sorted(result["rows"], key=lambda r: r["objective_m"])[:max(top, 1)]
+    rows = [{"sigma_cv": r["sigma_cv"], "sigma_ca": r["sigma_ca"], "p_stay": r["p_stay"],
+             "objective_m": r["objective_m"], "h1_m": r["mean_m"][0], "h4_m": r["mean_m"][3],
+             "h10_m": r["mean_m"][PAPER_HORIZON - 1], "h15_m": r["mean_m"][-1]} for r in ranked]
+    sys.stdout.write(_table(rows, f"fit on {result['train_trajectories']} trajectories of "
+                                  f"{result['train_episodes']} episodes, objective {objective}, "
+                                  f"period {result['period']} s (best {len(rows)} of {len(result['rows'])})"))
+    print(f"chosen: sigma_cv={result['chosen']['sigma_cv']} sigma_ca={result['chosen']['sigma_ca']} "
+          f"p_stay={result['chosen']['p_stay']}")
+    if "holdout_chosen" in result:
+        held = [{"horizon": k + 1, "seconds": (k + 1) * BeliefConfig().prediction_dt,
+                 "chosen_mean_m": c, "base_mean_m": b, "n": n}
+                for k, (c, b, n) in enumerate(zip(result["holdout_chosen"]["mean_m"],
+                                                  result["holdout_base"]["mean_m"],
+                                                  result["holdout_chosen"]["n"], strict=True))]
+        sys.stdout.write(_table(held, f"held out: {result['holdout_trajectories']} trajectories of "
+                                      f"{result['holdout_episodes']} episodes (base = current defaults)"))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("prediction")(guarded(prediction))
+    app.command("fit-belief")(guarded(fit_belief))
