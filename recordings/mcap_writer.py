@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -17,7 +18,9 @@ from recordings.interactions import Interaction, InteractionTracker
 from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS
 
 
+@functools.cache
 def git_commit() -> str:
+    """The source's commit, asked of git once per process."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
                              cwd=Path(__file__).resolve().parent, check=False)
@@ -94,6 +97,7 @@ class McapRecorder:
         self._policy = ""
         self._prediction_dt = 0.0
         self._encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+        self._fast_encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=True)
         self._interactions = InteractionTracker(3.2)
 
     def begin(self, header: EpisodeHeader) -> None:
@@ -119,8 +123,17 @@ class McapRecorder:
     def _write(self, topic: str, t: float, message: dict[str, Any]) -> None:
         assert self._writer is not None
         stamp = int(round(t * 1e9))
-        data = self._encoder.encode(_clean(message, DECIMALS.get(topic))).encode()
+        data = self._encode(message, DECIMALS.get(topic))
         self._writer.add_message(self._channels[topic], log_time=stamp, data=data, publish_time=stamp)
+
+    def _encode(self, message: dict[str, Any], decimals: int | None) -> bytes:
+        """JSON bytes; non-finite floats as null. Without rounding, the message is encoded as it is
+        and walked (slowly) only when the encoder met a non-finite float."""
+        if decimals is None:
+            data = self._fast_encoder.encode(message)
+            if "NaN" not in data and "Infinity" not in data:
+                return data.encode()
+        return self._encoder.encode(_clean(message, decimals)).encode()
 
     def on_step(self, record: StepRecord) -> None:
         current, onsets = self._interactions.update(record.truth)
