@@ -39,6 +39,8 @@ ROLLOUT_ACCELERATE, ROLLOUT_HOLD, ROLLOUT_BRAKE, ROLLOUT_STRONG_BRAKE = range(4)
 
 # TTC rollout rule constants (see ttc_rollout_action).
 CLOSING_EPS = 0.1  # m/s: a slower closing speed counts as not approaching (as the TTC policy)
+YIELD_LOOKAHEAD = 10.0  # m beyond its stopping distance at which a driver starts to yield to the ego
+YIELD_CREEP = 1e-3  # m/s^2: a yielding driver that need not brake yet holds its speed, without noise
 
 
 # ----------------------------------------------------------------------------------------------
@@ -167,11 +169,12 @@ def yield_decel(car: np.ndarray, heading: float, length: float, width: float, eg
     if along <= 0.0 or abs(lateral) > half_across + 0.5 * width:
         return 0.0
     gap = along - half_along - 0.5 * length - min_gap
-    v = c * car[VX] + s * car[VY]
-    if v <= 0.0:
+    v = max(c * car[VX] + s * car[VY], 0.0)
+    if gap > YIELD_LOOKAHEAD + v * v / (2.0 * max_decel):
         return 0.0
-    needed = v * v / (2.0 * max(gap, 0.05))
-    return min(needed, max_decel) if needed > 0.5 else 0.0
+    if gap <= 0.05:
+        return max_decel  # at (or inside) the minimum gap: stop, or stay stopped
+    return min(max(v * v / (2.0 * gap), YIELD_CREEP), max_decel)
 
 
 @njit(cache=True, inline="always")
