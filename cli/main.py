@@ -129,17 +129,21 @@ def show_config() -> None:
     print(json.dumps(to_dict(EpisodeConfig()), indent=2))
 
 
-from cli import analysis_cmds  # noqa: E402
+from cli import prediction_cmds  # noqa: E402
 
-analysis_cmds.register(app)
+prediction_cmds.register(app)
 
 from cli import recording_cmds  # noqa: E402
 
 recording_cmds.register(app)
 
-from cli import prediction_cmds  # noqa: E402
+from cli import analysis_cmds  # noqa: E402
 
-prediction_cmds.register(app)
+analysis_cmds.register(app)
+
+from cli import planner_cmds  # noqa: E402
+
+planner_cmds.register(app)
 
 if __name__ == "__main__":
     app()

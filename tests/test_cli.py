@@ -85,3 +85,13 @@ def test_resume_needs_the_same_command(tmp_path: Path) -> None:
     assert again.exit_code == 2 and "--resume" in again.stderr
     other = runner.invoke(app, ["run", "--episodes", "2", "--out", str(out), "--quiet", "--resume"])
     assert other.exit_code == 2 and "other settings" in other.stderr
+
+
+def test_bench_planner_reports_latency_and_the_ratio_to_bare_rollouts() -> None:
+    result = runner.invoke(app, ["bench", "planner", "--queries", "50", "--repeats", "3", "--no-cold",
+                                 "--format", "json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["queries"] == 50 and report["tracks"] == 6 and report["depth"] == 15
+    assert 0 < report["median_ms"] <= report["p95_ms"]
+    assert report["ratio"] == pytest.approx(report["median_ms"] / report["bare_rollouts_ms"], rel=0.01)

@@ -1,0 +1,36 @@
+"""`intersect bench planner`: POMCP latency at the paper's settings against bare compiled rollouts."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from cli.errors import fail, guarded
+
+
+def bench_planner(
+    queries: Annotated[int, typer.Option(help="Tree queries per decision (Table II: 2000)")] = 2000,
+    repeats: Annotated[int, typer.Option(help="Decisions to time")] = 30,
+    scenario: Annotated[str, typer.Option(help="right or left")] = "right",
+    cold: Annotated[bool, typer.Option(help="Also time a fresh process's first decision")] = True,
+    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+) -> None:
+    """Median and p95 planning latency from a fixed 6-track belief, after compilation."""
+    if format not in ("table", "json"):
+        fail(f"--format {format}: use table or json")
+    if queries < 1 or repeats < 1:
+        fail("--queries and --repeats must be at least 1")
+    if scenario not in ("right", "left"):
+        fail(f"unknown scenario {scenario!r}: use right or left")
+    from intersect.planner.bench import bench_planner as run
+    from intersect.planner.bench import format_result
+
+    print(format_result(run(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold),
+                        format == "json"))
+
+
+def register(app: typer.Typer) -> None:
+    from cli.recording_cmds import _bench_group
+
+    _bench_group(app).command("planner")(guarded(bench_planner))
