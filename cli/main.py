@@ -145,5 +145,9 @@ from cli import planner_cmds  # noqa: E402
 
 planner_cmds.register(app)
 
+from cli import sweep_cmds  # noqa: E402
+
+sweep_cmds.register(app)
+
 if __name__ == "__main__":
     app()

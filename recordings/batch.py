@@ -1,10 +1,19 @@
-"""Run planned episodes into a run directory, in parallel processes (libsumo: one sim per process)."""
+"""Run planned episodes into run directories, in parallel processes (libsumo: one sim per process).
+
+`run_batch` runs one run directory's episodes (`intersect run`); `iter_tasks` runs any mix of
+episodes of many run directories on one pool of long-lived workers (`intersect sweep`): each worker
+imports the simulator and loads the compiled planner once, then runs episode after episode.
+"""
 
 from __future__ import annotations
 
 import multiprocessing
-from collections.abc import Callable, Iterator
+import os
+import signal
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,40 +37,112 @@ def run_planned(config: dict[str, Any], root: str, planned: dict[str, Any], rrd:
     result = run_episode(from_dict(config), episode.seed, episode_recorders(Path(root), episode, rrd),
                          episode_id=episode.episode_id)
     return {"index": episode.index, "episode_id": episode.episode_id, "outcome": result.outcome,
-            "t_end": result.t_end, "wall_time": result.wall_time}
+            "t_end": result.t_end, "wall_time": result.wall_time, "worker": os.getpid()}
 
 
-def _worker_init() -> None:
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One planned episode of one run directory, as plain data (it crosses process boundaries)."""
+
+    config: dict[str, Any]  # to_dict(EpisodeConfig)
+    root: str  # the run directory
+    planned: dict[str, Any]  # PlannedEpisode.to_dict()
+    rrd: bool = True
+    key: int = 0  # the caller's tag, for example the sweep point's index
+
+    def run(self) -> dict[str, Any]:
+        return run_planned(self.config, self.root, self.planned, self.rrd)
+
+
+def run_task(task: EpisodeTask) -> dict[str, Any]:
+    return task.run()
+
+
+def quiet_imports() -> None:
+    """Import the simulator and the planner now, once per process; libsumo prints a pyarrow version
+    notice on stdout at import (stack.md: harmless), which is swallowed here."""
+    import contextlib
+    import io
     import warnings
 
     warnings.filterwarnings("ignore")
+    with contextlib.redirect_stdout(io.StringIO()):
+        import libsumo  # noqa: F401
+    import intersect.policies.pomcp  # noqa: F401 - the planner loads once per worker, not per episode
+
+
+def worker_init() -> None:
+    """A pool worker: quiet, and deaf to Ctrl-C (the parent decides when to stop it)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    quiet_imports()
+
+
+TaskOutcome = tuple[EpisodeTask, "dict[str, Any] | BaseException"]
+
+
+def iter_tasks(tasks: Sequence[EpisodeTask], workers: int = 1) -> Iterator[TaskOutcome]:
+    """Run the tasks; yield (task, summary) in completion order, or (task, exception) for an episode
+    that raised. Workers live for the whole batch. Closing the iterator (Ctrl-C in the caller, or
+    `break`) stops the workers at once: unfinished episodes leave only `.part` files behind."""
+    if workers <= 1 or len(tasks) <= 1:
+        quiet_imports()
+        for task in tasks:
+            try:
+                yield task, task.run()
+            except Exception as err:  # noqa: BLE001 - reported to the caller with its task
+                yield task, err
+        return
+    context = multiprocessing.get_context("spawn")  # libsumo's global state must not be forked
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=worker_init)
+    finished = False
+    try:
+        pending: dict[Future[dict[str, Any]], EpisodeTask] = {}
+        queue = list(reversed(tasks))
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:
+                task = queue.pop()
+                pending[pool.submit(run_task, task)] = task
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in sorted(done, key=lambda f: (pending[f].key, pending[f].planned["index"])):
+                task = pending.pop(future)
+                error = future.exception()
+                if isinstance(error, BrokenProcessPool):
+                    raise error  # a worker died outright (killed, out of memory): nothing more runs
+                yield (task, error) if error is not None else (task, future.result())
+        finished = True
+    finally:
+        if finished:
+            pool.shutdown(wait=True)
+        else:
+            stop_pool(pool)
+
+
+def stop_pool(pool: ProcessPoolExecutor) -> None:
+    """End a pool's workers now (Python 3.11 has no public way: ProcessPoolExecutor._processes)."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=10)
 
 
 def run_batch(config: EpisodeConfig, root: Path, planned: list[PlannedEpisode], workers: int = 1,
               on_done: Callable[[dict[str, Any]], None] | None = None, rrd: bool = True) -> list[dict[str, Any]]:
-    """Run every planned episode; results come back in completion order through `on_done`."""
-    results = []
-    for summary in _iter_results(config, root, planned, workers, rrd):
-        results.append(summary)
-        if on_done is not None:
-            on_done(summary)
-    return sorted(results, key=lambda r: r["index"])
-
-
-def _iter_results(config: EpisodeConfig, root: Path, planned: list[PlannedEpisode],
-                  workers: int, rrd: bool) -> Iterator[dict[str, Any]]:
+    """Run every planned episode; results come back in completion order through `on_done`. The first
+    episode that raises stops the batch and re-raises."""
     data = to_dict(config)
-    if workers <= 1 or len(planned) <= 1:
-        for p in planned:
-            yield run_planned(data, str(root), p.to_dict(), rrd)
-        return
-    context = multiprocessing.get_context("spawn")  # libsumo's global state must not be forked
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init) as pool:
-        pending: set[Future[dict[str, Any]]] = set()
-        queue = list(planned)
-        while queue or pending:
-            while queue and len(pending) < 2 * workers:
-                pending.add(pool.submit(run_planned, data, str(root), queue.pop(0).to_dict(), rrd))
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                yield future.result()
+    tasks = [EpisodeTask(data, str(root), p.to_dict(), rrd) for p in planned]
+    results = []
+    outcomes = iter_tasks(tasks, workers)
+    try:
+        for _, summary in outcomes:
+            if isinstance(summary, BaseException):
+                raise summary
+            results.append(summary)
+            if on_done is not None:
+                on_done(summary)
+    finally:
+        outcomes.close()
+    return sorted(results, key=lambda r: r["index"])

@@ -1,0 +1,194 @@
+"""`intersect sweep` (an experiment file -> one run directory per point) and `intersect report`."""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from types import FrameType
+from typing import Annotated, Any
+
+import typer
+
+from cli.errors import fail, guarded
+
+OUTCOMES = ("success", "collision", "timeout")
+
+
+@dataclasses.dataclass
+class PointTally:
+    """What this session saw of one point's episodes, for its summary line."""
+
+    name: str
+    todo: int
+    before: int  # episodes already finished by an earlier (resumed) session
+    outcomes: Counter[str] = dataclasses.field(default_factory=Counter)
+    cross: list[float] = dataclasses.field(default_factory=list)
+
+    @property
+    def seen(self) -> int:
+        return sum(self.outcomes.values())
+
+    def line(self) -> str:
+        n = self.seen - self.outcomes["error"]
+        rates = ", ".join(f"{o} {100 * self.outcomes[o] / n:.1f}%" for o in OUTCOMES) if n else "no episodes"
+        cross = f", time to cross {sum(self.cross) / len(self.cross):.2f} s" if self.cross else ""
+        errors = f", {self.outcomes['error']} errors (rerun with --resume)" if self.outcomes["error"] else ""
+        before = f" (+{self.before} from before)" if self.before else ""
+        return f"point {self.name}: {n} episodes{before}: {rates}{cross}{errors}"
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def _resume_command(experiment: Path, out: Path, episodes: int | None, points: str | None) -> str:
+    extra = (f" --episodes {episodes}" if episodes is not None else "") + (f" --points '{points}'" if points else "")
+    return f"intersect sweep {experiment} --out {out} --resume{extra}"
+
+
+@guarded
+def sweep(
+    experiment: Annotated[Path, typer.Argument(help="Experiment file (TOML), see docs/experiments.md")],
+    out: Annotated[Path | None, typer.Option(help="Sweep directory (default: runs/<experiment name>)")] = None,
+    backend: Annotated[str, typer.Option(help="local (process pool) or ray")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (default: start a local one)")] = None,
+    resume: Annotated[bool, typer.Option(help="Finish the missing episodes of an existing sweep")] = False,
+    episodes: Annotated[int | None, typer.Option(help="Episodes per point, instead of the file's")] = None,
+    workers: Annotated[int | None, typer.Option(help="Parallel workers (default: all cores / the cluster's CPUs)")
+                       ] = None,
+    rrd: Annotated[bool | None, typer.Option("--rrd/--no-rrd", help="Also keep a Rerun .rrd per episode "
+                                             "(default: the file's rrd, else no)")] = None,
+    points: Annotated[str | None, typer.Option(help="Only the points whose names match these comma-separated "
+                                               "shell patterns (seeds unchanged)")] = None,
+    dry_run: Annotated[bool, typer.Option(help="List the points, their settings and seeds; run nothing")] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar")] = False,
+) -> None:
+    """Run an experiment: every point of its grid becomes a run directory DIR/<point>/."""
+    from recordings import sweep as sw
+
+    if backend not in ("local", "ray"):
+        fail(f"--backend {backend}: use local or ray")
+    if workers is not None and workers < 1:
+        fail(f"--workers {workers}: give at least 1")
+    if address and backend != "ray":
+        fail("--address is for --backend ray")
+    exp = sw.load_experiment(experiment, episodes)
+    if rrd is not None:
+        exp = dataclasses.replace(exp, rrd=rrd)
+    chosen = exp.select([p.strip() for p in points.split(",") if p.strip()] if points else [])
+    root = out or Path("runs") / exp.name
+    if dry_run:
+        for p in chosen:
+            print(f"{p.index:3d} {p.name}  seed {p.seed}  {exp.episodes} episodes  {p.settings}")
+        return
+    if backend == "ray":
+        sw.import_ray()  # before anything is written: Ray missing is one line, exit 2
+    todo = sw.prepare(exp, root, chosen, resume)
+    tasks = sw.tasks_for(exp, root, todo)
+    tallies = {p.index: PointTally(p.name, len(todo[p.index]), exp.episodes - len(todo[p.index])) for p in chosen}
+    print(f"{exp.name}: {len(chosen)} points x {exp.episodes} episodes -> {root} ({len(tasks)} to run, "
+          f"backend {backend}, workers {workers or ('all' if backend == 'local' else 'cluster CPUs')})",
+          file=sys.stderr)
+    for tally in tallies.values():
+        if tally.todo == 0:
+            print(f"point {tally.name}: already complete ({tally.before} episodes)", file=sys.stderr)
+    signal.signal(signal.SIGTERM, _interrupt)
+    started = time.perf_counter()
+    try:
+        _run(sw.run_backend(backend, tasks, workers, address), tallies, len(tasks), quiet)
+    except KeyboardInterrupt:
+        for p in chosen:
+            sw.RunDirectory(sw.point_dir(root, p)).remove_partials()
+        done = sum(t.seen - t.outcomes["error"] for t in tallies.values())
+        print(f"interrupted: {done} of {len(tasks)} episodes finished; finish with: "
+              f"{_resume_command(experiment, root, episodes, points)}", file=sys.stderr)
+        raise typer.Exit(code=130) from None
+    elapsed = time.perf_counter() - started
+    _summary(tallies, tasks, elapsed, root, exp, experiment, episodes, points)
+
+
+def _run(outcomes: Any, tallies: dict[int, PointTally], total: int, quiet: bool) -> None:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    counts: Counter[str] = Counter()
+    with Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+                  TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), disable=quiet,
+                  console=None) as progress:
+        bar = progress.add_task("sweep", total=total, status="")
+        try:
+            for task, outcome in outcomes:
+                tally = tallies[task.key]
+                if isinstance(outcome, BaseException):
+                    tally.outcomes["error"] += 1
+                    counts["error"] += 1
+                    text = str(outcome).strip()
+                    progress.console.print(f"error in {task.root}/{task.planned['file']}: "
+                                           f"{text.splitlines()[-1] if text else type(outcome).__name__}",
+                                           soft_wrap=True)
+                else:
+                    tally.outcomes[outcome["outcome"]] += 1
+                    counts[outcome["outcome"]] += 1
+                    if outcome["outcome"] == "success":
+                        tally.cross.append(outcome["t_end"])
+                progress.update(bar, advance=1, status=f"collisions {counts['collision']} timeouts {counts['timeout']}"
+                                + (f" errors {counts['error']}" if counts["error"] else ""))
+                if tally.seen == tally.todo:
+                    progress.console.print(tally.line(), soft_wrap=True)
+        finally:
+            outcomes.close()
+
+
+def _summary(tallies: dict[int, PointTally], tasks: list[Any], elapsed: float, root: Path, exp: Any,
+             experiment: Path, episodes: int | None, points: str | None) -> None:
+    errors = sum(t.outcomes["error"] for t in tallies.values())
+    ran = sum(t.seen for t in tallies.values()) - errors
+    policies = Counter(t.config["policy"] for t in tasks)
+    if ran and elapsed > 0:
+        per_policy = ", ".join(f"{n} {p}" for p, n in sorted(policies.items()))
+        print(f"{ran} episodes ({per_policy}) in {elapsed:.1f} s: {60 * ran / elapsed:.1f} episodes/min",
+              file=sys.stderr)
+    keys = sorted({k for p in exp.points for k in p.settings} | {"policy", "scenario"})
+    print(f"metrics: intersect metrics {root}/* --by {','.join(keys)}", file=sys.stderr)
+    if errors:
+        print(f"error: {errors} episodes raised (see above); rerun them with: "
+              f"{_resume_command(experiment, root, episodes, points)}", file=sys.stderr)
+        raise typer.Exit(code=1)
+
+
+@guarded
+def report(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories, or sweep directories (all their points)")],
+    out: Annotated[Path, typer.Option(help="The Markdown report to write")] = Path("docs/RESULTS.md"),
+    figures: Annotated[Path | None, typer.Option(help="Directory for its figures (default: results/ beside "
+                                                 "the report)")] = None,
+) -> None:
+    """The paper's Tables IV and V and Figs. 4-6 from recordings, beside the paper's numbers."""
+    from analysis.report import write_report
+    from recordings.sweep import expand_run_dirs
+
+    if out.exists() and out.is_dir():
+        fail(f"--out {out} is a directory: give a .md file path")
+    runs = expand_run_dirs(dirs)
+    if not runs:
+        fail(f"no run directories in {', '.join(map(str, dirs))}")
+    fig_dir = figures or out.parent / "results"
+    command = "intersect report " + " ".join(map(str, dirs)) + f" --out {out}"
+    written = write_report(runs, out, fig_dir, command=command)
+    for path in written:
+        print(path)
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(sweep)
+    app.command()(report)
