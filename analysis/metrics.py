@@ -17,6 +17,8 @@ paper's wording.
 
 from __future__ import annotations
 
+import functools
+import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -26,9 +28,10 @@ import numpy as np
 import polars as pl
 
 from analysis.conflict import CarTracks, EgoTrack, conflict_measures
-from analysis.frames import car_rows, cars_frame, ego_frame, truth_frame
+from analysis.frames import car_rows, cars_frame
 from intersect.geometry import EgoPath
 from recordings.mcap_reader import EpisodeRecording, read_episode
+from recordings.schema import META_HEADER
 
 BRAKING_THRESHOLD = 1.0  # m/s^2: deceleration that counts as braking
 STOPPED_SPEED = 0.1  # m/s: slower than this counts as stopped
@@ -109,14 +112,18 @@ def ego_at_fault(kind: str | None) -> bool | None:
     return None if kind is None else kind in ("ego_struck", "other_stopped")
 
 
-def collision_rows(truth: pl.DataFrame, step: int,
+def collision_rows(truth: pl.DataFrame | list[dict[str, Any]], step: int,
                    other_id: str | None) -> tuple[dict[str, float], dict[str, float] | None]:
-    """The ego's and the involved car's true boxes at `step` (None if the car is not in /truth)."""
-    row = truth.filter(pl.col("step") == step).row(0, named=True)
+    """The ego's and the involved car's true boxes at `step` (None if the car is not in /truth);
+    `truth` is the /truth frame or its decoded messages."""
+    if isinstance(truth, pl.DataFrame):
+        row = truth.filter(pl.col("step") == step).row(0, named=True)
+    else:
+        row = next(m for m in truth if m["step"] == step)
     return row["ego"], next((c for c in row["cars"] if c["id"] == other_id), None)
 
 
-def collision_summary(truth: pl.DataFrame, events: list[dict[str, Any]]) -> dict[str, Any]:
+def collision_summary(truth: pl.DataFrame | list[dict[str, Any]], events: list[dict[str, Any]]) -> dict[str, Any]:
     """collision_t, collision_type, ego_at_fault and ego speed at the (first) collision event."""
     hit = next((e for e in events if e["kind"] == "collision"), None)
     if hit is None:
@@ -128,21 +135,52 @@ def collision_summary(truth: pl.DataFrame, events: list[dict[str, Any]]) -> dict
             "collision_ego_speed": ego["speed"], "collision_relative_speed": hit["relative_speed"]}
 
 
+_EGO = ("t", "step", "s", "speed", "accel")
+_CAR = ("x", "y", "heading", "speed", "accel", "length", "width")
+
+
+def truth_tracks(messages: list[dict[str, Any]]) -> tuple[EgoTrack, CarTracks]:
+    """The ego's and the other cars' rows of decoded /truth messages, as arrays (nulls, i.e. non-finite
+    values, become NaN): the same arrays as through truth_frame, without building polars frames."""
+    ego = np.array([(m["t"], m["step"], m["ego"]["s"], m["ego"]["speed"], m["ego"]["accel"]) for m in messages],
+                   float).reshape(-1, len(_EGO))
+    counts = [len(m["cars"]) for m in messages]
+    cars = [c for m in messages for c in m["cars"]]
+    box = np.array([[c[k] for k in _CAR] for c in cars], float).reshape(-1, len(_CAR))
+    row = np.repeat(np.arange(len(messages)), counts)
+    step = ego[:, 1].astype(np.int64)
+    ids = np.empty(len(cars), object)
+    ids[:] = [c["id"] for c in cars]
+    return (EgoTrack(ego[:, 0], step, ego[:, 2], ego[:, 3], ego[:, 4]),
+            CarTracks(step[row], ego[row, 0], ids, *box.T))
+
+
+@functools.lru_cache(maxsize=32)
+def _json(text: str) -> Any:
+    """Parsed header JSON (config), shared by the episodes of a run: parsed once per process."""
+    return json.loads(text)
+
+
+@functools.lru_cache(maxsize=32)
+def _path(text: str) -> EgoPath:
+    """The ego's path from its header JSON (~15 KB), parsed once per process for a run's episodes."""
+    return EgoPath.from_dict(json.loads(text))
+
+
 def episode_metrics(recording: EpisodeRecording) -> dict[str, Any]:
     """One row of per-episode metrics with the config it was run under (key "config")."""
-    header = recording.header
-    config = header["config"]
+    header = recording.metadata[META_HEADER]
+    config = _json(header["config"])
     summary = recording.summary
-    truth = truth_frame(recording)
+    truth = recording.records("/truth")
     dt = config["world"]["step_length"]
-    ego = EgoTrack.from_frame(ego_frame(truth))
-    cars = CarTracks.from_frame(cars_frame(truth))
-    conflict = conflict_measures(ego, cars, EgoPath.from_dict(header["path"]), config["world"]["ego_length"],
+    ego, cars = truth_tracks(truth)
+    conflict = conflict_measures(ego, cars, _path(header["path"]), config["world"]["ego_length"],
                                  config["world"]["ego_width"])
     return {
         "episode_id": summary["episode_id"], "file": str(recording.path),
         "policy": config["policy"], "scenario": config["scenario"],
-        "density": config["world"]["density"], "seed": header["seeds"]["episode"],
+        "density": config["world"]["density"], "seed": json.loads(header["seeds"])["episode"],
         "outcome": summary["outcome"], "collision": collided(summary),
         "success": summary["outcome"] == "success", "timeout": summary["outcome"] == "timeout",
         "collision_with": summary["collision_with"], "duration": summary["t_end"],
@@ -165,10 +203,16 @@ def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def episode_row(path: Path) -> dict[str, Any]:
     """The per-episode metrics of one recording, config fields flattened as `config.<key>`."""
-    row = episode_metrics(read_episode(path, topics=METRIC_TOPICS))
-    config = row.pop("config")
-    row.update({f"config.{k}": v for k, v in flatten(config).items()})
+    recording = read_episode(path, topics=METRIC_TOPICS)
+    row = episode_metrics(recording)
+    row.pop("config")
+    row.update(_flat_config(recording.metadata[META_HEADER]["config"]))
     return row
+
+
+@functools.lru_cache(maxsize=32)
+def _flat_config(text: str) -> dict[str, Any]:
+    return {f"config.{k}": v for k, v in flatten(json.loads(text)).items()}
 
 
 def episodes_frame(paths: Iterable[Path]) -> pl.DataFrame:

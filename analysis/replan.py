@@ -1,5 +1,5 @@
 """Re-plan a recorded POMCP decision from the recording alone: its config (metadata), the belief at
-that decision (/belief, full precision), the ego's state (/truth at that step), the path (metadata)
+that decision (/belief, full precision, the ego's state included), the path (metadata)
 and the planner seed (/decision info). With the recorded seed the search reproduces the recorded
 action; with other seeds (and `--set` overrides, e.g. more queries) it shows how robust it was."""
 
@@ -67,8 +67,11 @@ def ego_state(record: dict[str, Any]) -> EgoState:
 
 
 def belief_at(recording: EpisodeRecording, step: int) -> Belief:
-    """The belief the planner saw at `step`: its tracks, and the ego's state from /truth."""
+    """The belief the planner saw at `step`: its tracks and the ego's state, both from /belief at full
+    precision (recordings made before /belief carried `ego`: the ego from /truth, rounded to 0.1 mm)."""
     belief = next((b for b in recording.records("/belief") if b["step"] == step), None)
+    if belief is not None and "ego" in belief:
+        return Belief(belief["t"], ego_state(belief), tuple(track(k) for k in belief["tracks"]))
     truth = next((r for r in recording.records("/truth") if r["step"] == step), None)
     if belief is None or truth is None:
         raise ReplanError(f"{recording.path}: no /belief or /truth at step {step}")

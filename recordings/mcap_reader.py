@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import io
 import json
+import struct
 import warnings
 from collections import defaultdict
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import polars as pl
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from typing import TYPE_CHECKING, Any
 
 from recordings.schema import META_HEADER, META_RESULT, TOPICS
+
+if TYPE_CHECKING:
+    import polars as pl
 
 
 class RecordingError(Exception):
@@ -41,10 +41,13 @@ class EpisodeRecording:
         return json.loads(self.metadata[META_HEADER]["config"])
 
     def records(self, topic: str) -> list[dict[str, Any]]:
-        return [json.loads(m) for m in self.messages.get(topic, [])]
+        raw = self.messages.get(topic)
+        return json.loads(b"[" + b",".join(raw) + b"]") if raw else []
 
     def frame(self, topic: str) -> pl.DataFrame:
         """All messages of a topic as one frame (nested lists/structs kept as polars types)."""
+        import polars as pl
+
         raw = self.messages.get(topic, [])
         if not raw:
             return pl.DataFrame()
@@ -57,10 +60,26 @@ class EpisodeRecording:
 
 
 def read_episode(path: str | Path, topics: tuple[str, ...] = TOPICS) -> EpisodeRecording:
-    """Load one finished episode's metadata and the messages of `topics` (raw JSON bytes)."""
+    """Load one finished episode's metadata and the messages of `topics` (raw JSON bytes, in file
+    order, which is log-time order for these files). Indexed files are read by `fast_read`: only
+    the chunks holding a wanted topic, each walked once; anything it does not expect goes through
+    the `mcap` library, which also names what is wrong with a damaged file."""
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: no such recording")
+    try:
+        metadata, messages = fast_read(path, topics)
+    except Exception:  # noqa: BLE001 - any surprise: the library reads it (or says why it cannot)
+        metadata, messages = _library_read(path, topics)
+    if META_HEADER not in metadata or META_RESULT not in metadata:
+        raise RecordingError(f"{path}: recording has no episode header or result; it was not finished")
+    return EpisodeRecording(path, metadata, messages)
+
+
+def _library_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, str]], dict[str, list[bytes]]]:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
     messages: dict[str, list[bytes]] = defaultdict(list)
     try:
         with open(path, "rb") as f:
@@ -71,9 +90,111 @@ def read_episode(path: str | Path, topics: tuple[str, ...] = TOPICS) -> EpisodeR
     except (McapError, EOFError, ValueError, OSError, KeyError) as err:
         raise RecordingError(f"{path}: not a complete MCAP recording ({type(err).__name__}: {err}); "
                              "delete it and re-run with --resume") from None
-    if META_HEADER not in metadata or META_RESULT not in metadata:
-        raise RecordingError(f"{path}: recording has no episode header or result; it was not finished")
-    return EpisodeRecording(path, metadata, dict(messages))
+    return metadata, dict(messages)
+
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_METADATA, OP_METADATA_INDEX, OP_MESSAGE = 0x04, 0x06, 0x08, 0x0C, 0x0D, 0x05
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_RECORD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+class _Unexpected(Exception):
+    """The file is not laid out as this project's writer lays it out: use the library."""
+
+
+def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
+
+
+def _string_map(buf: bytes | memoryview, pos: int) -> tuple[dict[str, str], int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    end, pos, out = pos + 4 + n, pos + 4, {}
+    while pos < end:
+        key, pos = _string(buf, pos)
+        out[key], pos = _string(buf, pos)
+    return out, end
+
+
+def fast_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, str]], dict[str, list[bytes]]]:
+    """Metadata and the raw messages of `topics` from an indexed, zstd- (or un-) compressed MCAP file,
+    with plain struct parsing: the summary section names each chunk's channels, so chunks without a
+    wanted topic are never decompressed, and a chunk's records are walked in one loop. Raises on any
+    layout it does not expect (the caller then uses the library)."""
+    import zstandard
+
+    data = path.read_bytes()
+    if data[:8] != MAGIC or data[-8:] != MAGIC:
+        raise _Unexpected("no magic")
+    footer = len(data) - 8 - 29
+    opcode, length = _RECORD.unpack_from(data, footer)
+    if opcode != 0x02 or length != 20:
+        raise _Unexpected("no footer")
+    (summary_start,) = _U64.unpack_from(data, footer + 9)
+    if summary_start == 0:
+        raise _Unexpected("no summary")
+    wanted: dict[int, str] = {}
+    chunks: list[tuple[int, str, int, set[int]]] = []  # offset, compression, uncompressed size, channels
+    metadata_offsets: list[int] = []
+    names = set(topics)
+    pos = summary_start
+    while pos < footer:
+        opcode, length = _RECORD.unpack_from(data, pos)
+        body = pos + 9
+        if opcode == OP_CHANNEL:
+            (channel_id,) = _U16.unpack_from(data, body)
+            topic, _ = _string(data, body + 4)
+            if topic in names:
+                wanted[channel_id] = topic
+        elif opcode == OP_CHUNK_INDEX:
+            (chunk_start,) = _U64.unpack_from(data, body + 16)
+            (map_len,) = _U32.unpack_from(data, body + 32)
+            channels = {_U16.unpack_from(data, body + 36 + k)[0] for k in range(0, map_len, 10)}
+            after = body + 36 + map_len + 8
+            compression, after = _string(data, after)
+            (uncompressed,) = _U64.unpack_from(data, after + 8)
+            chunks.append((chunk_start, compression, uncompressed, channels))
+        elif opcode == OP_METADATA_INDEX:
+            metadata_offsets.append(_U64.unpack_from(data, body)[0])
+        pos = body + length
+    metadata: dict[str, dict[str, str]] = {}
+    for offset in metadata_offsets:
+        opcode, _ = _RECORD.unpack_from(data, offset)
+        if opcode != OP_METADATA:
+            raise _Unexpected("metadata index points elsewhere")
+        name, after = _string(data, offset + 9)
+        metadata[name], _ = _string_map(data, after)
+    messages: dict[str, list[bytes]] = {t: [] for t in wanted.values()}
+    decompressor = zstandard.ZstdDecompressor()
+    for chunk_start, compression, uncompressed, channels in chunks:
+        if not channels & wanted.keys():
+            continue
+        opcode, _ = _RECORD.unpack_from(data, chunk_start)
+        if opcode != OP_CHUNK:
+            raise _Unexpected("chunk index points elsewhere")
+        _, after = _string(data, chunk_start + 9 + 28)
+        (records_len,) = _U64.unpack_from(data, after)
+        raw = data[after + 8:after + 8 + records_len]
+        if compression == "zstd":
+            records = decompressor.decompress(raw, max_output_size=uncompressed)
+        elif compression == "":
+            records = raw
+        else:
+            raise _Unexpected(f"compression {compression!r}")
+        if len(records) != uncompressed:
+            raise _Unexpected("chunk size")
+        pos, end = 0, len(records)
+        while pos < end:
+            opcode, length = _RECORD.unpack_from(records, pos)
+            if opcode == OP_MESSAGE:
+                (channel_id,) = _U16.unpack_from(records, pos + 9)
+                topic = wanted.get(channel_id)
+                if topic is not None:
+                    messages[topic].append(records[pos + 9 + _MESSAGE_HEAD.size:pos + 9 + length])
+            pos += 9 + length
+    return metadata, {t: m for t, m in messages.items() if m}
 
 
 def iter_episodes(paths: Iterable[str | Path], topics: tuple[str, ...] = TOPICS,

@@ -5,12 +5,14 @@ from __future__ import annotations
 import functools
 import json
 import math
+import operator
 import os
 import subprocess
 import time
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
@@ -29,35 +31,56 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _box(o: Any) -> dict[str, float]:
-    return {"x": o.x, "y": o.y, "heading": o.heading, "speed": o.speed, "accel": o.accel,
-            "length": o.length, "width": o.width}
+BOX_FIELDS = ("x", "y", "heading", "speed", "accel", "length", "width")
+_EGO_KEYS = ("s", *BOX_FIELDS)
+_CAR_KEYS = ("id", *BOX_FIELDS)
+_MEASUREMENT_KEYS = ("id", "x", "y", "heading", "speed", "length", "width")
+_ego_values = operator.attrgetter(*_EGO_KEYS)
+_car_values = operator.attrgetter(*BOX_FIELDS)
+_measurement_values = operator.attrgetter(*_MEASUREMENT_KEYS[1:])
+
+
+def rounded(rows: list[tuple[float, ...]], width: int, decimals: int = 4) -> list[list[float]]:
+    """Rows of floats rounded to `decimals` in one numpy call (the topic's DECIMALS); non-finite
+    values stay as they are (the encoder turns them into null)."""
+    if not rows:
+        return []
+    return np.round(np.array(rows, float).reshape(-1, width), decimals).tolist()
 
 
 def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any]]]:
-    """The messages of one step, topic by topic: the one place a StepRecord becomes data."""
+    """The messages of one step, topic by topic: the one place a StepRecord becomes data. Positions
+    and speeds of the DECIMALS topics arrive rounded already (one numpy call per step, not a walk)."""
     truth = rec.truth
     stamp = {"t": truth.t, "step": truth.step}
+    rstamp = {"t": round(truth.t, 4), "step": truth.step}  # the stamp of the DECIMALS topics
+    cars = truth.cars
+    car_rows = rounded([_car_values(c) for c in cars], len(BOX_FIELDS))
     out: list[tuple[str, dict[str, Any]]] = [("/truth", {
-        **stamp, "ego": {"s": truth.ego.s, **_box(truth.ego)},
-        "cars": [{"id": c.id, **_box(c)} for c in truth.cars]})]
+        **rstamp, "ego": dict(zip(_EGO_KEYS, rounded([_ego_values(truth.ego)], len(_EGO_KEYS))[0], strict=True)),
+        "cars": [dict(zip(_CAR_KEYS, (c.id, *row), strict=True)) for c, row in zip(cars, car_rows, strict=True)]})]
     if rec.observation is not None:
-        out.append(("/observation", {**stamp, "measurements": [
-            {"id": m.id, "x": m.x, "y": m.y, "heading": m.heading, "speed": m.speed,
-             "length": m.length, "width": m.width} for m in rec.observation.measurements]}))
+        ms = rec.observation.measurements
+        rows = rounded([_measurement_values(m) for m in ms], len(_MEASUREMENT_KEYS) - 1)
+        out.append(("/observation", {**rstamp, "measurements": [
+            dict(zip(_MEASUREMENT_KEYS, (m.id, *row), strict=True)) for m, row in zip(ms, rows, strict=True)]}))
     if rec.belief is not None:
-        out.append(("/belief", {**stamp, "decision": rec.decision_index, "tracks": [
+        ego = rec.belief.ego
+        out.append(("/belief", {**stamp, "decision": rec.decision_index, "ego": {
+            "s": ego.s, "x": ego.x, "y": ego.y, "heading": ego.heading, "speed": ego.speed, "accel": ego.accel,
+            "length": ego.length, "width": ego.width}, "tracks": [
             {"id": k.id, "mean": k.mean.tolist(), "cov": k.cov.ravel().tolist(), "mu_cv": float(k.mu[0]),
              "mu_ca": float(k.mu[1]), "heading": k.heading, "length": k.length, "width": k.width,
              "age": k.age} for k in rec.belief.tracks]}))
     if rec.predictions is not None:
-        out.append(("/prediction", {**stamp, "decision": rec.decision_index, "dt": None, "tracks": [
-            {"id": tid, "x": p[:, 0].tolist(), "y": p[:, 1].tolist()}
-            for tid, p in sorted(rec.predictions.items())]}))
+        out.append(("/prediction", {**rstamp, "decision": rec.decision_index, "dt": None, "tracks": [
+            {"id": tid, "x": xy[0], "y": xy[1]}
+            for tid, xy in ((tid, np.round(p, 4).T.tolist()) for tid, p in sorted(rec.predictions.items()))]}))
     if rec.prediction_errors:
-        out.append(("/prediction_error", {**stamp, "errors": [
-            {"t_made": e.t_made, "id": e.track_id, "horizon": e.horizon, "pred_x": e.pred_x,
-             "pred_y": e.pred_y, "true_x": e.true_x, "true_y": e.true_y, "error": e.error_m}
+        out.append(("/prediction_error", {**rstamp, "errors": [
+            {"t_made": round(e.t_made, 4), "id": e.track_id, "horizon": e.horizon, "pred_x": round(e.pred_x, 4),
+             "pred_y": round(e.pred_y, 4), "true_x": round(e.true_x, 4), "true_y": round(e.true_y, 4),
+             "error": round(e.error_m, 4)}
             for e in rec.prediction_errors]}))
     if rec.decision is not None:
         out.append(("/decision", {**stamp, "decision": rec.decision_index, "policy": policy,
@@ -75,8 +98,10 @@ def interaction_messages(rec: StepRecord, current: tuple[Interaction, ...],
         return []
     stamp = {"t": rec.truth.t, "step": rec.truth.step}
     cars = {c.id: c for c in rec.truth.cars}
-    out: list[tuple[str, dict[str, Any]]] = [("/interaction", {**stamp, "cars": [
-        {"id": i.id, "kind": i.kind, "gap": i.gap, "speed": i.speed, "accel": i.accel} for i in current]})]
+    rstamp = {"t": round(rec.truth.t, 4), "step": rec.truth.step}
+    out: list[tuple[str, dict[str, Any]]] = [("/interaction", {**rstamp, "cars": [
+        {"id": i.id, "kind": i.kind, "gap": round(i.gap, 4), "speed": round(i.speed, 4),
+         "accel": round(i.accel, 4)} for i in current]})]
     for i in onsets:
         out.append(("/event", {**stamp, "kind": f"{i.kind}_for_ego", "other_id": i.id, "x": cars[i.id].x,
                                "y": cars[i.id].y, "relative_speed": None,
@@ -123,12 +148,12 @@ class McapRecorder:
     def _write(self, topic: str, t: float, message: dict[str, Any]) -> None:
         assert self._writer is not None
         stamp = int(round(t * 1e9))
-        data = self._encode(message, DECIMALS.get(topic))
+        data = self._encode(message, DECIMALS.get(topic) if topic in ROUNDED_LATE else None)
         self._writer.add_message(self._channels[topic], log_time=stamp, data=data, publish_time=stamp)
 
     def _encode(self, message: dict[str, Any], decimals: int | None) -> bytes:
         """JSON bytes; non-finite floats as null. Without rounding, the message is encoded as it is
-        and walked (slowly) only when the encoder met a non-finite float."""
+        and walked (slowly) only when the encoder met a non-finite float (rounded floats stay so)."""
         if decimals is None:
             data = self._fast_encoder.encode(message)
             if "NaN" not in data and "Infinity" not in data:
@@ -164,6 +189,9 @@ class McapRecorder:
 # Decimal places kept per topic: 0.1 mm and 0.1 mm/s are far below the sensor's noise. The belief
 # and decision keep full precision: re-planning from a recording must see exactly what the planner saw.
 DECIMALS = {"/truth": 4, "/observation": 4, "/prediction": 4, "/prediction_error": 4, "/interaction": 4}
+# step_messages and interaction_messages round these topics as they build them; any other topic of
+# DECIMALS would be rounded by a (slow) walk of the message at encoding.
+ROUNDED_LATE = frozenset(DECIMALS) - {"/truth", "/observation", "/prediction", "/prediction_error", "/interaction"}
 
 
 def _clean(value: Any, decimals: int | None = None) -> Any:

@@ -7,6 +7,7 @@ killed episode leaves at most a `.part` file, never a final-named one.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -110,7 +111,14 @@ class Batches:
         return out
 
     def indexes(self) -> list[rr.TimeColumn]:
-        return [rr.TimeColumn("step", sequence=self.steps), rr.TimeColumn("sim_time", duration=self.times)]
+        return time_columns(self.steps, self.times)
+
+
+def time_columns(steps: list[int], times: list[float]) -> list[rr.TimeColumn]:
+    """The `step` and `sim_time` index columns, converted as arrays (rerun converts a list of
+    durations one element at a time); nanoseconds rounded, as rerun rounds a float."""
+    nanos = np.round(np.asarray(times, float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    return [rr.TimeColumn("step", sequence=np.asarray(steps, np.int64)), rr.TimeColumn("sim_time", duration=nanos)]
 
 
 @dataclass
@@ -143,135 +151,33 @@ class EpisodeBuffer:
 
 
 class RerunRecorder:
-    """Writes one episode to `path` (.rrd) with the default blueprint, via `path.part`."""
+    """Writes one episode to `path` (.rrd) with the default blueprint, via `path.part`.
+
+    During the episode each step costs one list append (the StepRecord and that step's interactions);
+    `end()` builds every entity's columns in one vectorised pass over the kept records."""
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self.part = self.path.with_name(self.path.name + ".part")
         self._header: EpisodeHeader | None = None
-        self._buffer = EpisodeBuffer()
+        self._steps: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Interaction, ...]]] = []
         self._interactions = InteractionTracker(3.2)
-        self._actions: tuple[float, ...] = ()
-        self._horizons = 15
 
     def begin(self, header: EpisodeHeader) -> None:
         self._header = header
-        self._buffer = EpisodeBuffer()
+        self._steps = []
         self._interactions = InteractionTracker(header.config["world"]["lane_width"])
-        self._actions = tuple(header.config["actions"])
-        self._horizons = header.config["belief"]["horizons"]
 
     def on_step(self, record: StepRecord) -> None:
-        current, onsets = self._interactions.update(record.truth)
-        self._add_truth(record, current)
-        if record.observation is not None:
-            self._add_measurements(record)
-        if record.belief is not None:
-            self._add_belief(record)
-        if record.predictions is not None:
-            self._add_predictions(record)
-        if record.decision is not None:
-            self._add_decision(record)
-        self._add_prediction_errors(record)
-        self._add_events(record, onsets)
-
-    # -- buffering ---------------------------------------------------------------------------------
-
-    def _add_truth(self, record: StepRecord, current: tuple[Interaction, ...]) -> None:
-        truth, b = record.truth, self._buffer
-        step, t, ego = truth.step, truth.t, truth.ego
-        b.ego.add(step, t, strips=box_strips(np.array([[ego.x, ego.y, ego.heading, ego.length, ego.width]])),
-                  labels=["ego"], colors=colours([EGO_COLOUR]))
-        kinds = {i.id: i.kind for i in current}
-        kinds.update({e.other_id: "collision" for e in record.events if e.kind == "collision" and e.other_id})
-        boxes = np.array([[c.x, c.y, c.heading, c.length, c.width] for c in truth.cars]).reshape(-1, 5)
-        b.cars.add(step, t, strips=box_strips(boxes), labels=[c.id for c in truth.cars],
-                   colors=colours([KIND_COLOUR.get(kinds.get(c.id, ""), CAR_COLOUR) for c in truth.cars]))
-        b.series["ego/speed"].add(step, t, ego.speed)
-        b.series["ego/accel"].add(step, t, ego.accel)
-
-    def _add_measurements(self, record: StepRecord) -> None:
-        assert record.observation is not None
-        ms = record.observation.measurements
-        self._buffer.measurements.add(record.truth.step, record.truth.t,
-                                      positions=np.array([(m.x, m.y) for m in ms]).reshape(-1, 2),
-                                      labels=[m.id for m in ms])
-
-    def _add_belief(self, record: StepRecord) -> None:
-        assert record.belief is not None
-        step, t, tracks = record.truth.step, record.truth.t, record.belief.tracks
-        mu_ca = np.array([k.mu[1] for k in tracks], float)
-        centres = np.array([(k.mean[0], k.mean[3]) for k in tracks], float).reshape(-1, 2)
-        covs = np.array([k.cov[np.ix_([0, 3], [0, 3])] for k in tracks], float).reshape(-1, 2, 2)
-        self._buffer.estimates.add(step, t, positions=centres, labels=[k.id for k in tracks],
-                                   colors=mu_colours(mu_ca))
-        self._buffer.covariances.add(step, t, strips=covariance_ellipses(centres, covs),
-                                     colors=mu_colours(mu_ca))
-        for k in tracks:
-            self._buffer.series[f"mu_ca/{k.id}"].add(step, t, float(k.mu[1]))
-
-    def _add_predictions(self, record: StepRecord) -> None:
-        assert record.predictions is not None and record.belief is not None
-        tracks = {k.id: k for k in record.belief.tracks}
-        ids = sorted(record.predictions)
-        horizons = self._horizons
-        strips = np.zeros((len(ids), horizons + 1, 2))
-        for n, i in enumerate(ids):
-            strips[n, 0] = (tracks[i].mean[0], tracks[i].mean[3]) if i in tracks else record.predictions[i][0]
-            strips[n, 1:] = record.predictions[i]
-        mu_ca = np.array([tracks[i].mu[1] if i in tracks else 0.0 for i in ids], float)
-        self._buffer.predictions.add(record.truth.step, record.truth.t, strips=strips, colors=mu_colours(mu_ca))
-
-    def _add_decision(self, record: StepRecord) -> None:
-        assert record.decision is not None
-        step, t, info = record.truth.step, record.truth.t, record.decision.info
-        series = self._buffer.series
-        series["decision/action"].add(step, t, record.decision.accel)
-        for index, q in enumerate(info.get("q", [])):
-            series[f"decision/q/{self._action_name(index)}"].add(step, t, q)
-        for index, n in enumerate(info.get("n", [])):
-            series[f"planner/n/{self._action_name(index)}"].add(step, t, n)
-        for key in ("nodes", "max_depth", "plan_ms"):
-            if key in info:
-                series[f"planner/{key}"].add(step, t, info[key])
-        if "min_ttc" in info:
-            series["decision/min_ttc"].add(step, t, info["min_ttc"])
-        for car, ttc in info.get("ttc", {}).items():
-            series[f"ttc/{car}"].add(step, t, ttc)
-        text = (f"decision {record.decision_index}: accel {record.decision.accel:+.2f} m/s^2 "
-                f"{json.dumps(info, separators=(',', ':'), default=float)}")
-        self._buffer.log.add(step, t, text=[text], level=["DEBUG"])
-
-    def _action_name(self, index: int) -> str:
-        return f"a{index}_{self._actions[index]:+g}" if index < len(self._actions) else f"a{index}"
-
-    def _add_prediction_errors(self, record: StepRecord) -> None:
-        by_horizon: dict[int, list[float]] = defaultdict(list)
-        for e in record.prediction_errors:
-            by_horizon[e.horizon].append(e.error_m)
-        for horizon, errors in sorted(by_horizon.items()):
-            self._buffer.series[f"prediction_error/h{horizon:02d}"].add(
-                record.truth.step, record.truth.t, float(np.mean(errors)))
-
-    def _add_events(self, record: StepRecord, onsets: tuple[Interaction, ...]) -> None:
-        step, t, b = record.truth.step, record.truth.t, self._buffer
-        cars = {c.id: c for c in record.truth.cars}
-        for ev in record.events:
-            b.log.add(step, t, text=[event_text(ev)], level=["WARN" if ev.kind == "collision" else "INFO"])
-            if ev.x is not None and ev.y is not None:
-                b.events.add(step, t, positions=np.array([(ev.x, ev.y)]), labels=[ev.kind],
-                             colors=colours([KIND_COLOUR.get(ev.kind, (60, 200, 60))]))
-        for i in onsets:
-            car = cars[i.id]
-            b.log.add(step, t, text=[f"{i.id} {i.kind} for the ego: gap {i.gap:.1f} m, speed "
-                                     f"{i.speed:.2f} m/s, accel {i.accel:+.2f} m/s^2 at ({car.x:.1f}, "
-                                     f"{car.y:.1f})"], level=["INFO"])
+        current, onsets = self._interactions.update(record.truth)  # stateful: must run every step
+        self._steps.append((record, current, onsets))
 
     # -- writing -----------------------------------------------------------------------------------
 
     def end(self, result: EpisodeResult) -> None:
         assert self._header is not None
         header = self._header
+        buffer = build_buffer(self._steps, tuple(header.config["actions"]), header.config["belief"]["horizons"])
         self.path.parent.mkdir(parents=True, exist_ok=True)
         rec = rr.RecordingStream(APP_ID, recording_id=recording_id(header.episode_id, header.seeds.episode),
                                  send_properties=False)
@@ -279,7 +185,7 @@ class RerunRecorder:
             save_with_blueprint(rec, self.part)
             rec.send_recording_name(header.episode_id)
             log_static_map(rec, header.path, header.config)
-            send_buffer(rec, self._buffer)
+            send_buffer(rec, buffer)
             send_metadata(rec, header, result)
             rec.flush()
             rec.disconnect()
@@ -288,25 +194,187 @@ class RerunRecorder:
             cleanup_recordings()
         _fsync(self.part)
         os.replace(self.part, self.path)
-        self._buffer = EpisodeBuffer()
+        self._steps = []
 
     def abort(self) -> None:
-        self._buffer = EpisodeBuffer()
+        self._steps = []
         self.part.unlink(missing_ok=True)
 
 
-def save_with_blueprint(rec: rr.RecordingStream, path: Path) -> None:
-    """`rec.save(path, default_blueprint=...)` without its leak: `save` builds the blueprint in a
-    stream of its own that nothing ever closes (8 threads and ~2 MiB per episode in 0.41), so the
-    blueprint stream is built here, and closed as soon as the file sink holds its contents."""
-    from rerun import bindings
-    from rerun.recording_stream import RecordingStream
+# -- the episode's columns, built once at its end -----------------------------------------------------
 
-    stream = RecordingStream._from_native(bindings.new_blueprint(
-        application_id=APP_ID, make_default=False, make_thread_default=False, default_enabled=True))
+
+def _rows(steps: list[int], times: list[float], lengths: list[int], **components: Any) -> Batches:
+    """A Batches whose components are already joined over the rows (one entry each)."""
+    return Batches(steps, times, lengths, defaultdict(list, {k: [v] for k, v in components.items()}))
+
+
+def _action_name(actions: tuple[float, ...], index: int) -> str:
+    return f"a{index}_{actions[index]:+g}" if index < len(actions) else f"a{index}"
+
+
+def build_buffer(kept: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Interaction, ...]]],
+                 actions: tuple[float, ...], horizons: int = 15) -> EpisodeBuffer:
+    """Every entity's rows from the episode's StepRecords (and each step's interactions), with one
+    numpy call per kind of shape: boxes, ellipses and strips of all steps at once."""
+    b = EpisodeBuffer()
+    if not kept:
+        return b
+    records = [r for r, _, _ in kept]
+    steps = [r.truth.step for r in records]
+    times = [r.truth.t for r in records]
+    egos = [r.truth.ego for r in records]
+    n = len(records)
+    # ego and cars: one box_strips over every step's boxes
+    ego_boxes = np.array([(e.x, e.y, e.heading, e.length, e.width) for e in egos], float)
+    b.ego = _rows(steps, times, [1] * n, strips=box_strips(ego_boxes), labels=["ego"] * n,
+                  colors=np.tile(np.array(EGO_COLOUR, np.uint8), (n, 1)))
+    car_lengths = [len(r.truth.cars) for r in records]
+    cars = [c for r in records for c in r.truth.cars]
+    boxes = np.array([(c.x, c.y, c.heading, c.length, c.width) for c in cars], float).reshape(-1, 5)
+    car_colours = np.tile(np.array(CAR_COLOUR, np.uint8), (len(cars), 1))
+    start = 0
+    for (record, current, _), count in zip(kept, car_lengths, strict=True):
+        hits = [e.other_id for e in record.events if e.kind == "collision" and e.other_id]
+        if current or hits:
+            kinds = {i.id: i.kind for i in current}
+            kinds.update(dict.fromkeys(hits, "collision"))
+            for offset, car in enumerate(record.truth.cars):
+                if car.id in kinds:
+                    car_colours[start + offset] = KIND_COLOUR[kinds[car.id]]
+        start += count
+    b.cars = _rows(steps, times, car_lengths, strips=box_strips(boxes), labels=[c.id for c in cars],
+                   colors=car_colours)
+    b.series["ego/speed"] = Series(steps, times, [float(e.speed) for e in egos])
+    b.series["ego/accel"] = Series(steps, times, [float(e.accel) for e in egos])
+    _add_observations(b, records)
+    _add_beliefs(b, records)
+    _add_predictions(b, records, horizons)
+    _add_decisions(b, records, actions)
+    _add_prediction_errors(b, records)
+    _add_events(b, kept)
+    return b
+
+
+def _add_observations(b: EpisodeBuffer, records: list[StepRecord]) -> None:
+    seen = [r for r in records if r.observation is not None]
+    if not seen:
+        return
+    ms = [m for r in seen for m in r.observation.measurements]  # type: ignore[union-attr]
+    b.measurements = _rows([r.truth.step for r in seen], [r.truth.t for r in seen],
+                           [len(r.observation.measurements) for r in seen],  # type: ignore[union-attr]
+                           positions=np.array([(m.x, m.y) for m in ms], float).reshape(-1, 2),
+                           labels=[m.id for m in ms])
+
+
+def _add_beliefs(b: EpisodeBuffer, records: list[StepRecord]) -> None:
+    seen = [r for r in records if r.belief is not None]
+    if not seen:
+        return
+    tracks = [k for r in seen for k in r.belief.tracks]  # type: ignore[union-attr]
+    steps, times = [r.truth.step for r in seen], [r.truth.t for r in seen]
+    lengths = [len(r.belief.tracks) for r in seen]  # type: ignore[union-attr]
+    mu_ca = np.array([k.mu[1] for k in tracks], float)
+    if tracks:
+        means = np.array([k.mean for k in tracks], float)
+        centres = means[:, [0, 3]]
+        covs = np.array([k.cov for k in tracks], float)[:, [0, 3]][:, :, [0, 3]]
+    else:
+        centres, covs = np.empty((0, 2)), np.empty((0, 2, 2))
+    colors = mu_colours(mu_ca)
+    b.estimates = _rows(steps, times, lengths, positions=centres, labels=[k.id for k in tracks], colors=colors)
+    b.covariances = _rows(steps, times, lengths, strips=covariance_ellipses(centres, covs), colors=colors)
+    for r in seen:
+        for k in r.belief.tracks:  # type: ignore[union-attr]
+            b.series[f"mu_ca/{k.id}"].add(r.truth.step, r.truth.t, float(k.mu[1]))
+
+
+def _add_predictions(b: EpisodeBuffer, records: list[StepRecord], horizons: int) -> None:
+    for record in records:
+        if record.predictions is None or record.belief is None:
+            continue
+        tracks = {k.id: k for k in record.belief.tracks}
+        ids = sorted(record.predictions)
+        starts = np.array([(tracks[i].mean[0], tracks[i].mean[3]) if i in tracks else record.predictions[i][0]
+                           for i in ids], float).reshape(-1, 1, 2)
+        future = (np.array([record.predictions[i] for i in ids], float) if ids else np.empty((0, horizons, 2)))
+        mu_ca = np.array([tracks[i].mu[1] if i in tracks else 0.0 for i in ids], float)
+        b.predictions.add(record.truth.step, record.truth.t, strips=np.concatenate([starts, future], axis=1),
+                          colors=mu_colours(mu_ca))
+
+
+def _add_decisions(b: EpisodeBuffer, records: list[StepRecord], actions: tuple[float, ...]) -> None:
+    series = b.series
+    for record in records:
+        if record.decision is None:
+            continue
+        step, t, info = record.truth.step, record.truth.t, record.decision.info
+        series["decision/action"].add(step, t, record.decision.accel)
+        for index, q in enumerate(info.get("q", [])):
+            series[f"decision/q/{_action_name(actions, index)}"].add(step, t, q)
+        for index, visits in enumerate(info.get("n", [])):
+            series[f"planner/n/{_action_name(actions, index)}"].add(step, t, visits)
+        for key in ("nodes", "max_depth", "plan_ms"):
+            if key in info:
+                series[f"planner/{key}"].add(step, t, info[key])
+        if "min_ttc" in info:
+            series["decision/min_ttc"].add(step, t, info["min_ttc"])
+        for car, ttc in info.get("ttc", {}).items():
+            series[f"ttc/{car}"].add(step, t, ttc)
+
+
+def _add_prediction_errors(b: EpisodeBuffer, records: list[StepRecord]) -> None:
+    for record in records:
+        if not record.prediction_errors:
+            continue
+        by_horizon: dict[int, list[float]] = defaultdict(list)
+        for e in record.prediction_errors:
+            by_horizon[e.horizon].append(e.error_m)
+        for horizon, errors in sorted(by_horizon.items()):
+            b.series[f"prediction_error/h{horizon:02d}"].add(record.truth.step, record.truth.t,
+                                                              sum(errors) / len(errors))
+
+
+def _add_events(b: EpisodeBuffer, kept: list[tuple[StepRecord, tuple[Interaction, ...],
+                                                     tuple[Interaction, ...]]]) -> None:
+    """The text log (decisions, events, onsets, in that order within a step) and the event points."""
+    for record, _, onsets in kept:
+        if record.decision is None and not record.events and not onsets:
+            continue
+        step, t = record.truth.step, record.truth.t
+        texts, levels = [], []
+        if record.decision is not None:
+            info = record.decision.info
+            texts.append(f"decision {record.decision_index}: accel {record.decision.accel:+.2f} m/s^2 "
+                         f"{json.dumps(info, separators=(',', ':'), default=float)}")
+            levels.append("DEBUG")
+        for ev in record.events:
+            texts.append(event_text(ev))
+            levels.append("WARN" if ev.kind == "collision" else "INFO")
+            if ev.x is not None and ev.y is not None:
+                b.events.add(step, t, positions=np.array([(ev.x, ev.y)]), labels=[ev.kind],
+                             colors=colours([KIND_COLOUR.get(ev.kind, (60, 200, 60))]))
+        if onsets:
+            cars = {c.id: c for c in record.truth.cars}
+            for i in onsets:
+                car = cars[i.id]
+                texts.append(f"{i.id} {i.kind} for the ego: gap {i.gap:.1f} m, speed {i.speed:.2f} m/s, accel "
+                             f"{i.accel:+.2f} m/s^2 at ({car.x:.1f}, {car.y:.1f})")
+                levels.append("INFO")
+        b.log.add(step, t, text=texts, level=levels)
+
+
+def save_with_blueprint(rec: rr.RecordingStream, path: Path) -> None:
+    """`rec.save(path, default_blueprint=...)` without its leak and most of its cost: `save` builds
+    the blueprint in a stream of its own that nothing ever closes (8 threads and ~2 MiB per episode
+    in 0.41), and building it from the `rrb` objects costs ~15 ms. So the blueprint's chunks are
+    built once per process (`blueprint_chunks`); each episode sends them into a fresh blueprint
+    stream (the file sink drains its memory storage), closed as soon as the sink holds them."""
+    from rerun import bindings
+
+    stream = _blueprint_stream()
     try:
-        stream.set_time("blueprint", sequence=0)
-        default_blueprint().to_blueprint()._log_to_stream(stream)
+        stream.send_chunks(blueprint_chunks())
         memory = stream.memory_recording()
         bindings.save(path=str(path), default_blueprint=memory.storage, recording=rec.to_native(),
                       write_footer=True)
@@ -314,6 +382,35 @@ def save_with_blueprint(rec: rr.RecordingStream, path: Path) -> None:
     finally:
         stream.disconnect()
         del stream
+
+
+def _blueprint_stream() -> rr.RecordingStream:
+    from rerun import bindings
+    from rerun.recording_stream import RecordingStream
+
+    return RecordingStream._from_native(bindings.new_blueprint(
+        application_id=APP_ID, make_default=False, make_thread_default=False, default_enabled=True))
+
+
+@functools.cache
+def blueprint_chunks() -> list[Any]:
+    """The default blueprint as rerun chunks, built once per process (through a temporary file)."""
+    import tempfile
+
+    from rerun import bindings
+
+    stream = _blueprint_stream()
+    with tempfile.TemporaryDirectory(prefix="intersect-blueprint-") as tmp:
+        try:
+            stream.set_time("blueprint", sequence=0)
+            default_blueprint().to_blueprint()._log_to_stream(stream)
+            bindings.save_blueprint(str(Path(tmp) / "blueprint.rrd"), stream.to_native())
+        finally:
+            stream.disconnect()
+            del stream
+        reader = rr.chunk.RrdReader(Path(tmp) / "blueprint.rrd")
+        (entry,) = reader.blueprints()
+        return list(reader.stream(store=entry).to_chunks())
 
 
 def cleanup_recordings() -> None:
@@ -361,23 +458,37 @@ def line_across(path: EgoPath, s: float, half_width: float) -> np.ndarray:
 
 def log_static_map(rec: rr.RecordingStream, path: EgoPath, config: dict[str, Any]) -> None:
     world = config["world"]
-    main, minor, lane = world["main_road_length"], world["minor_road_length"], world["lane_width"]
-    rec.log(WORLD, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
-    rec.log(f"{WORLD}/road/edges", rr.LineStrips2D(road_edges(main, minor, lane), colors=[(120, 120, 120)],
-                                                   radii=[0.15], draw_order=1.0), static=True)
-    rec.log(f"{WORLD}/road/lane_lines", rr.LineStrips2D(lane_lines(main, minor, lane),
-                                                        colors=[(235, 235, 140)], radii=[0.06],
-                                                        draw_order=1.0), static=True)
-    rec.log(f"{WORLD}/stop_line", rr.LineStrips2D([line_across(path, 0.0, lane / 2)], colors=[(255, 255, 255)],
-                                                  radii=[0.25], labels=["stop line"], draw_order=2.0),
-            static=True)
+    key = (world["main_road_length"], world["minor_road_length"], world["lane_width"], path.s_goal,
+           path.x.tobytes(), path.y.tobytes())
+    if key not in _STATIC_MAPS:
+        if len(_STATIC_MAPS) >= 8:
+            _STATIC_MAPS.clear()
+        _STATIC_MAPS[key] = static_map(path, *key[:3])
+    for entity, archetype in _STATIC_MAPS[key].items():
+        rec.log(entity, archetype, static=True)
+
+
+_STATIC_MAPS: dict[tuple[Any, ...], dict[str, Any]] = {}  # built once per (road, path) in a process
+
+
+def static_map(path: EgoPath, main: float, minor: float, lane: float) -> dict[str, Any]:
+    """The static map's archetypes: the same for every episode of a run."""
     zone = np.array([[-lane, -lane], [lane, -lane], [lane, lane], [-lane, lane], [-lane, -lane]])
-    rec.log(f"{WORLD}/conflict_zone", rr.LineStrips2D([zone], colors=[(255, 120, 0)], radii=[0.12],
-                                                      labels=["conflict zone"], draw_order=2.0), static=True)
-    rec.log(f"{WORLD}/goal", rr.LineStrips2D([line_across(path, path.s_goal, lane / 2)], colors=[(60, 200, 60)],
-                                             radii=[0.25], labels=["goal"], draw_order=2.0), static=True)
-    rec.log(f"{WORLD}/ego_path", rr.LineStrips2D([np.stack([path.x, path.y], axis=1)], colors=[(30, 144, 255)],
-                                                 radii=[0.08], draw_order=1.5), static=True)
+    return {
+        WORLD: rr.Transform3D(scale=[1.0, -1.0, 1.0]),
+        f"{WORLD}/road/edges": rr.LineStrips2D(road_edges(main, minor, lane), colors=[(120, 120, 120)],
+                                               radii=[0.15], draw_order=1.0),
+        f"{WORLD}/road/lane_lines": rr.LineStrips2D(lane_lines(main, minor, lane), colors=[(235, 235, 140)],
+                                                    radii=[0.06], draw_order=1.0),
+        f"{WORLD}/stop_line": rr.LineStrips2D([line_across(path, 0.0, lane / 2)], colors=[(255, 255, 255)],
+                                              radii=[0.25], labels=["stop line"], draw_order=2.0),
+        f"{WORLD}/conflict_zone": rr.LineStrips2D([zone], colors=[(255, 120, 0)], radii=[0.12],
+                                                  labels=["conflict zone"], draw_order=2.0),
+        f"{WORLD}/goal": rr.LineStrips2D([line_across(path, path.s_goal, lane / 2)], colors=[(60, 200, 60)],
+                                         radii=[0.25], labels=["goal"], draw_order=2.0),
+        f"{WORLD}/ego_path": rr.LineStrips2D([np.stack([path.x, path.y], axis=1)], colors=[(30, 144, 255)],
+                                             radii=[0.08], draw_order=1.5),
+    }
 
 
 # -- columns -------------------------------------------------------------------------------------
@@ -401,9 +512,8 @@ def send_buffer(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
         rec.send_columns(LOG, indexes=buffer.log.indexes(),
                          columns=rr.TextLog.columns(**buffer.log.columns()).partition(buffer.log.lengths))
     for name, series in buffer.series.items():
-        rec.send_columns(f"{PLOTS}/{name}", indexes=[rr.TimeColumn("step", sequence=series.steps),
-                                                     rr.TimeColumn("sim_time", duration=series.times)],
-                         columns=rr.Scalars.columns(scalars=series.values))
+        rec.send_columns(f"{PLOTS}/{name}", indexes=time_columns(series.steps, series.times),
+                         columns=rr.Scalars.columns(scalars=np.asarray(series.values, np.float64)))
 
 
 def send_shapes(rec: rr.RecordingStream, entity: str, archetype: Any, batches: Batches, radius: float,
@@ -435,15 +545,33 @@ def send_metadata(rec: rr.RecordingStream, header: EpisodeHeader, result: Episod
         "wall_time": result.wall_time, "started_at": header.started_at, "ended_at": time.time(),
         "git_commit": git_commit(), "policy": header.config["policy"], "scenario": header.config["scenario"],
         "recording_id": recording_id(header.episode_id, header.seeds.episode)})
-    send_property(rec, "config", {"json": json.dumps(header.config), **{
-        k: v for k, v in flatten(header.config).items() if not isinstance(v, list)}})
+    rec.send_property("config", config_values(json.dumps(header.config)))
     send_property(rec, "seeds", header.seeds.to_dict())
-    send_property(rec, "versions", header.versions)
-    send_property(rec, "ego_path", {"json": json.dumps(header.path.to_dict())})
+    rec.send_property("versions", property_values("versions", json.dumps(header.versions)))
+    rec.send_property("ego_path", property_values("ego_path", json.dumps({"json": json.dumps(header.path.to_dict())})))
+
+
+@functools.lru_cache(maxsize=8)
+def config_values(config_json: str) -> rr.AnyValues:
+    """The `config` property group (the whole config as JSON, and every scalar key flattened):
+    built once per config, as every episode of a run shares it."""
+    config = json.loads(config_json)
+    return _any_values("config", {"json": config_json, **{
+        k: v for k, v in flatten(config).items() if not isinstance(v, list)}})
+
+
+@functools.lru_cache(maxsize=8)
+def property_values(group: str, values_json: str) -> rr.AnyValues:
+    """A property group that repeats across episodes (versions, path), built once."""
+    return _any_values(group, json.loads(values_json))
+
+
+def _any_values(group: str, values: dict[str, Any]) -> rr.AnyValues:
+    return rr.AnyValues(**{f"{group}.{k}": v for k, v in values.items()})
 
 
 def send_property(rec: rr.RecordingStream, group: str, values: dict[str, Any]) -> None:
     """One property group. Every property lands on the same entity, where components of the same
     name collide across groups (a seed named `policy` vanished beside the config's `policy`): so
     each name carries its group, `seeds.policy`, and readers strip it."""
-    rec.send_property(group, rr.AnyValues(**{f"{group}.{k}": v for k, v in values.items()}))
+    rec.send_property(group, _any_values(group, values))

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 from intersect.config import EpisodeConfig, to_dict
-from intersect.episode import software_versions
 from intersect.seeds import episode_seed
 
 MANIFEST = "manifest.json"
@@ -67,6 +66,8 @@ class RunDirectory:
                rrd: bool = True) -> list[PlannedEpisode]:
         if self.root.exists() and not self.root.is_dir():
             raise RunError(f"output path {self.root} is a file: give a directory")
+        from intersect.episode import software_versions  # SUMO, filterpy, scipy: only when running
+
         planned = plan_episodes(run_seed, episodes)
         (self.root / "episodes").mkdir(parents=True, exist_ok=True)
         manifest = {"format": RUN_FORMAT, "run_seed": run_seed, "config": to_dict(config),
@@ -98,16 +99,34 @@ class RunDirectory:
     def episode_files(self, planned: PlannedEpisode, rrd: bool) -> list[Path]:
         return [self.root / planned.file, *([self.root / rrd_file(planned.file)] if rrd else [])]
 
+    def _listing(self, planned: list[PlannedEpisode]) -> set[str]:
+        """Every file name beside the planned episodes, relative to the run directory, from one
+        os.scandir per folder (not one stat per file: 10,000 episodes list in tens of ms)."""
+        names: set[str] = set()
+        for folder in {Path(p.file).parent.as_posix() for p in planned}:
+            try:
+                with os.scandir(self.root / folder) as entries:
+                    prefix = "" if folder == "." else f"{folder}/"
+                    names.update(prefix + e.name for e in entries)
+            except (FileNotFoundError, NotADirectoryError):
+                continue
+        return names
+
+    def _status(self) -> list[tuple[PlannedEpisode, bool]]:
+        """Each planned episode and whether all its files exist under their final names."""
+        manifest = self.manifest()
+        rrd = bool(manifest.get("rrd", False))
+        planned = [PlannedEpisode(**e) for e in manifest["episodes"]]
+        names = self._listing(planned)
+        return [(p, p.file in names and (not rrd or rrd_file(p.file) in names)) for p in planned]
+
     def completed(self) -> list[Path]:
         """The .mcap of every episode whose files all exist under their final names."""
-        rrd = self.rrd
-        return [self.root / p.file for p in self.planned()
-                if all(f.exists() for f in self.episode_files(p, rrd))]
+        return [self.root / p.file for p, done in self._status() if done]
 
     def missing(self) -> list[PlannedEpisode]:
         """Planned episodes with some file missing: `--resume` runs exactly these, same seeds."""
-        rrd = self.rrd
-        return [p for p in self.planned() if not all(f.exists() for f in self.episode_files(p, rrd))]
+        return [p for p, done in self._status() if not done]
 
     def remove_partials(self) -> list[Path]:
         """Delete the `.part` files a killed run left behind; returns what it deleted."""

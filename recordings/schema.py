@@ -33,7 +33,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "/truth": _obj({**STAMP, "ego": _obj({"s": NUM, **BOX}), "cars": _arr(_obj({"id": STR, **BOX}))}),
     "/observation": _obj({**STAMP, "measurements": _arr(_obj(
         {"id": STR, "x": NUM, "y": NUM, "heading": NUM, "speed": NUM, "length": NUM, "width": NUM}))}),
-    "/belief": _obj({**STAMP, "decision": INT, "tracks": _arr(_obj(
+    "/belief": _obj({**STAMP, "decision": INT, "ego": _obj({"s": NUM, **BOX}), "tracks": _arr(_obj(
         {"id": STR, "mean": _arr(NUM), "cov": _arr(NUM), "mu_cv": NUM, "mu_ca": NUM, "heading": NUM,
          "length": NUM, "width": NUM, "age": INT}))}),
     "/prediction": _obj({**STAMP, "decision": INT, "dt": NUM, "tracks": _arr(_obj(
