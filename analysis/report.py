@@ -269,8 +269,10 @@ def runs_section(dirs: Sequence[Path], frame: pl.DataFrame) -> list[str]:
     return lines + [""]
 
 
-def build_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str = "") -> tuple[str, list[Path]]:
-    """The report's Markdown and the figure files it wrote."""
+def build_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str = "",
+                 discussion: str | None = None) -> tuple[str, list[Path]]:
+    """The report's Markdown and the figure files it wrote. `discussion` (Markdown, the author's
+    reading of the differences) replaces the per-difference placeholders when given."""
     frames = [episodes([Path(d)]).with_columns(pl.lit(str(d)).alias("_run")) for d in dirs]
     frame = pl.concat(frames, how="diagonal_relaxed")
     lines = ["# Results: the paper reproduced from recordings", "",
@@ -303,19 +305,21 @@ def build_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str
                   "Measured against the paper's statements:", "", *facts(csv), ""]
         diffs.append(f"- {title.split(':')[0]}: compare the measured statements above with the paper's.")
     lines += ["## Differences from the paper", "",
-              "Each paper value outside our 95% interval, and each figure; the discussion is the author's to write.",
-              ""]
+              "Each paper value outside our 95% interval, and each figure.", ""]
     for d in diffs:
-        lines += [d, "", PLACEHOLDER, ""]
+        lines += [d, ""] if discussion is not None else [d, "", PLACEHOLDER, ""]
     if not diffs:
         lines += ["No paper value lies outside our intervals.", ""]
+    if discussion is not None:
+        lines += ["## Discussion", "", discussion.strip(), ""]
     lines += runs_section(dirs, frame)
     return "\n".join(lines).rstrip() + "\n", written
 
 
-def write_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str = "") -> list[Path]:
+def write_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str = "",
+                 discussion: str | None = None) -> list[Path]:
     """Write the report (and its figures); returns the files written."""
-    text, written = build_report(dirs, out, figure_dir, command)
+    text, written = build_report(dirs, out, figure_dir, command, discussion)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}")
     tmp.write_text(text)

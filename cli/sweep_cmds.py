@@ -172,6 +172,8 @@ def report(
     out: Annotated[Path, typer.Option(help="The Markdown report to write")] = Path("docs/RESULTS.md"),
     figures: Annotated[Path | None, typer.Option(help="Directory for its figures (default: results/ beside "
                                                  "the report)")] = None,
+    discussion: Annotated[Path | None, typer.Option(help="Markdown file: the author's discussion of the "
+                                                    "differences, included as its own section")] = None,
 ) -> None:
     """The paper's Tables IV and V and Figs. 4-6 from recordings, beside the paper's numbers."""
     from analysis.report import write_report
@@ -183,8 +185,13 @@ def report(
     if not runs:
         fail(f"no run directories in {', '.join(map(str, dirs))}")
     fig_dir = figures or out.parent / "results"
+    if discussion is not None and not discussion.is_file():
+        fail(f"--discussion {discussion}: no such file")
     command = "intersect report " + " ".join(map(str, dirs)) + f" --out {out}"
-    written = write_report(runs, out, fig_dir, command=command)
+    if discussion is not None:
+        command += f" --discussion {discussion}"
+    text = discussion.read_text() if discussion is not None else None
+    written = write_report(runs, out, fig_dir, command=command, discussion=text)
     for path in written:
         print(path)
 

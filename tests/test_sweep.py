@@ -184,3 +184,19 @@ def test_shipped_experiment_files_parse() -> None:
     fig5 = sw.load_experiment(ROOT / "experiments" / "fig5_tradeoff.toml")
     paper = [p for p in fig5.points if p.name == "policy=pomcp,reward=cost=4.99"][0]
     assert paper.config.reward == type(paper.config.reward)()  # Table III itself
+
+
+def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path: Path) -> None:
+    from analysis.report import PLACEHOLDER, build_report
+    from intersect.config import EpisodeConfig
+    from recordings.batch import run_batch
+    from recordings.run import RunDirectory
+
+    root = tmp_path / "ttc"
+    config = EpisodeConfig(scenario="right", policy="ttc").validate()
+    run_batch(config, root, RunDirectory(root).create(config, run_seed=3, episodes=4, rrd=False), rrd=False)
+    bare, _ = build_report([root], tmp_path / "R.md", tmp_path / "fig")
+    with_text, _ = build_report([root], tmp_path / "R.md", tmp_path / "fig", discussion="Measured reasons.")
+    assert "outside the 95% interval" in bare  # four short TTC episodes cannot match 10.73 s
+    assert PLACEHOLDER in bare and PLACEHOLDER not in with_text
+    assert "## Discussion\n\nMeasured reasons." in with_text
