@@ -11,7 +11,9 @@ lane overlaps [u_lo, u_hi].
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -145,6 +147,24 @@ def post_encroachment(t: np.ndarray, ego_inside: np.ndarray, car_inside: np.ndar
     return float(te[0] - tc[tc < te[0]].max())
 
 
+_GEOMETRY: dict[int, tuple[EgoPath, dict[tuple[Any, ...], Any]]] = {}  # id(path) -> (path, its cache)
+
+
+def _cached(path: EgoPath, key: tuple[Any, ...], compute: Callable[[], Any]) -> Any:
+    """`compute()`, kept per path object: the footprints and conflict areas depend only on the path,
+    the ego's size and the lane, so the episodes of a run (sharing one parsed path) compute them once.
+    The path is held, so its id is not reused while cached."""
+    entry = _GEOMETRY.get(id(path))
+    if entry is None or entry[0] is not path:
+        if len(_GEOMETRY) >= 8:
+            _GEOMETRY.clear()
+        entry = _GEOMETRY[id(path)] = (path, {})
+    cache = entry[1]
+    if key not in cache:
+        cache[key] = compute()
+    return cache[key]
+
+
 def conflict_measures(ego: EgoTrack, cars: CarTracks, path: EgoPath, ego_length: float,
                       ego_width: float) -> dict[str, float | str | None]:
     """min_ttc (s) and min_pet (s) over every car and step, with the car each was against."""
@@ -152,7 +172,10 @@ def conflict_measures(ego: EgoTrack, cars: CarTracks, path: EgoPath, ego_length:
                                           "min_pet": None, "min_pet_car": None}
     if cars.step.size == 0 or ego.step.size == 0:
         return out
-    corners = footprints(path, ego_length, ego_width)[junction(path)]
+    inside = _cached(path, ("junction",), lambda: junction(path))
+    corners = _cached(path, ("corners", ego_length, ego_width),
+                      lambda: footprints(path, ego_length, ego_width)[inside])
+    s_path = _cached(path, ("s",), lambda: path.s[inside])
     heading, offset = lane_keys(cars)
     index = np.searchsorted(ego.step, cars.step)
     s_e, v_e = ego.s[index], ego.speed[index]
@@ -161,7 +184,9 @@ def conflict_measures(ego: EgoTrack, cars: CarTracks, path: EgoPath, ego_length:
     inside_car = np.zeros(cars.step.size, bool)
     for h, o in set(zip(heading.tolist(), offset.tolist(), strict=True)):
         rows = (heading == h) & (offset == o)
-        area = conflict_area(path.s[junction(path)], corners, h, o, float(cars.width[rows].max()) / 2)
+        half_width = float(cars.width[rows].max()) / 2
+        area = _cached(path, ("area", ego_length, ego_width, h, o, half_width),
+                       lambda: conflict_area(s_path, corners, h, o, half_width))  # noqa: B023 - called at once
         if area is None:
             continue
         u = math.cos(h) * cars.x[rows] + math.sin(h) * cars.y[rows]

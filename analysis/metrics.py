@@ -18,8 +18,8 @@ paper's wording.
 from __future__ import annotations
 
 import functools
-import json
 import math
+import operator
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,7 @@ import polars as pl
 from analysis.conflict import CarTracks, EgoTrack, conflict_measures
 from analysis.frames import car_rows, cars_frame
 from intersect.geometry import EgoPath
-from recordings.mcap_reader import EpisodeRecording, read_episode
+from recordings.mcap_reader import EpisodeRecording, loads, read_episode
 from recordings.schema import META_HEADER
 
 BRAKING_THRESHOLD = 1.0  # m/s^2: deceleration that counts as braking
@@ -139,14 +139,17 @@ _EGO = ("t", "step", "s", "speed", "accel")
 _CAR = ("x", "y", "heading", "speed", "accel", "length", "width")
 
 
+_car_values = operator.itemgetter(*_CAR)
+
+
 def truth_tracks(messages: list[dict[str, Any]]) -> tuple[EgoTrack, CarTracks]:
     """The ego's and the other cars' rows of decoded /truth messages, as arrays (nulls, i.e. non-finite
     values, become NaN): the same arrays as through truth_frame, without building polars frames."""
-    ego = np.array([(m["t"], m["step"], m["ego"]["s"], m["ego"]["speed"], m["ego"]["accel"]) for m in messages],
+    ego = np.array([(m["t"], m["step"], e["s"], e["speed"], e["accel"]) for m in messages for e in (m["ego"],)],
                    float).reshape(-1, len(_EGO))
     counts = [len(m["cars"]) for m in messages]
     cars = [c for m in messages for c in m["cars"]]
-    box = np.array([[c[k] for k in _CAR] for c in cars], float).reshape(-1, len(_CAR))
+    box = np.array(list(map(_car_values, cars)), float).reshape(-1, len(_CAR))
     row = np.repeat(np.arange(len(messages)), counts)
     step = ego[:, 1].astype(np.int64)
     ids = np.empty(len(cars), object)
@@ -158,13 +161,13 @@ def truth_tracks(messages: list[dict[str, Any]]) -> tuple[EgoTrack, CarTracks]:
 @functools.lru_cache(maxsize=32)
 def _json(text: str) -> Any:
     """Parsed header JSON (config), shared by the episodes of a run: parsed once per process."""
-    return json.loads(text)
+    return loads(text)
 
 
 @functools.lru_cache(maxsize=32)
 def _path(text: str) -> EgoPath:
     """The ego's path from its header JSON (~15 KB), parsed once per process for a run's episodes."""
-    return EgoPath.from_dict(json.loads(text))
+    return EgoPath.from_dict(loads(text))
 
 
 def episode_metrics(recording: EpisodeRecording) -> dict[str, Any]:
@@ -180,7 +183,7 @@ def episode_metrics(recording: EpisodeRecording) -> dict[str, Any]:
     return {
         "episode_id": summary["episode_id"], "file": str(recording.path),
         "policy": config["policy"], "scenario": config["scenario"],
-        "density": config["world"]["density"], "seed": json.loads(header["seeds"])["episode"],
+        "density": config["world"]["density"], "seed": loads(header["seeds"])["episode"],
         "outcome": summary["outcome"], "collision": collided(summary),
         "success": summary["outcome"] == "success", "timeout": summary["outcome"] == "timeout",
         "collision_with": summary["collision_with"], "duration": summary["t_end"],
@@ -212,7 +215,7 @@ def episode_row(path: Path) -> dict[str, Any]:
 
 @functools.lru_cache(maxsize=32)
 def _flat_config(text: str) -> dict[str, Any]:
-    return {f"config.{k}": v for k, v in flatten(json.loads(text)).items()}
+    return {f"config.{k}": v for k, v in flatten(loads(text)).items()}
 
 
 def episodes_frame(paths: Iterable[Path]) -> pl.DataFrame:

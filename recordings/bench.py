@@ -43,6 +43,8 @@ class OverheadReport:
     steps: int
     wall_s: dict[str, float]  # variant -> total wall time over the episodes, recorders' end() included
     overhead: dict[str, float]  # variant -> (wall - bare) / bare
+    cpu_s: dict[str, float]  # variant -> this process's CPU time over the episodes (all its threads)
+    cpu_overhead: dict[str, float]  # variant -> (cpu - bare) / bare: less moved by a shared machine
     mcap_bytes_per_episode: float
     rrd_bytes_per_episode: float
     mcap_bytes_per_step: float
@@ -52,16 +54,18 @@ class OverheadReport:
         return asdict(self)
 
 
-def _timed(config: EpisodeConfig, seed: int, recorders: list[Recorder]) -> tuple[float, int]:
-    start = time.perf_counter()
+def _timed(config: EpisodeConfig, seed: int, recorders: list[Recorder]) -> tuple[float, float, int]:
+    start, cpu = time.perf_counter(), time.process_time()
     result = run_episode(config, seed, recorders, episode_id="bench")
-    return time.perf_counter() - start, result.steps
+    return time.perf_counter() - start, time.process_time() - cpu, result.steps
 
 
 def measure_overhead(config: EpisodeConfig, episodes: int, run_seed: int = 0) -> OverheadReport:
     """Each episode run once per variant, variants interleaved so that drift in the machine's speed
-    falls on all of them alike; the first, warm-up episode (imports, JIT) is not counted."""
+    falls on all of them alike, in alternating order (forwards, then backwards) so that no variant
+    always runs first or last; the first, warm-up episode (imports, JIT) is not counted."""
     wall = dict.fromkeys(VARIANTS, 0.0)
+    cpu = dict.fromkeys(VARIANTS, 0.0)
     sizes = {"mcap": 0, "rrd": 0}
     steps = 0
     with tempfile.TemporaryDirectory(prefix="intersect-bench-") as tmp:
@@ -69,14 +73,17 @@ def measure_overhead(config: EpisodeConfig, episodes: int, run_seed: int = 0) ->
         run_episode(config, episode_seed(run_seed, 10_000), mcap_and_rrd(root, "warmup"))
         for index in range(episodes):
             seed = episode_seed(run_seed, index)
-            for variant, factory in VARIANTS.items():
-                seconds, steps_here = _timed(config, seed, factory(root, f"{variant}-{index}"))
+            order = list(VARIANTS) if index % 2 == 0 else list(VARIANTS)[::-1]
+            for variant in order:
+                seconds, cpu_seconds, steps_here = _timed(config, seed, VARIANTS[variant](root, f"{variant}-{index}"))
                 wall[variant] += seconds
+                cpu[variant] += cpu_seconds
             steps += steps_here
             sizes["mcap"] += (root / f"mcap+rrd-{index}.mcap").stat().st_size
             sizes["rrd"] += (root / f"mcap+rrd-{index}.rrd").stat().st_size
     overhead = {v: (wall[v] - wall["bare"]) / wall["bare"] for v in VARIANTS if v != "bare"}
-    return OverheadReport(config.policy, config.scenario, episodes, steps, wall, overhead,
+    cpu_overhead = {v: (cpu[v] - cpu["bare"]) / cpu["bare"] for v in VARIANTS if v != "bare"}
+    return OverheadReport(config.policy, config.scenario, episodes, steps, wall, overhead, cpu, cpu_overhead,
                           sizes["mcap"] / episodes, sizes["rrd"] / episodes, sizes["mcap"] / steps,
                           sizes["rrd"] / steps)
 

@@ -12,10 +12,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+import orjson
+
 from recordings.schema import META_HEADER, META_RESULT, TOPICS
 
 if TYPE_CHECKING:
     import polars as pl
+
+
+def loads(data: bytes | str) -> Any:
+    """JSON -> Python with orjson (several times faster than json); what orjson refuses but json reads
+    (NaN or Infinity tokens, integers beyond 64 bits) goes through json, so the result is the same."""
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return json.loads(data)
 
 
 class RecordingError(Exception):
@@ -42,7 +54,7 @@ class EpisodeRecording:
 
     def records(self, topic: str) -> list[dict[str, Any]]:
         raw = self.messages.get(topic)
-        return json.loads(b"[" + b",".join(raw) + b"]") if raw else []
+        return loads(b"[" + b",".join(raw) + b"]") if raw else []
 
     def frame(self, topic: str) -> pl.DataFrame:
         """All messages of a topic as one frame (nested lists/structs kept as polars types)."""
@@ -94,10 +106,14 @@ def _library_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[s
 
 
 MAGIC = b"\x89MCAP0\r\n"
-OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_METADATA, OP_METADATA_INDEX, OP_MESSAGE = 0x04, 0x06, 0x08, 0x0C, 0x0D, 0x05
+OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_METADATA, OP_METADATA_INDEX = (
+    0x04, 0x05, 0x06, 0x07, 0x08, 0x0C, 0x0D)
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _RECORD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_MESSAGE_START = struct.Struct("<BQH")  # a message record's opcode, length and channel id
+_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, byte length of the pairs
+_INDEX_ENTRY = struct.Struct("<HQ")  # a chunk index's channel id -> message index offset
 
 
 class _Unexpected(Exception):
@@ -121,8 +137,9 @@ def _string_map(buf: bytes | memoryview, pos: int) -> tuple[dict[str, str], int]
 def fast_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, str]], dict[str, list[bytes]]]:
     """Metadata and the raw messages of `topics` from an indexed, zstd- (or un-) compressed MCAP file,
     with plain struct parsing: the summary section names each chunk's channels, so chunks without a
-    wanted topic are never decompressed, and a chunk's records are walked in one loop. Raises on any
-    layout it does not expect (the caller then uses the library)."""
+    wanted topic are never decompressed, and each chunk's MessageIndex records give the offsets of
+    the wanted messages, so the others are never touched. Raises on any layout it does not expect
+    (the caller then uses the library)."""
     import zstandard
 
     data = path.read_bytes()
@@ -136,7 +153,8 @@ def fast_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, 
     if summary_start == 0:
         raise _Unexpected("no summary")
     wanted: dict[int, str] = {}
-    chunks: list[tuple[int, str, int, set[int]]] = []  # offset, compression, uncompressed size, channels
+    # offset, compression, uncompressed size, {channel id: offset of its message index record}
+    chunks: list[tuple[int, str, int, dict[int, int]]] = []
     metadata_offsets: list[int] = []
     names = set(topics)
     pos = summary_start
@@ -151,7 +169,7 @@ def fast_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, 
         elif opcode == OP_CHUNK_INDEX:
             (chunk_start,) = _U64.unpack_from(data, body + 16)
             (map_len,) = _U32.unpack_from(data, body + 32)
-            channels = {_U16.unpack_from(data, body + 36 + k)[0] for k in range(0, map_len, 10)}
+            channels = dict(_INDEX_ENTRY.iter_unpack(data[body + 36:body + 36 + map_len]))
             after = body + 36 + map_len + 8
             compression, after = _string(data, after)
             (uncompressed,) = _U64.unpack_from(data, after + 8)
@@ -169,7 +187,7 @@ def fast_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, 
     messages: dict[str, list[bytes]] = {t: [] for t in wanted.values()}
     decompressor = zstandard.ZstdDecompressor()
     for chunk_start, compression, uncompressed, channels in chunks:
-        if not channels & wanted.keys():
+        if not channels.keys() & wanted.keys():
             continue
         opcode, _ = _RECORD.unpack_from(data, chunk_start)
         if opcode != OP_CHUNK:
@@ -185,16 +203,26 @@ def fast_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, 
             raise _Unexpected(f"compression {compression!r}")
         if len(records) != uncompressed:
             raise _Unexpected("chunk size")
-        pos, end = 0, len(records)
-        while pos < end:
-            opcode, length = _RECORD.unpack_from(records, pos)
-            if opcode == OP_MESSAGE:
-                (channel_id,) = _U16.unpack_from(records, pos + 9)
-                topic = wanted.get(channel_id)
-                if topic is not None:
-                    messages[topic].append(records[pos + 9 + _MESSAGE_HEAD.size:pos + 9 + length])
-            pos += 9 + length
+        for channel_id in channels.keys() & wanted.keys():
+            messages[wanted[channel_id]].extend(_indexed(data, channels[channel_id], channel_id, records))
     return metadata, {t: m for t, m in messages.items() if m}
+
+
+def _indexed(data: bytes, index_offset: int, channel_id: int, records: bytes) -> list[bytes]:
+    """The messages of one channel in one decompressed chunk, found by the chunk's MessageIndex record
+    for that channel (offsets into the chunk), in file order: only the wanted records are touched."""
+    opcode, length, index_channel, pairs_len = _MESSAGE_INDEX_HEAD.unpack_from(data, index_offset)
+    if opcode != OP_MESSAGE_INDEX or index_channel != channel_id or pairs_len % 16 or pairs_len + 6 != length:
+        raise _Unexpected("message index")
+    offsets = np.frombuffer(data, "<u8", pairs_len // 8, index_offset + _MESSAGE_INDEX_HEAD.size)[1::2]
+    out = []
+    head, size = _MESSAGE_START, _MESSAGE_START.size + _MESSAGE_HEAD.size - 2
+    for pos in np.sort(offsets).tolist():
+        opcode, length, channel = head.unpack_from(records, pos)
+        if opcode != OP_MESSAGE or channel != channel_id:
+            raise _Unexpected("message index points elsewhere")
+        out.append(records[pos + size:pos + 9 + length])
+    return out
 
 
 def iter_episodes(paths: Iterable[str | Path], topics: tuple[str, ...] = TOPICS,

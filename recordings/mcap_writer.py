@@ -13,9 +13,11 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
+from intersect.geometry import EgoPath
 from recordings.interactions import Interaction, InteractionTracker
 from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS
 
@@ -31,6 +33,21 @@ def git_commit() -> str:
         return "unknown"
 
 
+def path_json(path: EgoPath) -> str:
+    """`json.dumps(path.to_dict())` (~15 KB), built once per path: the episodes of a run share it."""
+    key = (path.s.tobytes(), path.x.tobytes(), path.y.tobytes(), path.heading.tobytes(), path.s_entry,
+           path.s_exit, path.s_goal)
+    text = _PATH_JSON.get(key)
+    if text is None:
+        if len(_PATH_JSON) >= 8:
+            _PATH_JSON.clear()
+        text = _PATH_JSON[key] = json.dumps(path.to_dict())
+    return text
+
+
+_PATH_JSON: dict[tuple[Any, ...], str] = {}
+
+
 BOX_FIELDS = ("x", "y", "heading", "speed", "accel", "length", "width")
 _EGO_KEYS = ("s", *BOX_FIELDS)
 _CAR_KEYS = ("id", *BOX_FIELDS)
@@ -38,6 +55,8 @@ _MEASUREMENT_KEYS = ("id", "x", "y", "heading", "speed", "length", "width")
 _ego_values = operator.attrgetter(*_EGO_KEYS)
 _car_values = operator.attrgetter(*BOX_FIELDS)
 _measurement_values = operator.attrgetter(*_MEASUREMENT_KEYS[1:])
+_ERROR_KEYS = ("t_made", "pred_x", "pred_y", "true_x", "true_y", "error_m")
+_error_values = operator.attrgetter(*_ERROR_KEYS)
 
 
 def rounded(rows: list[tuple[float, ...]], width: int, decimals: int = 4) -> list[list[float]]:
@@ -69,19 +88,19 @@ def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any
         out.append(("/belief", {**stamp, "decision": rec.decision_index, "ego": {
             "s": ego.s, "x": ego.x, "y": ego.y, "heading": ego.heading, "speed": ego.speed, "accel": ego.accel,
             "length": ego.length, "width": ego.width}, "tracks": [
-            {"id": k.id, "mean": k.mean.tolist(), "cov": k.cov.ravel().tolist(), "mu_cv": float(k.mu[0]),
-             "mu_ca": float(k.mu[1]), "heading": k.heading, "length": k.length, "width": k.width,
-             "age": k.age} for k in rec.belief.tracks]}))
+            {"id": k.id, "mean": np.asarray(k.mean, float), "cov": np.asarray(k.cov, float).ravel(),
+             "mu_cv": float(k.mu[0]), "mu_ca": float(k.mu[1]), "heading": k.heading, "length": k.length,
+             "width": k.width, "age": k.age} for k in rec.belief.tracks]}))
     if rec.predictions is not None:
         out.append(("/prediction", {**rstamp, "decision": rec.decision_index, "dt": None, "tracks": [
             {"id": tid, "x": xy[0], "y": xy[1]}
             for tid, xy in ((tid, np.round(p, 4).T.tolist()) for tid, p in sorted(rec.predictions.items()))]}))
     if rec.prediction_errors:
+        errors = rec.prediction_errors
+        rows = rounded([_error_values(e) for e in errors], len(_ERROR_KEYS))
         out.append(("/prediction_error", {**rstamp, "errors": [
-            {"t_made": round(e.t_made, 4), "id": e.track_id, "horizon": e.horizon, "pred_x": round(e.pred_x, 4),
-             "pred_y": round(e.pred_y, 4), "true_x": round(e.true_x, 4), "true_y": round(e.true_y, 4),
-             "error": round(e.error_m, 4)}
-            for e in rec.prediction_errors]}))
+            {"t_made": row[0], "id": e.track_id, "horizon": e.horizon, "pred_x": row[1], "pred_y": row[2],
+             "true_x": row[3], "true_y": row[4], "error": row[5]} for e, row in zip(errors, rows, strict=True)]}))
     if rec.decision is not None:
         out.append(("/decision", {**stamp, "decision": rec.decision_index, "policy": policy,
                                   "accel": rec.decision.accel, "info": rec.decision.info}))
@@ -121,8 +140,6 @@ class McapRecorder:
         self._channels: dict[str, int] = {}
         self._policy = ""
         self._prediction_dt = 0.0
-        self._encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
-        self._fast_encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=True)
         self._interactions = InteractionTracker(3.2)
 
     def begin(self, header: EpisodeHeader) -> None:
@@ -130,10 +147,8 @@ class McapRecorder:
         self._file = open(self.part, "wb")  # noqa: SIM115 - closed in end()/abort()
         self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="intersect")
-        for topic, schema in SCHEMAS.items():
-            sid = self._writer.register_schema(name=f"intersect{topic.replace('/', '.')}",
-                                               encoding="jsonschema",
-                                               data=json.dumps(schema).encode())
+        for topic, name, data in _schema_records():
+            sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
             self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
                                                                   schema_id=sid)
         self._policy = header.config["policy"]
@@ -141,24 +156,14 @@ class McapRecorder:
         self._interactions = InteractionTracker(header.config["world"]["lane_width"])
         self._writer.add_metadata(META_HEADER, {
             "format": FORMAT, "episode_id": header.episode_id, "config": json.dumps(header.config),
-            "seeds": json.dumps(header.seeds.to_dict()), "path": json.dumps(header.path.to_dict()),
+            "seeds": json.dumps(header.seeds.to_dict()), "path": path_json(header.path),
             "versions": json.dumps(header.versions), "git_commit": git_commit(),
             "started_at": repr(header.started_at)})
 
     def _write(self, topic: str, t: float, message: dict[str, Any]) -> None:
         assert self._writer is not None
         stamp = int(round(t * 1e9))
-        data = self._encode(message, DECIMALS.get(topic) if topic in ROUNDED_LATE else None)
-        self._writer.add_message(self._channels[topic], log_time=stamp, data=data, publish_time=stamp)
-
-    def _encode(self, message: dict[str, Any], decimals: int | None) -> bytes:
-        """JSON bytes; non-finite floats as null. Without rounding, the message is encoded as it is
-        and walked (slowly) only when the encoder met a non-finite float (rounded floats stay so)."""
-        if decimals is None:
-            data = self._fast_encoder.encode(message)
-            if "NaN" not in data and "Infinity" not in data:
-                return data.encode()
-        return self._encoder.encode(_clean(message, decimals)).encode()
+        self._writer.add_message(self._channels[topic], log_time=stamp, data=encode(message), publish_time=stamp)
 
     def on_step(self, record: StepRecord) -> None:
         current, onsets = self._interactions.update(record.truth)
@@ -188,20 +193,45 @@ class McapRecorder:
 
 # Decimal places kept per topic: 0.1 mm and 0.1 mm/s are far below the sensor's noise. The belief
 # and decision keep full precision: re-planning from a recording must see exactly what the planner saw.
+# step_messages and interaction_messages round these topics as they build them (numpy, per step).
 DECIMALS = {"/truth": 4, "/observation": 4, "/prediction": 4, "/prediction_error": 4, "/interaction": 4}
-# step_messages and interaction_messages round these topics as they build them; any other topic of
-# DECIMALS would be rounded by a (slow) walk of the message at encoding.
-ROUNDED_LATE = frozenset(DECIMALS) - {"/truth", "/observation", "/prediction", "/prediction_error", "/interaction"}
+
+_ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
-def _clean(value: Any, decimals: int | None = None) -> Any:
-    """Non-finite floats become null (JSON has no inf/nan); floats rounded to `decimals`."""
+def _default(value: Any) -> Any:
+    """What orjson does not encode natively: non-contiguous numpy arrays, numpy scalars of other types."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot encode {type(value).__name__}")
+
+
+def encode(message: dict[str, Any]) -> bytes:
+    """Compact JSON bytes, non-finite floats as null (orjson maps NaN and +-inf to null itself);
+    numpy arrays as lists. What orjson refuses (an int beyond 64 bits) goes through the json module."""
+    try:
+        return orjson.dumps(message, default=_default, option=_ORJSON)
+    except orjson.JSONEncodeError:
+        return json.dumps(_clean(message), separators=(",", ":"), allow_nan=False).encode()
+
+
+@functools.cache
+def _schema_records() -> tuple[tuple[str, str, bytes], ...]:
+    """(topic, schema name, schema JSON) of every channel, encoded once per process."""
+    return tuple((topic, f"intersect{topic.replace('/', '.')}", json.dumps(schema).encode())
+                 for topic, schema in SCHEMAS.items())
+
+
+def _clean(value: Any) -> Any:
+    """Non-finite floats become null (JSON has no inf/nan); numpy values become Python's."""
+    if isinstance(value, (np.ndarray, np.generic)):
+        value = value.tolist()
     if isinstance(value, float):
-        if not math.isfinite(value):
-            return None
-        return round(value, decimals) if decimals is not None else value
+        return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {k: _clean(v, decimals) for k, v in value.items()}
+        return {k: _clean(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_clean(v, decimals) for v in value]
+        return [_clean(v) for v in value]
     return value

@@ -18,13 +18,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from recordings.blueprint import LOG, PLOTS, WORLD, default_blueprint
 from recordings.interactions import Interaction, InteractionTracker
-from recordings.mcap_writer import git_commit
+from recordings.mcap_writer import git_commit, path_json
 
 APP_ID = "intersect"
 EGO_COLOUR = (30, 144, 255)
@@ -511,9 +512,34 @@ def send_buffer(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
     if buffer.log.steps:
         rec.send_columns(LOG, indexes=buffer.log.indexes(),
                          columns=rr.TextLog.columns(**buffer.log.columns()).partition(buffer.log.lengths))
-    for name, series in buffer.series.items():
-        rec.send_columns(f"{PLOTS}/{name}", indexes=time_columns(series.steps, series.times),
-                         columns=rr.Scalars.columns(scalars=np.asarray(series.values, np.float64)))
+    send_scalars(rec, buffer.series)
+
+
+def send_scalars(rec: rr.RecordingStream, series: dict[str, Series]) -> None:
+    """Every scalar series, one chunk each, straight to the native sender: what `send_columns` with
+    `rr.Scalars.columns` sends (the same timeline arrays, the same list<double> component with one
+    value per row, checked against rerun's own in the tests' recordings), without its ~0.1 ms of
+    Python per series."""
+    from rerun import bindings
+    from rerun._send_columns import build_column_args
+
+    descriptor, list_type = _scalars_component()
+    native = rec.to_native()
+    for name, s in series.items():
+        values = pa.array(np.asarray(s.values, np.float64), pa.float64())
+        offsets = pa.array(np.arange(len(values) + 1, dtype=np.int32))
+        bindings.send_arrow_chunk(f"{PLOTS}/{name}", timelines=build_column_args(time_columns(s.steps, s.times), [])[0],
+                                  components={descriptor: pa.ListArray.from_arrays(offsets, values, type=list_type)},
+                                  recording=native)
+
+
+@functools.cache
+def _scalars_component() -> tuple[Any, Any]:
+    """The component descriptor and arrow list type `rr.Scalars.columns` sends (asked of rerun once)."""
+    from rerun._send_columns import build_column_args
+
+    ((descriptor, array),) = build_column_args([], rr.Scalars.columns(scalars=np.zeros(1)))[1].items()
+    return descriptor, array.type
 
 
 def send_shapes(rec: rr.RecordingStream, entity: str, archetype: Any, batches: Batches, radius: float,
@@ -548,7 +574,7 @@ def send_metadata(rec: rr.RecordingStream, header: EpisodeHeader, result: Episod
     rec.send_property("config", config_values(json.dumps(header.config)))
     send_property(rec, "seeds", header.seeds.to_dict())
     rec.send_property("versions", property_values("versions", json.dumps(header.versions)))
-    rec.send_property("ego_path", property_values("ego_path", json.dumps({"json": json.dumps(header.path.to_dict())})))
+    rec.send_property("ego_path", property_values("ego_path", json.dumps({"json": path_json(header.path)})))
 
 
 @functools.lru_cache(maxsize=8)
