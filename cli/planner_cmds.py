@@ -7,6 +7,7 @@ from typing import Annotated
 import typer
 
 from cli.errors import fail, guarded
+from cli.groups import bench_group
 
 
 def bench_planner(
@@ -31,6 +32,4 @@ def bench_planner(
 
 
 def register(app: typer.Typer) -> None:
-    from cli.recording_cmds import _bench_group
-
-    _bench_group(app).command("planner")(guarded(bench_planner))
+    bench_group(app).command("planner")(guarded(bench_planner))

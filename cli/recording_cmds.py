@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from cli.errors import fail, guarded
+from cli.groups import bench_group
 
 
 def view(
@@ -67,16 +68,6 @@ def bench_recording(
           f"({report.rrd_bytes_per_step:.0f} B/step)")
 
 
-def _bench_group(app: typer.Typer) -> typer.Typer:
-    """The app's `bench` group, made here if no other module registered one first."""
-    for group in app.registered_groups:
-        if group.name == "bench" and group.typer_instance is not None:
-            return group.typer_instance
-    bench = typer.Typer(no_args_is_help=True, help="Benchmarks.")
-    app.add_typer(bench, name="bench")
-    return bench
-
-
 def register(app: typer.Typer) -> None:
     app.command("view")(guarded(view))
-    _bench_group(app).command("recording")(guarded(bench_recording))
+    bench_group(app).command("recording")(guarded(bench_recording))
