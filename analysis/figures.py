@@ -122,12 +122,13 @@ def fig5(frame: pl.DataFrame, out: Path) -> list[Path]:
         if table is None or table.is_empty():
             continue
         t = table.filter(pl.col("time_to_cross_mean").is_not_null()).sort("time_to_cross_mean")
-        xerr = [[m - lo for m, lo in zip(t["time_to_cross_mean"], t["time_to_cross_mean_lo"].fill_null(
+        # max(0, ...): a Wilson bound of a zero rate can sit a rounding error above it.
+        xerr = [[max(0.0, m - lo) for m, lo in zip(t["time_to_cross_mean"], t["time_to_cross_mean_lo"].fill_null(
                     t["time_to_cross_mean"]), strict=True)],
-                [hi - m for m, hi in zip(t["time_to_cross_mean"], t["time_to_cross_mean_hi"].fill_null(
+                [max(0.0, hi - m) for m, hi in zip(t["time_to_cross_mean"], t["time_to_cross_mean_hi"].fill_null(
                     t["time_to_cross_mean"]), strict=True)]]
-        yerr = [[100 * (m - lo) for m, lo in zip(t["collision_rate"], t["collision_rate_lo"], strict=True)],
-                [100 * (hi - m) for m, hi in zip(t["collision_rate"], t["collision_rate_hi"], strict=True)]]
+        yerr = [[max(0.0, 100 * (m - lo)) for m, lo in zip(t["collision_rate"], t["collision_rate_lo"], strict=True)],
+                [max(0.0, 100 * (hi - m)) for m, hi in zip(t["collision_rate"], t["collision_rate_hi"], strict=True)]]
         ax.errorbar(t["time_to_cross_mean"], [100 * v for v in t["collision_rate"]], xerr=xerr, yerr=yerr,
                     marker="o", capsize=3, label=label)
         for x, y, k in zip(t["time_to_cross_mean"], t["collision_rate"], t[key], strict=True):
