@@ -108,8 +108,11 @@ def fig4(frame: pl.DataFrame, out: Path) -> list[Path]:
     return save(fig, table, out, "fig4_ttc_threshold")
 
 
+FIG5_DENSITY = 0.2
+
+
 def fig5(frame: pl.DataFrame, out: Path) -> list[Path]:
-    right = subset(frame, scenario="right")
+    right = subset(frame, scenario="right", density=FIG5_DENSITY)  # Fig. 5 is at Table I's density
     ttc = metric_rows(subset(right, policy="ttc"), ["policy", "config.ttc.threshold"]) if right.height else None
     pomcp = subset(right, policy="pomcp")
     pomcp_rows = metric_rows(pomcp, ["policy", "config.reward.maintain"]) if pomcp.height else None
