@@ -11,7 +11,7 @@ import json
 import tomllib
 import types
 import typing
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
@@ -301,6 +301,3 @@ def load_toml(path: Path) -> dict[str, Any]:
     walk(data, "")
     return flat
 
-
-def evolve(config: EpisodeConfig, **changes: Any) -> EpisodeConfig:
-    return replace(config, **changes).validate()
