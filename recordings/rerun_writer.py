@@ -21,6 +21,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from intersect.config import dotted
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from recordings.blueprint import LOG, PLOTS, WORLD, default_blueprint
@@ -552,16 +553,6 @@ def send_shapes(rec: rr.RecordingStream, entity: str, archetype: Any, batches: B
     rec.send_columns(entity, indexes=batches.indexes(), columns=columns.partition(batches.lengths))
 
 
-def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            out.update(flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 def send_metadata(rec: rr.RecordingStream, header: EpisodeHeader, result: EpisodeResult) -> None:
     """Config, seeds, versions, commit and wall clock as recording properties."""
     send_property(rec, "episode", {
@@ -583,7 +574,7 @@ def config_values(config_json: str) -> rr.AnyValues:
     built once per config, as every episode of a run shares it."""
     config = json.loads(config_json)
     return _any_values("config", {"json": config_json, **{
-        k: v for k, v in flatten(config).items() if not isinstance(v, list)}})
+        k: v for k, v in dotted(config).items() if not isinstance(v, list)}})
 
 
 @functools.lru_cache(maxsize=8)

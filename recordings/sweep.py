@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from intersect.config import ConfigError, EpisodeConfig, to_dict, with_overrides
+from intersect.config import ConfigError, EpisodeConfig, dotted, to_dict, with_overrides
 from intersect.seeds import episode_seed
 from recordings.batch import EpisodeTask, TaskOutcome, iter_tasks, run_planned, worker_init
 from recordings.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text, rrd_file
@@ -89,21 +89,11 @@ class Experiment:
         return chosen
 
 
-def _flatten(node: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in node.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 def _label(value: Any) -> str:
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, dict):
-        return str(value.get("name", "+".join(_label(v) for v in _flatten(value).values())))
+        return str(value.get("name", "+".join(_label(v) for v in dotted(value).values())))
     return str(value)
 
 
@@ -114,7 +104,7 @@ def _safe_name(text: str) -> str:
 def _axis_settings(key: str, value: Any) -> dict[str, Any]:
     """One axis value as dotted overrides: a table bundles several fields set together."""
     if isinstance(value, dict):
-        return {f"{key}.{k}": v for k, v in _flatten(value).items() if k != "name"}
+        return {f"{key}.{k}": v for k, v in dotted(value).items() if k != "name"}
     return {key: value}
 
 
@@ -138,13 +128,13 @@ def _axes(block: dict[str, Any], where: str, prefix: str = "") -> list[tuple[str
     """A grid's axes in file order: dotted key -> its list of values (tables nest dotted keys)."""
     axes: list[tuple[str, list[Any]]] = []
     for key, values in block.items():
-        dotted = f"{prefix}{key}"
+        axis = f"{prefix}{key}"
         if isinstance(values, dict):
-            axes += _axes(values, where, f"{dotted}.")
+            axes += _axes(values, where, f"{axis}.")
             continue
         if not isinstance(values, list) or not values:
-            raise ExperimentError(f"{where}: axis {dotted!r} must be a non-empty list of values, got {values!r}")
-        axes.append((dotted, values))
+            raise ExperimentError(f"{where}: axis {axis!r} must be a non-empty list of values, got {values!r}")
+        axes.append((axis, values))
     return axes
 
 
@@ -153,7 +143,7 @@ def _listed_points(items: Any, where: str) -> list[tuple[str, dict[str, Any]]]:
         raise ExperimentError(f"{where} must be an array of tables: [[points]] blocks")
     out = []
     for n, item in enumerate(items):
-        settings = _flatten({k: v for k, v in item.items() if k != "name"})
+        settings = dotted({k: v for k, v in item.items() if k != "name"})
         lists = [k for k, v in settings.items() if isinstance(v, list) and k != "actions"]
         if lists:
             raise ExperimentError(f"{where}[{n}]: {lists[0]!r} is a list; a point sets single values "
@@ -187,7 +177,7 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
     base_table = data.get("base", {})
     if not isinstance(base_table, dict):
         raise ExperimentError(f"{source}: base must be a table of config fields")
-    base = _flatten(base_table)
+    base = dotted(base_table)
     grids = data.get("grid", [])
     grids = [grids] if isinstance(grids, dict) else grids
     if not isinstance(grids, list):
