@@ -42,30 +42,50 @@ def view(
 def bench_recording(
     policy: Annotated[str, typer.Option(help="Policy of the benchmark episodes")] = "pomcp",
     scenario: Annotated[str, typer.Option(help="right or left")] = "right",
-    episodes: Annotated[int, typer.Option(help="Episodes per variant")] = 3,
+    episodes: Annotated[int, typer.Option(help="Episodes per variant (a POMCP episode's time varies by "
+                                                 "10-25% between identical runs: use 20 or more)")] = 20,
+    repeats: Annotated[int, typer.Option(help="Replays of the writers per episode (median)")] = 3,
     seed: Annotated[int, typer.Option(help="Run seed of the episodes")] = 0,
     format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
 ) -> None:
-    """Recording overhead (same episodes with and without recorders) and file sizes."""
+    """Recording overhead (same episodes with and without recorders, and the writers replayed) and
+    file sizes."""
     from intersect.config import EpisodeConfig
     from recordings.bench import measure_overhead
 
     if format not in ("table", "json"):
         fail(f"--format {format}: use table or json")
-    if episodes < 1:
-        fail(f"--episodes {episodes}: give at least 1")
+    if episodes < 2:
+        fail(f"--episodes {episodes}: give at least 2 (the interval resamples episodes)")
+    if repeats < 1:
+        fail(f"--repeats {repeats}: give at least 1")
     config = EpisodeConfig(scenario=scenario, policy=policy).validate()  # type: ignore[arg-type]
-    report = measure_overhead(config, episodes, seed)
+    report = measure_overhead(config, episodes, seed, repeats)
     if format == "json":
         print(json.dumps(report.to_dict(), indent=1))
         return
-    print(f"{report.policy}/{report.scenario}: {report.episodes} episodes, {report.steps} steps")
+    print(f"{report.policy}/{report.scenario}: {report.episodes} episodes, {report.steps} steps, "
+          f"bare episode {1e3 * report.bare_episode_s:.0f} ms")
+    print(f"  {'variant':9s} {'wall':>8s}  {'in the loop: wall [95%]':>26s}  {'cpu [95%]':>24s}  "
+          f"{'replayed writers [95%]':>30s}")
     for variant, seconds in report.wall_s.items():
-        extra = f"  overhead {100 * report.overhead[variant]:+.1f}%" if variant in report.overhead else ""
-        print(f"  {variant:9s} {seconds:8.2f} s{extra}")
+        if variant not in report.overhead:
+            print(f"  {variant:9s} {seconds:7.2f}s")
+            continue
+        print(f"  {variant:9s} {seconds:7.2f}s  {_pct(report.overhead[variant], report.overhead_ci[variant]):>26s}  "
+              f"{_pct(report.cpu_overhead[variant], report.cpu_overhead_ci[variant]):>24s}  "
+              f"{report.writer_ms[variant]:6.1f} ms "
+              f"{_pct(report.writer_fraction[variant], report.writer_fraction_ci[variant], '')}")
     print(f"  .mcap {report.mcap_bytes_per_episode / 1024:.0f} KiB/episode "
           f"({report.mcap_bytes_per_step:.0f} B/step); .rrd {report.rrd_bytes_per_episode / 1024:.0f} KiB/episode "
           f"({report.rrd_bytes_per_step:.0f} B/step)")
+    verdict = "met" if report.meets_target() else "NOT met"
+    print(f"  target: .mcap + .rrd under {100 * report.target:.0f}% of the episode's wall time (replayed interval "
+          f"below it, in-the-loop interval reaching below it): {verdict}")
+
+
+def _pct(value: float, interval: list[float], sign: str = "+") -> str:
+    return f"{100 * value:{sign}.1f}% [{100 * interval[0]:{sign}.1f}, {100 * interval[1]:{sign}.1f}]"
 
 
 def register(app: typer.Typer) -> None:

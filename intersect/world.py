@@ -8,6 +8,8 @@ rectangles, not by SUMO (which ignores unregulated junctions and teleports on co
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 import tempfile
@@ -29,9 +31,13 @@ def sumo_heading(angle_deg: float) -> float:
     return math.atan2(math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg)))
 
 
-def _libsumo():
+def import_libsumo():
+    """libsumo, imported quietly: on import it prints (to stdout, so into `--format json` output) a
+    warning that pyarrow's version differs from the arrow it was built with; that only matters
+    for SUMO's own parquet output, which this project never asks for."""
     os.environ.setdefault("SUMO_HOME", str(sumo_home()))
-    import libsumo
+    with contextlib.redirect_stdout(io.StringIO()):
+        import libsumo
 
     return libsumo
 
@@ -42,7 +48,7 @@ class SumoWorld:
     def __init__(self, config: EpisodeConfig, sumo_seed: int) -> None:
         self.config = config
         self.dt = config.world.step_length
-        self.sumo = _libsumo()
+        self.sumo = import_libsumo()
         self._tmp = tempfile.TemporaryDirectory(prefix="intersect-")
         routes = Path(self._tmp.name, "t.rou.xml")
         routes.write_text(routes_xml(config.world))

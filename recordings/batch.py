@@ -59,15 +59,14 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
 
 
 def quiet_imports() -> None:
-    """Import the simulator and the planner now, once per process; libsumo prints a pyarrow version
-    notice on stdout at import (stack.md: harmless), which is swallowed here."""
-    import contextlib
-    import io
+    """Import the simulator and the planner now, once per process (libsumo quietly: see
+    `intersect.world.import_libsumo`)."""
     import warnings
 
+    from intersect.world import import_libsumo
+
     warnings.filterwarnings("ignore")
-    with contextlib.redirect_stdout(io.StringIO()):
-        import libsumo  # noqa: F401
+    import_libsumo()
     import intersect.policies.pomcp  # noqa: F401 - the planner loads once per worker, not per episode
 
 

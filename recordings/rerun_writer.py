@@ -33,6 +33,7 @@ EGO_COLOUR = (30, 144, 255)
 CAR_COLOUR = (205, 205, 205)
 KIND_COLOUR = {"braking": (255, 165, 0), "stopped": (230, 40, 40), "collision": (255, 0, 255)}
 CV_COLOUR, CA_COLOUR = np.array([40, 120, 255]), np.array([255, 60, 40])
+EGO_COLUMNS = ("speed (m/s)", "accel (m/s^2)")
 ELLIPSE_POINTS = 32
 SIGMAS = 2.0
 
@@ -125,16 +126,28 @@ def time_columns(steps: list[int], times: list[float]) -> list[rr.TimeColumn]:
 
 @dataclass
 class Series:
-    """One scalar over time."""
+    """Scalars over time: one row per step, one value per column. A series of several columns is
+    one entity whose columns are named lines of one plot (rerun sends one chunk per entity, and
+    that per-chunk work was most of what the .rrd cost: see docs/recording-format.md)."""
 
+    names: tuple[str, ...] = ()  # the columns' names; () for a single unnamed column
     steps: list[int] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
-    values: list[float] = field(default_factory=list)
+    values: list[Any] = field(default_factory=list)  # one float, or one row of len(names) floats
 
     def add(self, step: int, t: float, value: float | None) -> None:
         self.steps.append(step)
         self.times.append(t)
         self.values.append(math.nan if value is None else float(value))
+
+    def add_row(self, step: int, t: float, row: Any) -> None:
+        self.steps.append(step)
+        self.times.append(t)
+        self.values.append(row)
+
+    def columns(self) -> np.ndarray:
+        """(rows, columns) float64 values; None becomes NaN (a gap in the plot)."""
+        return np.array(self.values, np.float64).reshape(len(self.steps), max(1, len(self.names)))
 
 
 @dataclass
@@ -158,9 +171,10 @@ class RerunRecorder:
     During the episode each step costs one list append (the StepRecord and that step's interactions);
     `end()` builds every entity's columns in one vectorised pass over the kept records."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, ended_at: float | None = None) -> None:
         self.path = Path(path)
         self.part = self.path.with_name(self.path.name + ".part")
+        self.ended_at = ended_at  # wall clock of the episode's end; None: when end() is called
         self._header: EpisodeHeader | None = None
         self._steps: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Interaction, ...]]] = []
         self._interactions = InteractionTracker(3.2)
@@ -179,7 +193,9 @@ class RerunRecorder:
     def end(self, result: EpisodeResult) -> None:
         assert self._header is not None
         header = self._header
-        buffer = build_buffer(self._steps, tuple(header.config["actions"]), header.config["belief"]["horizons"])
+        belief = header.config["belief"]
+        buffer = build_buffer(self._steps, tuple(header.config["actions"]), belief["horizons"],
+                              belief["prediction_dt"])
         self.path.parent.mkdir(parents=True, exist_ok=True)
         rec = rr.RecordingStream(APP_ID, recording_id=recording_id(header.episode_id, header.seeds.episode),
                                  send_properties=False)
@@ -188,7 +204,7 @@ class RerunRecorder:
             rec.send_recording_name(header.episode_id)
             log_static_map(rec, header.path, header.config)
             send_buffer(rec, buffer)
-            send_metadata(rec, header, result)
+            send_metadata(rec, header, result, self.ended_at)
             rec.flush()
             rec.disconnect()
         finally:
@@ -216,7 +232,7 @@ def _action_name(actions: tuple[float, ...], index: int) -> str:
 
 
 def build_buffer(kept: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Interaction, ...]]],
-                 actions: tuple[float, ...], horizons: int = 15) -> EpisodeBuffer:
+                 actions: tuple[float, ...], horizons: int = 15, prediction_dt: float = 0.25) -> EpisodeBuffer:
     """Every entity's rows from the episode's StepRecords (and each step's interactions), with one
     numpy call per kind of shape: boxes, ellipses and strips of all steps at once."""
     b = EpisodeBuffer()
@@ -247,13 +263,12 @@ def build_buffer(kept: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Int
         start += count
     b.cars = _rows(steps, times, car_lengths, strips=box_strips(boxes), labels=[c.id for c in cars],
                    colors=car_colours)
-    b.series["ego/speed"] = Series(steps, times, [float(e.speed) for e in egos])
-    b.series["ego/accel"] = Series(steps, times, [float(e.accel) for e in egos])
+    b.series["ego"] = Series(EGO_COLUMNS, steps, times, [(float(e.speed), float(e.accel)) for e in egos])
     _add_observations(b, records)
     _add_beliefs(b, records)
     _add_predictions(b, records, horizons)
     _add_decisions(b, records, actions)
-    _add_prediction_errors(b, records)
+    _add_prediction_errors(b, records, horizons, prediction_dt)
     _add_events(b, kept)
     return b
 
@@ -307,15 +322,17 @@ def _add_predictions(b: EpisodeBuffer, records: list[StepRecord], horizons: int)
 
 def _add_decisions(b: EpisodeBuffer, records: list[StepRecord], actions: tuple[float, ...]) -> None:
     series = b.series
+    per_action = tuple(_action_name(actions, i) for i in range(len(actions)))
     for record in records:
         if record.decision is None:
             continue
         step, t, info = record.truth.step, record.truth.t, record.decision.info
         series["decision/action"].add(step, t, record.decision.accel)
-        for index, q in enumerate(info.get("q", [])):
-            series[f"decision/q/{_action_name(actions, index)}"].add(step, t, q)
-        for index, visits in enumerate(info.get("n", [])):
-            series[f"planner/n/{_action_name(actions, index)}"].add(step, t, visits)
+        for key, entity in (("q", "decision/q"), ("n", "planner/n")):
+            if key in info:
+                row = [math.nan] * len(per_action)
+                row[: len(info[key])] = info[key]
+                series.setdefault(entity, Series(per_action)).add_row(step, t, row)
         for key in ("nodes", "max_depth", "plan_ms"):
             if key in info:
                 series[f"planner/{key}"].add(step, t, info[key])
@@ -325,16 +342,25 @@ def _add_decisions(b: EpisodeBuffer, records: list[StepRecord], actions: tuple[f
             series[f"ttc/{car}"].add(step, t, ttc)
 
 
-def _add_prediction_errors(b: EpisodeBuffer, records: list[StepRecord]) -> None:
+def horizon_names(horizons: int, dt: float) -> tuple[str, ...]:
+    return tuple(f"h{h:02d} ({h * dt:g} s)" for h in range(1, horizons + 1))
+
+
+def _add_prediction_errors(b: EpisodeBuffer, records: list[StepRecord], horizons: int, dt: float) -> None:
+    """One row per step with errors scored: per horizon the mean over tracks (NaN: none due)."""
+    errors = Series(horizon_names(horizons, dt))
     for record in records:
         if not record.prediction_errors:
             continue
-        by_horizon: dict[int, list[float]] = defaultdict(list)
+        total, count = np.zeros(horizons), np.zeros(horizons)
         for e in record.prediction_errors:
-            by_horizon[e.horizon].append(e.error_m)
-        for horizon, errors in sorted(by_horizon.items()):
-            b.series[f"prediction_error/h{horizon:02d}"].add(record.truth.step, record.truth.t,
-                                                              sum(errors) / len(errors))
+            if 1 <= e.horizon <= horizons:
+                total[e.horizon - 1] += e.error_m
+                count[e.horizon - 1] += 1
+        with np.errstate(invalid="ignore", divide="ignore"):
+            errors.add_row(record.truth.step, record.truth.t, total / count)
+    if errors.steps:
+        b.series["prediction_error"] = errors
 
 
 def _add_events(b: EpisodeBuffer, kept: list[tuple[StepRecord, tuple[Interaction, ...],
@@ -517,21 +543,35 @@ def send_buffer(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
 
 
 def send_scalars(rec: rr.RecordingStream, series: dict[str, Series]) -> None:
-    """Every scalar series, one chunk each, straight to the native sender: what `send_columns` with
+    """Every series, one chunk each, straight to the native sender: what `send_columns` with
     `rr.Scalars.columns` sends (the same timeline arrays, the same list<double> component with one
-    value per row, checked against rerun's own in the tests' recordings), without its ~0.1 ms of
-    Python per series."""
+    row of `columns` values per step, checked against rerun's own in the tests' recordings),
+    without its ~0.1 ms of Python per series. Named columns get their names as a static
+    SeriesLines, so the plot's legend reads "speed (m/s)", not "0"."""
     from rerun import bindings
     from rerun._send_columns import build_column_args
 
     descriptor, list_type = _scalars_component()
     native = rec.to_native()
+    timelines: dict[tuple[tuple[int, ...], tuple[float, ...]], Any] = {}  # the decision series share theirs
     for name, s in series.items():
-        values = pa.array(np.asarray(s.values, np.float64), pa.float64())
-        offsets = pa.array(np.arange(len(values) + 1, dtype=np.int32))
-        bindings.send_arrow_chunk(f"{PLOTS}/{name}", timelines=build_column_args(time_columns(s.steps, s.times), [])[0],
+        key = (tuple(s.steps), tuple(s.times))
+        if key not in timelines:
+            timelines[key] = build_column_args(time_columns(s.steps, s.times), [])[0]
+        table = s.columns()
+        width = table.shape[1]
+        values = pa.array(table.ravel(), pa.float64())
+        offsets = pa.array(np.arange(0, len(values) + 1, width, dtype=np.int32))
+        if s.names:
+            rec.log(f"{PLOTS}/{name}", _series_lines(s.names), static=True)
+        bindings.send_arrow_chunk(f"{PLOTS}/{name}", timelines=timelines[key],
                                   components={descriptor: pa.ListArray.from_arrays(offsets, values, type=list_type)},
                                   recording=native)
+
+
+@functools.lru_cache(maxsize=32)
+def _series_lines(names: tuple[str, ...]) -> rr.SeriesLines:
+    return rr.SeriesLines(names=list(names))
 
 
 @functools.cache
@@ -553,13 +593,15 @@ def send_shapes(rec: rr.RecordingStream, entity: str, archetype: Any, batches: B
     rec.send_columns(entity, indexes=batches.indexes(), columns=columns.partition(batches.lengths))
 
 
-def send_metadata(rec: rr.RecordingStream, header: EpisodeHeader, result: EpisodeResult) -> None:
+def send_metadata(rec: rr.RecordingStream, header: EpisodeHeader, result: EpisodeResult,
+                  ended_at: float | None = None) -> None:
     """Config, seeds, versions, commit and wall clock as recording properties."""
     send_property(rec, "episode", {
         "episode_id": header.episode_id, "outcome": result.outcome, "t_end": result.t_end,
         "time_to_cross": math.nan if result.time_to_cross is None else result.time_to_cross,
         "collision_with": result.collision_with or "", "steps": result.steps, "decisions": result.decisions,
-        "wall_time": result.wall_time, "started_at": header.started_at, "ended_at": time.time(),
+        "wall_time": result.wall_time, "started_at": header.started_at,
+        "ended_at": time.time() if ended_at is None else ended_at,
         "git_commit": git_commit(), "policy": header.config["policy"], "scenario": header.config["scenario"],
         "recording_id": recording_id(header.episode_id, header.seeds.episode)})
     rec.send_property("config", config_values(json.dumps(header.config)))

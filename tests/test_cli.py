@@ -95,3 +95,28 @@ def test_bench_planner_reports_latency_and_the_ratio_to_bare_rollouts() -> None:
     assert report["queries"] == 50 and report["tracks"] == 6 and report["depth"] == 15
     assert 0 < report["median_ms"] <= report["p95_ms"]
     assert report["ratio"] == pytest.approx(report["median_ms"] / report["bare_rollouts_ms"], rel=0.01)
+
+
+def test_bench_recording_reports_both_measures_and_the_file_sizes() -> None:
+    result = runner.invoke(app, ["bench", "recording", "--policy", "ttc", "--episodes", "2", "--repeats", "1",
+                                 "--format", "json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert set(report["wall_s"]) == {"bare", "mcap", "mcap+rrd"}
+    for variant in ("mcap", "mcap+rrd"):
+        low, high = report["overhead_ci"][variant]
+        assert low <= high
+        assert report["writer_ms"][variant] > 0
+        assert report["writer_fraction"][variant] == pytest.approx(
+            report["writer_ms"][variant] / 1e3 / report["bare_episode_s"], rel=1e-6)
+        low, high = report["writer_fraction_ci"][variant]
+        assert 0 < low <= report["writer_fraction"][variant] <= high
+    assert report["writer_ms"]["mcap+rrd"] > report["writer_ms"]["mcap"]  # the .rrd costs something too
+    assert report["meets_target"] == (report["writer_fraction_ci"]["mcap+rrd"][1] < 0.1
+                                      and report["overhead_ci"]["mcap+rrd"][0] < 0.1)
+    assert report["rrd_bytes_per_episode"] > 0 and report["mcap_bytes_per_episode"] > 0
+
+
+def test_bench_recording_rejects_too_few_episodes() -> None:
+    result = runner.invoke(app, ["bench", "recording", "--episodes", "1"])
+    assert result.exit_code == 2 and "at least 2" in result.stderr

@@ -10,14 +10,15 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from intersect.config import EpisodeConfig, with_overrides
-from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord, run_episode
+from intersect.episode import StepRecord, run_episode
+from recordings.bench import Capture
 from recordings.interactions import InteractionTracker
 from recordings.mcap_reader import RecordingError, iter_episodes, read_episode
 from recordings.mcap_writer import McapRecorder
@@ -28,25 +29,12 @@ REPO = Path(__file__).resolve().parents[1]
 POSITION_TOL = 2e-3  # m: the .rrd stores positions as float32, the .mcap rounds them to 0.1 mm
 
 
-@dataclass
-class MemoryRecorder:
+class MemoryRecorder(Capture):
     """Keeps what the loop hands to recorders, to compare the files against."""
 
-    header: EpisodeHeader | None = None
-    steps: list[StepRecord] = field(default_factory=list)
-    result: EpisodeResult | None = None
-
-    def begin(self, header: EpisodeHeader) -> None:
-        self.header = header
-
-    def on_step(self, record: StepRecord) -> None:
-        self.steps.append(record)
-
-    def end(self, result: EpisodeResult) -> None:
-        self.result = result
-
-    def abort(self) -> None:
-        pass
+    @property
+    def steps(self) -> list[StepRecord]:
+        return self.records
 
     @property
     def decisions(self) -> list[StepRecord]:
@@ -226,15 +214,28 @@ def test_rrd_cars_ego_and_time_series(recorded: Recorded, rrd_cache: dict) -> No
             centre = np.mean(np.asarray(list(strip), float)[:4], axis=0)
             assert np.allclose(centre, (car.x, car.y), atol=POSITION_TOL)
     series = rrd.entity("/plots/**")
-    speed = _rows(series, "/plots/ego/speed:Scalars:scalars")
-    assert [float(speed[s.truth.step][0]) for s in steps] == pytest.approx([s.truth.ego.speed for s in steps])
+    ego = _rows(series, "/plots/ego:Scalars:scalars")
+    np.testing.assert_allclose([list(map(float, ego[s.truth.step])) for s in steps],
+                               [[s.truth.ego.speed, s.truth.ego.accel] for s in steps])
+    names = rrd.entity("/plots/**", index=None)
+    assert list(names["/plots/ego:SeriesLines:names"][0]) == ["speed (m/s)", "accel (m/s^2)"]
     action = _rows(series, "/plots/decision/action:Scalars:scalars")
     assert {k: float(v[0]) for k, v in action.items()} == pytest.approx(
         {s.truth.step: s.decision.accel for s in recorded.memory.decisions})  # type: ignore[union-attr]
     if "q" in recorded.memory.decisions[0].decision.info:  # type: ignore[union-attr]
-        q0 = [c for c in series.columns if c.startswith("/plots/decision/q/a0")][0]
-        assert {k: float(v[0]) for k, v in _rows(series, q0).items()} == pytest.approx(
-            {s.truth.step: s.decision.info["q"][0] for s in recorded.memory.decisions})  # type: ignore[union-attr]
+        q = _rows(series, "/plots/decision/q:Scalars:scalars")
+        n = _rows(series, "/plots/planner/n:Scalars:scalars")
+        for s in recorded.memory.decisions:
+            info = s.decision.info  # type: ignore[union-attr]
+            assert list(map(float, q[s.truth.step])) == pytest.approx(list(info["q"]))
+            assert list(map(float, n[s.truth.step])) == pytest.approx(list(info["n"]))
+        actions = loop_actions(recorded)
+        assert len(names["/plots/decision/q:SeriesLines:names"][0]) == len(actions)
+
+
+def loop_actions(recorded: Recorded) -> list[float]:
+    assert recorded.memory.header is not None
+    return list(recorded.memory.header.config["actions"])
 
 
 def test_rrd_measurements_tracks_predictions_errors(recorded: Recorded, rrd_cache: dict) -> None:
@@ -266,12 +267,17 @@ def test_rrd_measurements_tracks_predictions_errors(recorded: Recorded, rrd_cach
         for strip, tid in zip(strips, sorted(step.predictions), strict=True):  # type: ignore[arg-type]
             np.testing.assert_allclose(strip[1:], step.predictions[tid], atol=POSITION_TOL)  # type: ignore[index]
     errors = [s for s in recorded.memory.steps if s.prediction_errors]
-    if errors:
-        step = errors[-1]
-        h = step.prediction_errors[0].horizon
-        column = _rows(series, f"/plots/prediction_error/h{h:02d}:Scalars:scalars")
-        mean = np.mean([e.error_m for e in step.prediction_errors if e.horizon == h])
-        assert float(column[step.truth.step][0]) == pytest.approx(mean)
+    assert errors, "a 20 s episode scores predictions"
+    column = _rows(series, "/plots/prediction_error:Scalars:scalars")
+    assert sorted(column) == [s.truth.step for s in errors]
+    for step in errors[:: max(1, len(errors) // 10)]:
+        row = np.asarray(list(column[step.truth.step]), float)
+        for h in range(1, len(row) + 1):
+            due = [e.error_m for e in step.prediction_errors if e.horizon == h]
+            if due:
+                assert row[h - 1] == pytest.approx(np.mean(due))
+            else:
+                assert np.isnan(row[h - 1])
 
 
 def test_rrd_text_log_has_every_decision_and_event(recorded: Recorded, rrd_cache: dict) -> None:
