@@ -227,8 +227,11 @@ def true_position(recording: EpisodeRecording, car_id: str | None, t: float) -> 
 
 
 def viewer_command(recording_path: Path, t: float) -> str:
+    """The command that shows the episode half a second before `t`: its .rrd when it has one, else
+    its .mcap (`intersect view` rebuilds the .rrd from it)."""
     rrd = Path(recording_path).with_suffix(".rrd")
-    return f"intersect view {rrd} --at {max(0.0, t - 0.5):.2f}"
+    episode = rrd if rrd.is_file() else Path(recording_path)
+    return f"intersect view {episode} --at {max(0.0, t - 0.5):.2f}"
 
 
 def _fmt(v: float | None, spec: str = ".2f") -> str:

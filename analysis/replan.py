@@ -14,8 +14,10 @@ import numpy as np
 
 from intersect.config import EpisodeConfig, from_dict, with_overrides
 from intersect.geometry import EgoPath
-from intersect.state import Belief, EgoState, Track
+from intersect.state import Belief, EgoState
 from recordings.mcap_reader import EpisodeRecording, read_episode
+from recordings.rebuild import ego_state as ego_state_of
+from recordings.rebuild import track
 
 REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
 
@@ -55,15 +57,8 @@ def decision_at(recording: EpisodeRecording, at: float) -> dict[str, Any]:
     return d
 
 
-def track(record: dict[str, Any]) -> Track:
-    return Track(record["id"], np.asarray(record["mean"], float), np.asarray(record["cov"], float).reshape(6, 6),
-                 np.array([record["mu_cv"], record["mu_ca"]], float), record["heading"], record["length"],
-                 record["width"], record["age"])
-
-
 def ego_state(record: dict[str, Any]) -> EgoState:
-    e = record["ego"]
-    return EgoState(e["s"], e["x"], e["y"], e["heading"], e["speed"], e["accel"], e["length"], e["width"])
+    return ego_state_of(record["ego"])
 
 
 def belief_at(recording: EpisodeRecording, step: int) -> Belief:

@@ -33,13 +33,20 @@ class Screenshot:
 
 
 def rrd_for(episode: str | Path) -> Path:
-    """The .rrd of an episode given as its .rrd, its .mcap, or its path without suffix."""
+    """The .rrd of an episode given as its .rrd, its .mcap, or its path without suffix; for an
+    episode recorded without one (`--no-rrd`), rebuilt from its .mcap into the user's cache."""
     path = Path(episode)
     candidates = [path] if path.suffix == ".rrd" else [path.with_suffix(".rrd"), Path(f"{path}.rrd")]
     for candidate in candidates:
         if candidate.is_file():
             return candidate
-    raise RecordingError(f"{path}: no Rerun recording (.rrd) for this episode; was it run with --no-rrd?")
+    for mcap in ([] if path.suffix == ".rrd" else [path.with_suffix(".mcap"), Path(f"{path}.mcap")]):
+        if mcap.is_file():
+            from recordings.rebuild import rebuilt_rrd
+
+            return rebuilt_rrd(mcap)
+    raise RecordingError(f"{path}: no recording of this episode (neither .rrd nor .mcap): give an episode file "
+                         "of a run directory")
 
 
 def viewer_binary() -> Path:

@@ -44,7 +44,13 @@ def test_explain_ends_with_the_viewer_command(go_collisions: dict[int, Path]) ->
     text = explain_text(read_episode(path), seconds=1.0)
     assert "planner_chose_go" in text and "belief x,y" in text
     assert text.splitlines()[-1].startswith("open the viewer at that moment: intersect view ")
-    assert str(path.with_suffix(".rrd")) in text.splitlines()[-1]
+    assert text.splitlines()[-1].split()[-3] == str(path)  # no .rrd beside it: the .mcap, rebuilt by view
+    path.with_suffix(".rrd").write_bytes(b"")  # with one, the .rrd itself
+    try:
+        assert explain_text(read_episode(path), seconds=1.0).splitlines()[-1].split()[-3] == str(
+            path.with_suffix(".rrd"))
+    finally:
+        path.with_suffix(".rrd").unlink()
 
 
 def test_random_policy_times_out_waiting_or_blocked(tmp_path: Path) -> None:

@@ -48,4 +48,18 @@ def test_view_command_writes_the_png(episode: Path, tmp_path: Path) -> None:
 
 def test_view_of_an_episode_without_rrd_is_one_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["view", str(tmp_path / "nothing.mcap"), "--screenshot", str(tmp_path / "x.png")])
-    assert result.exit_code == 2 and "no Rerun recording" in result.stderr
+    assert result.exit_code == 2 and "no recording of this episode" in result.stderr
+
+
+def test_an_episode_recorded_without_rrd_is_viewed_through_its_rebuilt_rrd(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from PIL import Image
+
+    monkeypatch.setenv("INTERSECT_CACHE", str(tmp_path / "cache"))
+    mcap = tmp_path / "ep.mcap"
+    run_episode(EpisodeConfig(scenario="left", policy="pomcp").validate(), 4, [McapRecorder(mcap)], episode_id="ep-m")
+    shot = screenshot(mcap, at=3.0, size="1280x720")
+    assert all(not reports for reports in shot.view_reports.values()), shot.view_reports
+    image = np.asarray(Image.open(io.BytesIO(shot.png)).convert("RGB"), float)
+    assert image.std() > 10
+    assert not (tmp_path / "ep.rrd").exists() and list((tmp_path / "cache" / "rrd").glob("ep-*.rrd"))
