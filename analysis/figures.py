@@ -7,7 +7,7 @@
 - fig6_density: success rate, time to cross, braking and waiting time against density, per policy
   (right turn);
 - prediction_error: mean prediction error against horizon, with the paper's 2.15 m at 2.5 s.
-Bands and bars are the 95% intervals of analysis.metrics (Wilson for rates, normal for means).
+Bands and bars are the 95% intervals of analysis.metrics (Wilson for rates, Student t cut at 0 for means).
 """
 
 from __future__ import annotations

@@ -238,8 +238,11 @@ def wilson(successes: int, n: int) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def mean_ci(values: Sequence[float | None]) -> tuple[float, float, float]:
-    """Mean and its 95% normal-approximation interval (None values are left out)."""
+def mean_ci(values: Sequence[float | None],
+            support: tuple[float, float] = (-math.inf, math.inf)) -> tuple[float, float, float]:
+    """Mean and its 95% Student-t interval (None values are left out), cut to the quantity's
+    `support`: the mean of a non-negative quantity is non-negative, so the part of the interval
+    below 0 holds no possible value (20 episodes of waiting times, mostly 0, gave [-0.079, 1.059])."""
     xs = [v for v in values if v is not None and not math.isnan(v)]
     if not xs:
         return (math.nan, math.nan, math.nan)
@@ -247,12 +250,21 @@ def mean_ci(values: Sequence[float | None]) -> tuple[float, float, float]:
     if len(xs) < 2:
         return (m, math.nan, math.nan)
     sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
-    half = Z95 * sd / math.sqrt(len(xs))
-    return (m, m - half, m + half)
+    half = t95(len(xs) - 1) * sd / math.sqrt(len(xs))
+    return (m, max(support[0], m - half), min(support[1], m + half))
+
+
+@functools.lru_cache(maxsize=4096)
+def t95(dof: int) -> float:
+    """The 97.5% quantile of Student's t with `dof` degrees of freedom (1.96 as dof grows)."""
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, dof))
 
 
 DEFAULT_GROUPS = ("policy", "scenario", "density")
 RATES = ("collision", "success", "timeout", "ego_at_fault")
+NON_NEGATIVE = (0.0, math.inf)  # the support of every one of MEANS: times, gaps and magnitudes
 MEANS = ("time_to_cross", "braking_time", "waiting_time", "duration", "min_ttc", "min_pet", "ego_max_decel",
          "ego_max_abs_jerk")
 
@@ -278,7 +290,7 @@ def rate_fields(name: str, flags: pl.Series, n: int) -> dict[str, Any]:
 
 def mean_fields(name: str, values: pl.Series) -> dict[str, Any]:
     finite = values.cast(pl.Float64).filter(values.is_not_null() & values.cast(pl.Float64).is_finite())
-    m, lo, hi = mean_ci(finite.to_list())
+    m, lo, hi = mean_ci(finite.to_list(), NON_NEGATIVE)
     return {f"{name}_mean": _none(m), f"{name}_mean_ci": [_none(lo), _none(hi)], f"{name}_n": finite.len()}
 
 

@@ -72,4 +72,11 @@ def test_intervals() -> None:
     lo, hi = wilson(0, 100)
     assert lo == pytest.approx(0.0, abs=1e-12) and 0.03 < hi < 0.04  # rule of three, roughly
     m, lo, hi = mean_ci([1.0, 2.0, 3.0])
-    assert m == 2.0 and lo == pytest.approx(2 - 1.959963984540054 / math.sqrt(3))
+    assert m == 2.0 and lo == pytest.approx(2 - 4.302652729911275 / math.sqrt(3))  # t, 2 dof
+    assert hi - m == pytest.approx(m - lo)
+    m, lo, hi = mean_ci([0.0] * 17 + [3.0, 4.0, 2.8], support=(0.0, math.inf))  # waiting times, mostly 0
+    assert lo == 0.0 and hi > m > 0
+    many = [float(x % 7) for x in range(10_000)]
+    m, lo, hi = mean_ci(many)
+    sd = float(np.std(many, ddof=1))
+    assert hi - m == pytest.approx(1.96 * sd / 100, rel=1e-3)  # t -> normal for large N
