@@ -131,6 +131,7 @@ class Series:
     that per-chunk work was most of what the .rrd cost: see docs/recording-format.md)."""
 
     names: tuple[str, ...] = ()  # the columns' names; () for a single unnamed column
+    points: bool = False  # drawn as points (SeriesPoints), not lines
     steps: list[int] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
     values: list[Any] = field(default_factory=list)  # one float, or one row of len(names) floats
@@ -263,7 +264,8 @@ def build_buffer(kept: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Int
         start += count
     b.cars = _rows(steps, times, car_lengths, strips=box_strips(boxes), labels=[c.id for c in cars],
                    colors=car_colours)
-    b.series["ego"] = Series(EGO_COLUMNS, steps, times, [(float(e.speed), float(e.accel)) for e in egos])
+    b.series["ego"] = Series(EGO_COLUMNS, steps=steps, times=times,
+                             values=[(float(e.speed), float(e.accel)) for e in egos])
     _add_observations(b, records)
     _add_beliefs(b, records)
     _add_predictions(b, records, horizons)
@@ -347,8 +349,11 @@ def horizon_names(horizons: int, dt: float) -> tuple[str, ...]:
 
 
 def _add_prediction_errors(b: EpisodeBuffer, records: list[StepRecord], horizons: int, dt: float) -> None:
-    """One row per step with errors scored: per horizon the mean over tracks (NaN: none due)."""
-    errors = Series(horizon_names(horizons, dt))
+    """One row per step with errors falling due: per horizon the mean over tracks, NaN where none
+    is due (the episode's first 3.75 s; and every other horizon when the decision period is not the
+    prediction grid's, the random policy's 0.1 s against 0.25 s). Drawn as points, one colour per
+    horizon: a line would break at every NaN."""
+    errors = Series(horizon_names(horizons, dt), points=True)
     for record in records:
         if not record.prediction_errors:
             continue
@@ -563,14 +568,16 @@ def send_scalars(rec: rr.RecordingStream, series: dict[str, Series]) -> None:
         values = pa.array(table.ravel(), pa.float64())
         offsets = pa.array(np.arange(0, len(values) + 1, width, dtype=np.int32))
         if s.names:
-            rec.log(f"{PLOTS}/{name}", _series_lines(s.names), static=True)
+            rec.log(f"{PLOTS}/{name}", _series_style(s.names, s.points), static=True)
         bindings.send_arrow_chunk(f"{PLOTS}/{name}", timelines=timelines[key],
                                   components={descriptor: pa.ListArray.from_arrays(offsets, values, type=list_type)},
                                   recording=native)
 
 
 @functools.lru_cache(maxsize=32)
-def _series_lines(names: tuple[str, ...]) -> rr.SeriesLines:
+def _series_style(names: tuple[str, ...], points: bool) -> rr.SeriesLines | rr.SeriesPoints:
+    if points:
+        return rr.SeriesPoints(names=list(names), marker_sizes=[2.5] * len(names))
     return rr.SeriesLines(names=list(names))
 
 

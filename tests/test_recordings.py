@@ -267,7 +267,9 @@ def test_rrd_measurements_tracks_predictions_errors(recorded: Recorded, rrd_cach
         for strip, tid in zip(strips, sorted(step.predictions), strict=True):  # type: ignore[arg-type]
             np.testing.assert_allclose(strip[1:], step.predictions[tid], atol=POSITION_TOL)  # type: ignore[index]
     errors = [s for s in recorded.memory.steps if s.prediction_errors]
-    assert errors, "a 20 s episode scores predictions"
+    assert errors, "a 12 s episode scores predictions"
+    style = rrd.entity("/plots/**", index=None)
+    assert len(style["/plots/prediction_error:SeriesPoints:names"][0]) == 15  # points: NaN breaks no line
     column = _rows(series, "/plots/prediction_error:Scalars:scalars")
     assert sorted(column) == [s.truth.step for s in errors]
     for step in errors[:: max(1, len(errors) // 10)]:
