@@ -140,6 +140,11 @@ class PlannerConfig:
     yielding: bool = False
     yield_min_gap: float = 2.5  # m, the IDM drivers' minGap
     yield_max_decel: float = 4.5  # m/s^2, the IDM drivers' comfortable deceleration
+    # Beyond the paper: once the ego's front is past the junction's entry and it is moving, the
+    # chosen action is the best of those that do not brake (accel >= 0), so that it never comes to
+    # a stop inside the junction, where SUMO's drivers yield to it with their nose in its path and
+    # neither can move (the left turn's deadlock). False = the paper's argmax over every action.
+    junction_commit: bool = False
 
 
 @dataclass(frozen=True)

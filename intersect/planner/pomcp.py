@@ -229,9 +229,13 @@ class SearchTree:
     def root_n(self) -> np.ndarray:
         return self.n[0]
 
-    def best_action(self) -> int:
-        """argmax Q over the root's tried actions (ties: the first, i.e. the strongest brake)."""
-        q = np.where(self.root_n > 0, self.root_q, -np.inf)
+    def best_action(self, allowed: np.ndarray | None = None) -> int:
+        """argmax Q over the root's tried actions (ties: the first, i.e. the strongest brake),
+        among the `allowed` ones when given (a boolean mask over the actions)."""
+        tried = self.root_n > 0
+        if allowed is not None and (tried & allowed).any():
+            tried = tried & allowed
+        q = np.where(tried, self.root_q, -np.inf)
         return int(np.argmax(q))
 
     def root_value(self) -> float:
