@@ -1,4 +1,4 @@
-"""`intersect figures`, `intersect failures` and `intersect replan`: analysis of recordings only."""
+"""`intersect figures`, `failures`, `replan` and `reproduce`: analysis of recordings (and re-runs of them)."""
 
 from __future__ import annotations
 
@@ -87,7 +87,40 @@ def replan(
         print(replan_text(result))
 
 
+def reproduce(
+    episode: Annotated[Path, typer.Argument(help="An episode's .mcap recording")],
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value "
+                                                   "(a counterfactual in the same traffic)")] = None,
+    out: Annotated[Path | None, typer.Option(help="Also record the re-run in this directory")] = None,
+    rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="With --out: a .rrd too")] = True,
+    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+) -> None:
+    """Re-run a recorded episode from its recording alone (its config and seeds) and compare, step by
+    step. As recorded it must match (exit 1 if not); with --set, the first divergence is where the
+    change first mattered."""
+    from dataclasses import asdict
+
+    from analysis.reproduce import reproduce as run_reproduce
+    from analysis.reproduce import reproduction_text
+    from intersect.config import parse_overrides
+
+    if format not in ("table", "json"):
+        fail(f"--format {format}: use table or json")
+    if out is not None and out.exists() and not out.is_dir():
+        fail(f"--out {out} is a file: give a directory")
+    overrides = parse_overrides(set_ or [])
+    result = run_reproduce(episode, overrides, out, rrd)
+    if format == "json":
+        print(json.dumps({**asdict(result), "identical": result.identical}))
+    else:
+        print(reproduction_text(result))
+    if not overrides and not result.identical:
+        print("error: the episode did not reproduce as recorded (see above)", file=sys.stderr)
+        raise typer.Exit(code=1)
+
+
 def register(app: typer.Typer) -> None:
     app.command()(guarded(figures))
     app.command()(guarded(failures))
     app.command()(guarded(replan))
+    app.command()(guarded(reproduce))

@@ -14,9 +14,10 @@ from typing import Any
 import numpy as np
 
 from intersect.config import EpisodeConfig
-from intersect.episode import EpisodeHeader, EpisodeResult, Recorder, StepRecord, run_episode
+from intersect.episode import Recorder, run_episode
 from intersect.seeds import episode_seed
 from recordings.mcap_writer import McapRecorder
+from recordings.memory import MemoryRecorder as Capture
 from recordings.rerun_writer import RerunRecorder
 
 RecorderFactory = Callable[[Path, str], list[Recorder]]
@@ -76,27 +77,6 @@ class OverheadReport:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "meets_target": self.meets_target()}
-
-
-class Capture:
-    """A recorder that keeps the episode (header, every StepRecord, result) for replaying."""
-
-    def __init__(self) -> None:
-        self.header: EpisodeHeader | None = None
-        self.records: list[StepRecord] = []
-        self.result: EpisodeResult | None = None
-
-    def begin(self, header: EpisodeHeader) -> None:
-        self.header = header
-
-    def on_step(self, record: StepRecord) -> None:
-        self.records.append(record)
-
-    def end(self, result: EpisodeResult) -> None:
-        self.result = result
-
-    def abort(self) -> None:
-        self.records = []
 
 
 def _timed(config: EpisodeConfig, seed: int, recorders: list[Recorder]) -> tuple[float, float, int]:

@@ -18,10 +18,10 @@ import pytest
 
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import StepRecord, run_episode
-from recordings.bench import Capture
 from recordings.interactions import InteractionTracker
 from recordings.mcap_reader import RecordingError, iter_episodes, read_episode
 from recordings.mcap_writer import McapRecorder
+from recordings.memory import MemoryRecorder as Capture
 from recordings.rerun_writer import RerunRecorder, recording_id
 from recordings.rrd_reader import RrdRecording, read_rrd, verify_rrd
 
