@@ -86,6 +86,11 @@ class BeliefConfig:
     sigma_v_cross: float = 0.05  # m/s, velocity noise floor across the (exact) heading
     horizons: int = 15  # prediction horizons in planner steps
     prediction_dt: float = 0.25  # s per horizon step
+    # Beyond the paper: the motion model's predictions (the belief's, and the planner's imagined
+    # cars) stop a decelerating car at rest instead of driving it backwards, as the linear CA model
+    # does (a car braking at 4 m/s^2 from 10 m/s is "predicted" 20 m behind where it stops, 3.75 s
+    # on). The IMM filter itself stays linear. False = the paper's linear CV/CA model.
+    no_reversing: bool = False
 
 
 @dataclass(frozen=True)

@@ -219,3 +219,54 @@ def test_junction_commit_forbids_braking_inside_the_junction_only(config: Episod
     at_line = Belief(0.0, ego_at(left, -2.0, 3.0, 4.5, 1.8), (car,))
     assert allowed_actions(stopped, left, commit) is None and allowed_actions(at_line, left, commit) is None
     assert allowed_actions(inside, left, left_config) is None
+
+
+def braking_car_world(no_reversing: bool) -> tuple[pm.ModelArrays, Belief, EgoPath]:
+    """An eastbound car at 10 m/s braking at 4 m/s^2 (CA), far from a stopped ego on the right turn."""
+    right = turn_path("right")
+    config = EpisodeConfig(policy="pomcp")
+    config = replace(config, belief=replace(config.belief, no_reversing=no_reversing, p_stay=1.0))
+    car = car_track("b", -40.0, "east", 10.0, mu_cv=0.0, accel=-4.0, accel_sigma=0.1, speed_sigma=0.1)
+    belief = Belief(0.0, ego_at(right, 0.0, 0.0, 4.5, 1.8), (car,))
+    return pm.model_arrays(belief, right, config), belief, right
+
+
+def imagined_car_paths(arrays: pm.ModelArrays, samples: int, steps: int = 15) -> np.ndarray:
+    """(samples, steps + 1, 6) states of the one imagined car, the ego holding at the stop line."""
+    hold = int(np.flatnonzero(arrays.actions == 0.0)[0])
+    out = np.empty((samples, steps + 1, 6))
+    for k in range(samples):
+        cars, models = arrays.track_mean.copy(), np.array([pm.CA])
+        scratch, corners = pm.work_space(1), np.empty((2, 4, 2))
+        out[k, 0] = cars[0]
+        for step in range(steps):
+            pm.step_world(arrays.ego_s, arrays.ego_v, hold, cars, models, arrays.path_s, arrays.path_x,
+                          arrays.path_y, arrays.path_heading, arrays.scalars, arrays.actions, arrays.action_cost,
+                          arrays.transition, arrays.noise_factor, arrays.switching, arrays.car_heading,
+                          arrays.car_length, arrays.car_width, scratch, corners)
+            out[k, step + 1] = cars[0]
+    return out
+
+
+def test_no_reversing_stops_imagined_braking_cars_at_rest() -> None:
+    """Beyond the paper (`belief.no_reversing`): the linear CA car brakes through zero speed and drives
+    backwards; with the flag it comes to rest near where braking from 10 m/s at 4 m/s^2 ends (12.5 m)."""
+    pm.seed(7)
+    linear = imagined_car_paths(braking_car_world(False)[0], 40)
+    assert (linear[:, -1, 1] < -1.0).mean() > 0.9  # premise: 3.75 s on, the paper's model reverses
+    stopping = imagined_car_paths(braking_car_world(True)[0], 40)
+    assert (stopping[:, :, 1] >= -1e-12).all()  # never a negative speed along +x
+    assert np.diff(stopping[:, :, 0], axis=1).min() > -0.02  # no step backwards beyond the process noise
+    rest = stopping[:, -1, 0]  # spread by the sampled initial state and the CA model's jerk noise
+    assert abs(rest.mean() - (-40.0 + 12.5)) < 0.75 and np.abs(rest - (-40.0 + 12.5)).max() < 3.0
+
+
+def test_stop_at_rest_places_the_car_where_it_stopped() -> None:
+    before = np.array([0.0, 1.0, -8.0, 2.0, 0.0, 0.0])
+    after = before.copy()
+    after[0], after[1] = 0.0, -1.0  # the linear step's result: v 1 -> -1 over 0.25 s
+    pm.stop_at_rest(after, before, 0.0, 0.25)
+    np.testing.assert_allclose(after, [0.0625, 0.0, 0.0, 2.0, 0.0, 0.0])  # v0 t_stop / 2, at rest
+    moving = before.copy()
+    pm.stop_at_rest(moving, before, 0.0, 0.25)  # a car still going forwards is left alone
+    np.testing.assert_allclose(moving, before)

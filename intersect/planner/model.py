@@ -143,6 +143,13 @@ def step_ego(s: float, v: float, accel: float, dt: float, v_max: float) -> tuple
 
 
 @njit(cache=True)
+def seed(value: int) -> None:
+    """Seed the compiled code's generator (numba's own, not numpy's), e.g. before calling
+    `step_world` directly."""
+    np.random.seed(value)
+
+
+@njit(cache=True)
 def work_space(n_cars: int) -> np.ndarray:
     """The scratch array step_world needs: 2 rows for step_cars, one per car for yielding."""
     return np.empty((2 + n_cars, STATE_SIZE + 1))
@@ -191,6 +198,24 @@ def brake_along_heading(car: np.ndarray, heading: float, decel: float, dt: float
     car[Y] += advance * s
     car[VX], car[VY] = v_next * c, v_next * s
     car[AX], car[AY] = -decel * c, -decel * s
+
+
+@njit(cache=True, inline="always")
+def stop_at_rest(car: np.ndarray, before: np.ndarray, heading: float, dt: float) -> None:
+    """A car whose speed along its heading went negative in this step stopped within it instead:
+    placed where it came to rest (its along-heading speed falling linearly over the step), with no
+    speed or acceleration. The linear CV/CA step would have it drive backwards, which drivers on
+    a road do not do (beyond the paper: `belief.no_reversing`)."""
+    c, s = math.cos(heading), math.sin(heading)
+    v1 = c * car[VX] + s * car[VY]
+    if v1 >= 0.0:
+        return
+    v0 = max(c * before[VX] + s * before[VY], 0.0)
+    lateral = -s * (car[X] - before[X]) + c * (car[Y] - before[Y])
+    advance = 0.5 * v0 * v0 * dt / (v0 - v1)  # v0 * t_stop / 2 with t_stop = dt v0 / (v0 - v1)
+    car[X] = before[X] + advance * c - lateral * s
+    car[Y] = before[Y] + advance * s + lateral * c
+    car[VX] = car[VY] = car[AX] = car[AY] = 0.0
 
 
 @njit(cache=True, inline="always")
@@ -318,8 +343,8 @@ def ttc_rollout_action(s: float, v: float, path_s: np.ndarray, path_x: np.ndarra
 # Indices into the `scalars` array handed to compiled code.
 (P_DT, P_V_MAX, P_EGO_LENGTH, P_EGO_WIDTH, P_S_ENTRY, P_S_GOAL, P_COLLISION, P_CROSSING,
  P_DISCOUNT, P_TTC_THRESHOLD, P_SIGMA_P, P_SIGMA_V, P_S_EXIT, P_YIELD, P_YIELD_GAP,
- P_YIELD_DECEL) = range(16)
-N_SCALARS = 16
+ P_YIELD_DECEL, P_NO_REVERSING) = range(17)
+N_SCALARS = 17
 
 
 @dataclass(frozen=True)
@@ -434,6 +459,7 @@ def model_arrays(belief: Belief, path: EgoPath, config: EpisodeConfig) -> ModelA
     scalars[P_YIELD] = 1.0 if planner.yielding else 0.0
     scalars[P_YIELD_GAP] = planner.yield_min_gap
     scalars[P_YIELD_DECEL] = planner.yield_max_decel
+    scalars[P_NO_REVERSING] = 1.0 if config.belief.no_reversing else 0.0
     transition, noise, switching = dynamics_arrays(config)
     tracks = belief.tracks
     n = len(tracks)
@@ -485,17 +511,23 @@ def step_world(ego_s: float, ego_v: float, action: int, cars: np.ndarray, models
     both collides and reaches the goal is a collision.
     """
     length, width = scalars[P_EGO_LENGTH], scalars[P_EGO_WIDTH]
+    # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
+    if scalars[P_YIELD] > 0.0 or scalars[P_NO_REVERSING] > 0.0:
+        for i in range(cars.shape[0]):
+            scratch[2 + i, :STATE_SIZE] = cars[i]
+            scratch[2 + i, STATE_SIZE] = 0.0
     if scalars[P_YIELD] > 0.0:
         # Drivers react to where the ego is at the start of the step (a reaction time of one step).
-        # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
         px, py, ph = ego_box(path_s, path_x, path_y, path_heading, ego_s, length)
         for i in range(cars.shape[0]):
             scratch[2 + i, STATE_SIZE] = yield_decel(
                 cars[i], car_heading[i], car_length[i], car_width[i], px, py, ph, length, width,
                 scalars[P_YIELD_GAP], scalars[P_YIELD_DECEL])
-            scratch[2 + i, :STATE_SIZE] = cars[i]
     s, v = step_ego(ego_s, ego_v, actions[action], scalars[P_DT], scalars[P_V_MAX])
     step_cars(cars, models, transition, noise_factor, switching, scratch)
+    if scalars[P_NO_REVERSING] > 0.0:
+        for i in range(cars.shape[0]):
+            stop_at_rest(cars[i], scratch[2 + i], car_heading[i], scalars[P_DT])
     if scalars[P_YIELD] > 0.0:
         for i in range(cars.shape[0]):
             if scratch[2 + i, STATE_SIZE] > 0.0:
