@@ -269,6 +269,18 @@ MEANS = ("time_to_cross", "braking_time", "waiting_time", "duration", "min_ttc",
          "ego_max_abs_jerk")
 
 
+def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
+    """Config columns `keys` with each missing value (a recording made before its field existed)
+    as the field's default: every field is added with the default that keeps the behaviour from
+    before it, so such a recording ran with the default."""
+    from intersect.config import EpisodeConfig, dotted, to_dict
+
+    defaults = {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig())).items()}
+    fills = [pl.col(k).fill_null(pl.lit(defaults[k])) for k in keys
+             if k in defaults and not isinstance(defaults[k], list) and episodes[k].null_count()]
+    return episodes.with_columns(fills) if fills else episodes
+
+
 def group_columns(episodes: pl.DataFrame, by: Sequence[str]) -> list[str]:
     """The frame's columns for the dotted config fields `by` (KeyError naming an unknown one)."""
     keys = [k if k in episodes.columns else f"config.{k}" for k in by]
@@ -300,6 +312,7 @@ def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS) ->
     ego_at_fault_rate is over all episodes of the group; min_ttc/min_pet means are over the episodes
     where a conflict existed (their `_n` says how many)."""
     keys = group_columns(episodes, by)
+    episodes = with_defaults(episodes, keys)
     out = []
     for group_key, group in episodes.sort(keys).group_by(keys, maintain_order=True):
         n = group.height

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pytest
 
 from analysis.metrics import braking_time, episodes_frame, group_metrics, mean_ci, waiting_time, wilson
@@ -80,3 +81,16 @@ def test_intervals() -> None:
     m, lo, hi = mean_ci(many)
     sd = float(np.std(many, ddof=1))
     assert hi - m == pytest.approx(1.96 * sd / 100, rel=1e-3)  # t -> normal for large N
+
+
+def test_grouping_by_a_field_older_recordings_lack_counts_them_as_its_default() -> None:
+    from analysis.metrics import with_defaults
+
+    frame = pl.DataFrame({
+        "policy": ["pomcp"] * 4, "scenario": ["left"] * 4, "density": [0.2] * 4,
+        "collision": [False] * 4, "success": [True] * 4, "timeout": [False] * 4, "ego_at_fault": [False] * 4,
+        "config.belief.no_reversing": [None, None, True, False],  # two made before the field existed
+    })
+    rows = group_metrics(frame, by=["belief.no_reversing"])
+    assert {r["belief.no_reversing"]: r["episodes"] for r in rows} == {False: 3, True: 1}
+    assert with_defaults(frame, ["policy"]) is frame  # not a config field: left alone

@@ -200,3 +200,19 @@ def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path
     assert "outside the 95% interval" in bare  # four short TTC episodes cannot match 10.73 s
     assert PLACEHOLDER in bare and PLACEHOLDER not in with_text
     assert "## Discussion\n\nMeasured reasons." in with_text
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_experiment_loads_and_its_points_validate(path: Path) -> None:
+    experiment = sw.load_experiment(path)
+    assert experiment.points and experiment.episodes >= 100
+    names = [p.name for p in experiment.points]
+    assert len(set(names)) == len(names) and len({p.seed for p in experiment.points}) == len(names)
+    for point in experiment.points:
+        point.config.validate()
+        for key, value in point.settings.items():  # each setting reached the point's config
+            node: object = point.config
+            for part in key.split("."):
+                node = getattr(node, part)
+            if not isinstance(value, dict):
+                assert node == value or (isinstance(node, tuple) and list(node) == value), (key, node, value)
