@@ -127,6 +127,25 @@ def _decision_difference(recorded: dict[str, Any] | None, record: StepRecord) ->
     return ""
 
 
+def sample_episodes(paths: list[Path], count: int) -> list[Path]:
+    """`count` of the episodes, evenly spaced over the run (first and last among them)."""
+    if count >= len(paths):
+        return list(paths)
+    if count == 1:
+        return [paths[0]]
+    step = (len(paths) - 1) / (count - 1)
+    return [paths[round(i * step)] for i in range(count)]
+
+
+def audit_line(r: Reproduction) -> str:
+    """One line per re-run episode of an audit."""
+    if r.identical:
+        s = r.recorded
+        return f"{r.episode_id}  identical  ({s['outcome']} at {s['t_end']:.2f} s, {r.steps_compared} steps)"
+    where = f"t={r.divergence.t:.2f} s: {r.divergence.what}" if r.divergence else "summaries differ"
+    return f"{r.episode_id}  DIFFERS    first at {where}"
+
+
 def reproduction_text(r: Reproduction) -> str:
     def summary(s: dict[str, Any]) -> str:
         crossed = f", crossed at {s['time_to_cross']:.2f} s" if s["time_to_cross"] is not None else ""

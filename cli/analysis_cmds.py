@@ -88,34 +88,49 @@ def replan(
 
 
 def reproduce(
-    episode: Annotated[Path, typer.Argument(help="An episode's .mcap recording")],
+    episode: Annotated[Path, typer.Argument(help="An episode's .mcap recording, or a run directory to audit")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value "
                                                    "(a counterfactual in the same traffic)")] = None,
+    sample: Annotated[int, typer.Option(help="For a run directory: episodes to re-run, evenly spaced")] = 10,
     out: Annotated[Path | None, typer.Option(help="Also record the re-run in this directory")] = None,
     rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="With --out: a .rrd too")] = True,
     format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
 ) -> None:
     """Re-run a recorded episode from its recording alone (its config and seeds) and compare, step by
     step. As recorded it must match (exit 1 if not); with --set, the first divergence is where the
-    change first mattered."""
+    change first mattered. Given a run directory: re-run --sample of its episodes (a determinism
+    audit, e.g. on another machine)."""
     from dataclasses import asdict
 
+    from analysis.reproduce import audit_line, reproduction_text, sample_episodes
     from analysis.reproduce import reproduce as run_reproduce
-    from analysis.reproduce import reproduction_text
+    from analysis.tables import recording_paths
     from intersect.config import parse_overrides
 
     if format not in ("table", "json"):
         fail(f"--format {format}: use table or json")
     if out is not None and out.exists() and not out.is_dir():
         fail(f"--out {out} is a file: give a directory")
+    if sample < 1:
+        fail(f"--sample {sample}: give at least 1")
     overrides = parse_overrides(set_ or [])
-    result = run_reproduce(episode, overrides, out, rrd)
-    if format == "json":
-        print(json.dumps({**asdict(result), "identical": result.identical}))
-    else:
-        print(reproduction_text(result))
-    if not overrides and not result.identical:
-        print("error: the episode did not reproduce as recorded (see above)", file=sys.stderr)
+    audit = episode.is_dir()
+    paths = sample_episodes(recording_paths([episode]), sample) if audit else [episode]
+    if audit and not paths:
+        fail(f"{episode}: no finished episode to re-run")
+    results = []
+    for path in paths:
+        result = run_reproduce(path, overrides, out, rrd)
+        results.append(result)
+        if format == "json":
+            print(json.dumps({**asdict(result), "identical": result.identical}), flush=True)
+        else:
+            print(audit_line(result) if audit else reproduction_text(result), flush=True)
+    differing = [r for r in results if not r.identical]
+    if audit and format == "table":
+        print(f"{len(results) - len(differing)} of {len(results)} episodes identical to their recordings")
+    if not overrides and differing:
+        print(f"error: {len(differing)} episode(s) did not reproduce as recorded (see above)", file=sys.stderr)
         raise typer.Exit(code=1)
 
 

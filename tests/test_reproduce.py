@@ -70,7 +70,7 @@ def test_a_recording_that_does_not_match_is_exit_1_naming_the_step(recorded: tup
     result = runner.invoke(app, ["reproduce", str(tampered)])
     assert result.exit_code == 1
     assert "first divergence at t=2.00 s (step 40): the ego is 1.000 m from where it was recorded" in result.stdout
-    assert "did not reproduce" in result.stderr
+    assert "did not reproduce as recorded" in result.stderr
 
 
 def test_a_damaged_recording_is_one_line_exit_2(recorded: tuple[Path, MemoryRecorder], tmp_path: Path) -> None:
@@ -81,3 +81,20 @@ def test_a_damaged_recording_is_one_line_exit_2(recorded: tuple[Path, MemoryReco
     assert result.exit_code == 2 and "cut.mcap" in result.stderr and len(result.stderr.strip().splitlines()) == 1
     bad = runner.invoke(app, ["reproduce", str(path), "--set", "planner.nothing=1"])
     assert bad.exit_code == 2 and "unknown config key" in bad.stderr
+
+
+def test_a_run_directory_is_audited_on_a_sample_of_its_episodes(tmp_path: Path) -> None:
+    from analysis.reproduce import sample_episodes
+
+    out = tmp_path / "run"
+    made = runner.invoke(app, ["run", "--scenario", "left", "--policy", "ttc", "--episodes", "5", "--seed", "4",
+                               "--no-rrd", "--quiet", "--out", str(out)])
+    assert made.exit_code == 0, made.output
+    result = runner.invoke(app, ["reproduce", str(out), "--sample", "3"])
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.strip().splitlines()
+    assert [line.split()[0] for line in lines[:3]] == ["ep-00000", "ep-00002", "ep-00004"]
+    assert all("identical" in line for line in lines[:3]) and lines[-1].startswith("3 of 3 episodes identical")
+    paths = [Path(f"ep-{i}") for i in range(10)]
+    assert sample_episodes(paths, 4) == [paths[0], paths[3], paths[6], paths[9]]
+    assert sample_episodes(paths, 20) == paths and sample_episodes(paths, 1) == [paths[0]]
