@@ -127,8 +127,8 @@ def time_columns(steps: list[int], times: list[float]) -> list[rr.TimeColumn]:
 @dataclass
 class Series:
     """Scalars over time: one row per step, one value per column. A series of several columns is
-    one entity whose columns are named lines of one plot (rerun sends one chunk per entity, and
-    that per-chunk work was most of what the .rrd cost: see docs/recording-format.md)."""
+    one entity whose columns are named lines (or points) of one plot: rerun sends one chunk per
+    entity, so a POMCP episode sends 21 fewer and its .rrd is 12% smaller (docs/recording-format.md)."""
 
     names: tuple[str, ...] = ()  # the columns' names; () for a single unnamed column
     points: bool = False  # drawn as points (SeriesPoints), not lines
