@@ -18,7 +18,7 @@ from intersect.episode import Recorder, StepRecord, run_episode, software_versio
 from intersect.seeds import EpisodeSeeds
 from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
 from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder as Capture
+from recordings.memory import MemoryRecorder
 from recordings.rerun_writer import RerunRecorder
 
 TOPICS = ("/truth", "/decision", "/episode")
@@ -64,7 +64,7 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     if EpisodeSeeds.derive(seeds["episode"]).to_dict() != seeds:
         raise RecordingError(f"{path}: its seeds do not derive from its episode seed {seeds['episode']} as this "
                              "version derives them; it cannot be re-run here")
-    capture = Capture()
+    capture = MemoryRecorder()
     recorders: list[Recorder] = [capture]
     written: list[Path] = []
     if out is not None:

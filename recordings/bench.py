@@ -17,7 +17,7 @@ from intersect.config import EpisodeConfig
 from intersect.episode import Recorder, run_episode
 from intersect.seeds import episode_seed
 from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder as Capture
+from recordings.memory import MemoryRecorder
 from recordings.rerun_writer import RerunRecorder
 
 RecorderFactory = Callable[[Path, str], list[Recorder]]
@@ -85,7 +85,7 @@ def _timed(config: EpisodeConfig, seed: int, recorders: list[Recorder]) -> tuple
     return time.perf_counter() - start, time.process_time() - cpu, result.steps
 
 
-def replay(recorders: list[Recorder], capture: Capture) -> float:
+def replay(recorders: list[Recorder], capture: MemoryRecorder) -> float:
     """Wall seconds the recorders take over a captured episode, as the loop would call them."""
     assert capture.header is not None and capture.result is not None
     start = time.perf_counter()
@@ -127,7 +127,7 @@ def measure_overhead(config: EpisodeConfig, episodes: int, run_seed: int = 0, re
         for index in range(episodes):
             seed = episode_seed(run_seed, index)
             order = list(VARIANTS) if index % 2 == 0 else list(VARIANTS)[::-1]
-            capture = Capture()
+            capture = MemoryRecorder()
             for variant in order:
                 recorders = VARIANTS[variant](root, f"{variant}-{index}")
                 if variant == "mcap+rrd":  # the .rrd writer keeps every record anyway: nothing added
@@ -156,8 +156,8 @@ def measure_overhead(config: EpisodeConfig, episodes: int, run_seed: int = 0, re
         sizes["mcap"] / episodes, sizes["rrd"] / episodes, sizes["mcap"] / steps, sizes["rrd"] / steps)
 
 
-def _capture(config: EpisodeConfig, seed: int) -> Capture:
-    capture = Capture()
+def _capture(config: EpisodeConfig, seed: int) -> MemoryRecorder:
+    capture = MemoryRecorder()
     run_episode(config, seed, [capture], episode_id="bench")
     return capture
 

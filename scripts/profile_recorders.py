@@ -39,7 +39,7 @@ from intersect.episode import Recorder, run_episode  # noqa: E402
 from intersect.seeds import episode_seed  # noqa: E402
 from recordings import mcap_writer, rerun_writer  # noqa: E402
 from recordings.bench import replay  # noqa: E402
-from recordings.memory import MemoryRecorder as Capture  # noqa: E402
+from recordings.memory import MemoryRecorder  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PHASES: dict[str, list[float]] = defaultdict(list)
@@ -66,7 +66,7 @@ def instrument() -> None:
         setattr(rerun_writer, name, timed)
 
 
-def replay_phases(recorder: Any, capture: Capture, label: str) -> None:
+def replay_phases(recorder: Any, capture: MemoryRecorder, label: str) -> None:
     assert capture.header is not None and capture.result is not None
     with phase(f"{label}.begin"):
         recorder.begin(capture.header)
@@ -77,7 +77,7 @@ def replay_phases(recorder: Any, capture: Capture, label: str) -> None:
         recorder.end(capture.result)
 
 
-def by_phase(captures: list[Capture], repeats: int, root: Path) -> None:
+def by_phase(captures: list[MemoryRecorder], repeats: int, root: Path) -> None:
     instrument()
     replay_phases(rerun_writer.RerunRecorder(root / "warm.rrd"), captures[0], "warm")
     PHASES.clear()
@@ -102,7 +102,7 @@ def module_at(revision: str, module: str) -> ModuleType:
     return loaded
 
 
-def against(captures: list[Capture], repeats: int, root: Path, revision: str) -> None:
+def against(captures: list[MemoryRecorder], repeats: int, root: Path, revision: str) -> None:
     old_rrd, old_mcap = module_at(revision, "rerun_writer"), module_at(revision, "mcap_writer")
     writers: dict[str, Callable[[Path], Recorder]] = {
         f"rrd@{revision}": lambda p: old_rrd.RerunRecorder(p.with_suffix(".rrd")),
@@ -134,7 +134,7 @@ def main() -> None:
     run_episode(config, episode_seed(0, 10_000))  # warm-up: imports, JIT
     captures, bare = [], []
     for index in range(args.episodes):
-        capture = Capture()
+        capture = MemoryRecorder()
         start = time.perf_counter()
         run_episode(config, episode_seed(0, index), [capture], episode_id=f"ep-{index:05d}")
         bare.append(time.perf_counter() - start)

@@ -21,7 +21,7 @@ from intersect.episode import StepRecord, run_episode
 from recordings.interactions import InteractionTracker
 from recordings.mcap_reader import RecordingError, iter_episodes, read_episode
 from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder as Capture
+from recordings.memory import MemoryRecorder as KeptEpisode
 from recordings.rerun_writer import RerunRecorder, recording_id
 from recordings.rrd_reader import RrdRecording, read_rrd, verify_rrd
 
@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 POSITION_TOL = 2e-3  # m: the .rrd stores positions as float32, the .mcap rounds them to 0.1 mm
 
 
-class MemoryRecorder(Capture):
+class MemoryRecorder(KeptEpisode):
     """Keeps what the loop hands to recorders, to compare the files against."""
 
     @property
