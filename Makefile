@@ -36,6 +36,7 @@ vulkan:
 
 bench: $(STAMP)
 	$(BIN)/intersect bench planner
+	$(BIN)/intersect bench recording
 
 lock:
 	$(BIN)/pip freeze --exclude-editable > requirements.lock
