@@ -14,10 +14,9 @@ import numpy as np
 
 from intersect.config import EpisodeConfig, from_dict, with_overrides
 from intersect.geometry import EgoPath
-from intersect.state import Belief, EgoState
+from intersect.state import Belief
 from recordings.mcap_reader import EpisodeRecording, read_episode
-from recordings.rebuild import ego_state as ego_state_of
-from recordings.rebuild import track
+from recordings.rebuild import ego_state, track
 
 REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
 
@@ -57,20 +56,16 @@ def decision_at(recording: EpisodeRecording, at: float) -> dict[str, Any]:
     return d
 
 
-def ego_state(record: dict[str, Any]) -> EgoState:
-    return ego_state_of(record["ego"])
-
-
 def belief_at(recording: EpisodeRecording, step: int) -> Belief:
     """The belief the planner saw at `step`: its tracks and the ego's state, both from /belief at full
     precision (recordings made before /belief carried `ego`: the ego from /truth, rounded to 0.1 mm)."""
     belief = next((b for b in recording.records("/belief") if b["step"] == step), None)
     if belief is not None and "ego" in belief:
-        return Belief(belief["t"], ego_state(belief), tuple(track(k) for k in belief["tracks"]))
+        return Belief(belief["t"], ego_state(belief["ego"]), tuple(track(k) for k in belief["tracks"]))
     truth = next((r for r in recording.records("/truth") if r["step"] == step), None)
     if belief is None or truth is None:
         raise ReplanError(f"{recording.path}: no /belief or /truth at step {step}")
-    return Belief(belief["t"], ego_state(truth), tuple(track(k) for k in belief["tracks"]))
+    return Belief(belief["t"], ego_state(truth["ego"]), tuple(track(k) for k in belief["tracks"]))
 
 
 def plan_of(decision: Any, seed: int) -> Plan:

@@ -334,7 +334,9 @@ def _add_decisions(b: EpisodeBuffer, records: list[StepRecord], actions: tuple[f
             if key in info:
                 row = [math.nan] * len(per_action)
                 row[: len(info[key])] = info[key]
-                series.setdefault(entity, Series(per_action)).add_row(step, t, row)
+                if entity not in series:
+                    series[entity] = Series(per_action)
+                series[entity].add_row(step, t, row)
         for key in ("nodes", "max_depth", "plan_ms"):
             if key in info:
                 series[f"planner/{key}"].add(step, t, info[key])
