@@ -4,6 +4,7 @@ errors on damaged files. Needs rerun-sdk[catalog]."""
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,9 +51,16 @@ def read_rrd(path: str | Path) -> RrdRecording:
     if not path.is_file():
         raise RecordingError(f"{path}: no such recording")
     try:
-        store = rr.chunk.RrdReader(path).stream().collect()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            store = rr.chunk.RrdReader(path).stream().collect()
     except Exception as err:  # noqa: BLE001 - rerun raises plain exceptions of several kinds
         raise RecordingError(f"{path}: not a readable Rerun recording ({type(err).__name__}: {err})") from None
+    if any("no footer" in str(w.message) for w in caught):
+        # Every .rrd the writer finishes has a footer; without one rerun still reads whatever
+        # whole chunks survive, so a file cut at a chunk boundary would pass for a shorter episode.
+        raise RecordingError(f"{path}: truncated Rerun recording (it has no footer): re-record the episode, "
+                             "or rebuild it from its .mcap")
     return RrdRecording(path, store)
 
 
