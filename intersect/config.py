@@ -16,10 +16,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 Scenario = Literal["right", "left"]
-PolicyName = Literal["ttc", "random", "pomcp", "go"]
+PolicyName = Literal["ttc", "random", "pomcp", "go", "pomcpow"]
 
 SCENARIOS: tuple[str, ...] = ("right", "left")
-POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go")
+POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go", "pomcpow")
 
 
 class ConfigError(ValueError):
@@ -153,6 +153,55 @@ class PlannerConfig:
 
 
 @dataclass(frozen=True)
+class DriverModelConfig:
+    """Beyond the paper: how the `pomcpow` planner imagines SUMO's drivers (intersect.planner.traffic).
+
+    Each car follows IDM along its lane (Treiber et al. 2000) behind the nearest car ahead, behind
+    the ego's body where it lies in the car's lane, and, once the ego's front is `commit_offset`
+    metres past the junction's entry, short of where the ego's remaining path crosses the lane (the
+    junction foe SUMO's drivers yield to), `conflict_offset` metres nearer; plus white noise on the
+    acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/drivers.md).
+    """
+
+    accel: float = 2.6  # m/s^2, IDM maximum acceleration
+    decel: float = 4.5  # m/s^2, IDM comfortable deceleration
+    tau: float = 1.0  # s, desired time headway
+    min_gap: float = 2.5  # m, standstill gap
+    delta: float = 4.0  # free-road exponent
+    max_decel: float = 9.0  # m/s^2, the hardest braking a driver applies
+    desired_speed: float = 13.88  # m/s, mean desired speed of a car whose own is not seen
+    desired_speed_dev: float = 1.39  # m/s, its spread across drivers
+    accel_noise: float = 0.3  # m/s^2 per step, white noise on each car's acceleration
+    commit_offset: float = 0.0  # m past the junction's entry from which drivers yield to the ego
+    conflict_offset: float = 0.0  # m: drivers stop this much nearer than IDM's min_gap short of the conflict
+
+
+@dataclass(frozen=True)
+class PomcpowConfig:
+    """Beyond the paper: POMCPOW (Sunberg and Kochenderfer, ICAPS 2018) over the fitted driver model.
+
+    Observation nodes hold weighted particle beliefs (weights: the density of the node's
+    observation given each particle, with the planning noise obs_sigma_*); all actions are expanded
+    (four discrete actions need no action widening), and actions that cannot differ from the
+    node's state (braking at rest) share one value.
+    """
+
+    queries: int = 2000
+    depth: int = 20  # steps of `planner.period`: 5 s, so crossing is reachable from rest on both turns
+    exploration: float = 100.0  # UCB constant, on the rewards' scale
+    obs_k: float = 2.0  # observation widening: a new child while children <= obs_k N(h,a)^obs_alpha
+    obs_alpha: float = 0.1
+    obs_sigma_p: float = 1.0  # m, planning observation noise along each car's lane (weights)
+    obs_sigma_v: float = 0.5  # m/s, planning observation noise of each car's speed (weights)
+    substeps: int = 5  # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
+    politeness: float = 2.0  # reward per m/s of speed the ego's presence takes from other drivers
+    waiting_cost: float = 2.0  # reward per second a driver stands for the ego
+    # value beyond the horizon: the crossing reward, discounted to when full acceleration reaches it
+    leaf_value: Literal["progress", "none"] = "progress"
+    drivers: DriverModelConfig = field(default_factory=DriverModelConfig)
+
+
+@dataclass(frozen=True)
 class RandomConfig:
     """Uniform random actions. The paper does not give the random policy's period; at 0.1 s (the
     TTC policy's) the ego's speed is a reflected random walk with drift -1 m/s^2 whose stationary
@@ -174,12 +223,13 @@ class EpisodeConfig:
     ttc: TTCConfig = field(default_factory=TTCConfig)
     random: RandomConfig = field(default_factory=RandomConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    pomcpow: PomcpowConfig = field(default_factory=PomcpowConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def decision_period(self) -> float:
         """Seconds between the active policy's decisions (and sensor measurements)."""
         return {"ttc": self.ttc.period, "go": self.ttc.period, "random": self.random.period,
-                "pomcp": self.planner.period}[self.policy]
+                "pomcp": self.planner.period, "pomcpow": self.planner.period}[self.policy]
 
     def validate(self) -> EpisodeConfig:
         if self.scenario not in SCENARIOS:
@@ -196,6 +246,8 @@ class EpisodeConfig:
                 raise ConfigError(f"{name}={period} must be a positive multiple of world.step_length={step}")
         if self.planner.queries < 1 or self.planner.depth < 1:
             raise ConfigError("planner.queries and planner.depth must be at least 1")
+        if self.pomcpow.queries < 1 or self.pomcpow.depth < 1 or self.pomcpow.substeps < 1:
+            raise ConfigError("pomcpow.queries, pomcpow.depth and pomcpow.substeps must be at least 1")
         return self
 
 

@@ -67,7 +67,8 @@ def quiet_imports() -> None:
 
     warnings.filterwarnings("ignore")
     import_libsumo()
-    import intersect.policies.pomcp  # noqa: F401 - the planner loads once per worker, not per episode
+    import intersect.policies.pomcp  # noqa: F401 - the planners load once per worker, not per episode
+    import intersect.policies.pomcpow  # noqa: F401
 
 
 def worker_init() -> None:

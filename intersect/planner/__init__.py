@@ -17,7 +17,7 @@ from typing import Any
 
 __all__ = ["bench_planner"]
 
-_COMPILED_SOURCES = ("model.py", "pomcp.py")
+_COMPILED_SOURCES = ("model.py", "pomcp.py", "traffic.py", "pomcpow.py")
 
 
 def _cache_dir(package: Path) -> Path:

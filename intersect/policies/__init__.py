@@ -1,4 +1,4 @@
-"""Policies: TTC threshold, random, always-go, and POMCP, all behind one interface."""
+"""Policies: TTC threshold, random, always-go, POMCP and POMCPOW, all behind one interface."""
 
 from __future__ import annotations
 
@@ -21,6 +21,10 @@ def make_policy(config: EpisodeConfig) -> Policy:
         from intersect.policies.simple import GoPolicy
 
         return GoPolicy(config)
+    if config.policy == "pomcpow":
+        from intersect.policies.pomcpow import PomcpowPolicy
+
+        return PomcpowPolicy(config)
     from intersect.policies.pomcp import PomcpPolicy
 
     return PomcpPolicy(config)

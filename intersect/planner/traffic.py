@@ -1,0 +1,524 @@
+"""The `pomcpow` planner's generative model: reactive IDM drivers on their lanes (beyond the paper).
+
+The paper's imagined cars move by the IMM's CV/CA models and never react to the ego; SUMO's
+drivers follow their leader by IDM and brake for the ego once it is on the junction. Here each car
+is a point on its lane (along-lane position u of its centre, speed v >= 0, acceleration a) with a
+desired speed v0 drawn per particle; every planner step each driver picks its IDM acceleration
+(Treiber et al. 2000) for the nearest obstacle ahead in its lane:
+
+* the car ahead of it in the same lane (cars in one lane never overtake, so the leader is fixed
+  per decision), at that car's speed;
+* the ego's body where it lies in the car's lane corridor, at the ego's speed along the lane;
+* once the ego's front is `commit_offset` metres past the junction's entry, the nearest point where
+  the ego's REMAINING path enters the lane, standing, `conflict_offset` metres nearer: SUMO's
+  drivers yield to a foe already on the junction;
+
+plus white noise of `accel_noise` m/s^2, clamped to [-max_decel, accel]. The ego moves along its
+path by Eq. (1). Collisions are tested `substeps` times per step on the oriented rectangles (the
+world's 0.05 s at the defaults), so nothing passes through the ego between planner steps.
+
+Everything the kernels read is one `Scene`, a namedtuple numba compiles as a struct. It holds few
+arrays on purpose: numba reference-counts every array of a struct at every call it is handed to,
+and with the twenty arrays of a first version that counting was most of a step's cost. So the
+ego's poses along its path are one table on a uniform arc-length grid (`ego_table`), where it lies
+in each car's lane is one table on the same grid (`lanes`), and each car's constants one row of
+`cars`. A particle is the ego's (s, v) and a (cars, 4) array of [u, v, a, v0].
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from intersect.config import EpisodeConfig
+from intersect.geometry import EgoPath
+from intersect.planner.model import action_costs, rollout_action_indices, step_ego
+from intersect.state import Belief
+
+U, V, A, V0 = range(4)  # a car's columns in a particle
+CAR_SIZE = 4
+# columns of Scene.cars
+COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER = range(7)
+# columns of Scene.ego_table, per grid point (the ego's front at that arc length)
+BODY_X, BODY_Y, BODY_COS, BODY_SIN, FRONT_X, FRONT_Y, FRONT_COS, FRONT_SIN = range(8)
+BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: over the rest of the path
+SAME_LANE_COS = 0.9  # cos of the largest heading difference of two cars in one lane
+FOLLOW_COS = 0.7  # the ego's body counts as a moving leader when aligned with the lane this well
+NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
+CLOSING_EPS = 0.1  # m/s, as the TTC rule's (model.CLOSING_EPS)
+GRID = 0.1  # m between the tables' arc lengths
+
+
+class Scene(NamedTuple):
+    """One decision's model, as the compiled kernels read it."""
+
+    ego_table: np.ndarray  # (points, 8): the ego's body and front pose with its front at s0 + k GRID
+    lanes: np.ndarray  # (2, cars, points): along-lane u where the body enters the lane (inf: it does not)
+    cars: np.ndarray  # (cars, 7): cos, sin, lateral of the lane line, length, width, radius, leader
+    actions: np.ndarray  # (n_actions, 2): acceleration, cost
+    s0: float  # arc length of the tables' first point
+    rollout_accelerate: int
+    rollout_hold: int
+    rollout_brake: int
+    rollout_strong_brake: int
+    idm_accel: float
+    idm_decel: float
+    idm_tau: float
+    idm_min_gap: float
+    idm_delta: float
+    max_decel: float
+    accel_noise: float
+    dt: float
+    substeps: int
+    v_max: float
+    ego_length: float
+    ego_width: float
+    ego_radius: float
+    s_entry: float
+    s_exit: float
+    s_cross: float  # where the crossing reward is paid
+    s_commit: float  # the ego's front from which drivers yield to it
+    conflict_offset: float
+    collision: float
+    crossing: float
+    discount: float
+    politeness: float
+    waiting_cost: float
+    ttc_threshold: float
+    leaf_value: bool
+    obs_sigma_p: float
+    obs_sigma_v: float
+
+
+# ----------------------------------------------------------------------------------------------
+# The scene of one decision (setup)
+# ----------------------------------------------------------------------------------------------
+
+
+def ego_poses(path: EgoPath, s: np.ndarray, length: float) -> np.ndarray:
+    """(len(s), 8) table: the ego's body centre and heading (as EgoPath.body: the chord from back to
+    front) and its front point's heading, with its front at each arc length s."""
+    heading = np.unwrap(path.heading)
+    fx, fy = np.interp(s, path.s, path.x), np.interp(s, path.s, path.y)
+    bx, by = np.interp(s - length, path.s, path.x), np.interp(s - length, path.s, path.y)
+    body = np.arctan2(fy - by, fx - bx)
+    front = np.interp(s, path.s, heading)
+    return np.ascontiguousarray(np.column_stack(
+        [(fx + bx) / 2, (fy + by) / 2, np.cos(body), np.sin(body), fx, fy, np.cos(front), np.sin(front)]))
+
+
+@njit(cache=True)
+def lane_occupancy(ego_table: np.ndarray, cars: np.ndarray, ego_length: float, ego_width: float,
+                   half_lane: float) -> np.ndarray:
+    """(2, cars, points): the smallest along-lane coordinate of the ego's rectangle within each
+    car's lane corridor (|lateral| < half_lane), inf where it does not reach into it; and its
+    minimum over the rest of the path."""
+    n, k = cars.shape[0], ego_table.shape[0]
+    out = np.full((2, n, k), np.inf)
+    corners = np.empty((4, 2))
+    signs_l = (1.0, 1.0, -1.0, -1.0)
+    signs_w = (1.0, -1.0, -1.0, 1.0)
+    for j in range(k):
+        x, y, c, s = ego_table[j, BODY_X], ego_table[j, BODY_Y], ego_table[j, BODY_COS], ego_table[j, BODY_SIN]
+        for i in range(n):
+            lc, ls = cars[i, COS], cars[i, SIN]
+            for m in range(4):
+                px = x + signs_l[m] * 0.5 * ego_length * c - signs_w[m] * 0.5 * ego_width * s
+                py = y + signs_l[m] * 0.5 * ego_length * s + signs_w[m] * 0.5 * ego_width * c
+                corners[m, 0] = px * lc + py * ls
+                corners[m, 1] = -px * ls + py * lc - cars[i, LATERAL]
+            best = math.inf
+            for m in range(4):
+                u0, w0 = corners[m, 0], corners[m, 1]
+                u1, w1 = corners[(m + 1) % 4, 0], corners[(m + 1) % 4, 1]
+                if abs(w0) < half_lane:
+                    best = min(best, u0)
+                for edge in (-half_lane, half_lane):  # where the side crosses the lane's borders
+                    if (w0 - edge) * (w1 - edge) < 0.0:
+                        best = min(best, u0 + (edge - w0) / (w1 - w0) * (u1 - u0))
+            out[BODY, i, j] = best
+    for i in range(n):
+        running = math.inf
+        for j in range(k - 1, -1, -1):
+            running = min(running, out[BODY, i, j])
+            out[REMAINING, i, j] = running
+    return out
+
+
+def leaders(headings: np.ndarray, laterals: np.ndarray, along: np.ndarray, half_lane: float) -> np.ndarray:
+    """Per car the index of the nearest car ahead of it in its lane, or -1."""
+    out = np.full(len(headings), -1, dtype=np.int64)
+    for i in range(len(headings)):
+        best = math.inf
+        for j in range(len(headings)):
+            same_lane = (math.cos(headings[i] - headings[j]) >= SAME_LANE_COS
+                         and abs(laterals[j] - laterals[i]) <= half_lane)
+            if j != i and same_lane and along[i] < along[j] < best:
+                best, out[i] = along[j], j
+    return out
+
+
+def car_table(belief: Belief, half_lane: float) -> np.ndarray:
+    """(cars, 7) constants of each track's car: heading cos/sin, lane line, size, bounding radius, leader."""
+    headings = np.array([t.heading for t in belief.tracks], dtype=np.float64)
+    means = np.array([np.asarray(t.mean, float) for t in belief.tracks]).reshape(-1, 6)
+    c, s = np.cos(headings), np.sin(headings)
+    laterals = -means[:, 0] * s + means[:, 3] * c
+    lengths = np.array([t.length for t in belief.tracks], dtype=np.float64)
+    widths = np.array([t.width for t in belief.tracks], dtype=np.float64)
+    lead = leaders(headings, laterals, means[:, 0] * c + means[:, 3] * s, half_lane)
+    return np.ascontiguousarray(np.column_stack(
+        [c, s, laterals, lengths, widths, 0.5 * np.hypot(lengths, widths), lead.astype(np.float64)]))
+
+
+def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
+    """The model of this decision: the ego's path, the belief's cars on their lanes, the config."""
+    p, d, world = config.pomcpow, config.pomcpow.drivers, config.world
+    ego = belief.ego
+    s = np.arange(float(path.s[0]), float(path.s[-1]) + GRID, GRID)
+    table = ego_poses(path, s, ego.length)
+    cars = car_table(belief, world.lane_width / 2)
+    rollout = rollout_action_indices(config.actions)
+    return Scene(
+        ego_table=table,
+        lanes=lane_occupancy(table, cars, ego.length, ego.width, world.lane_width / 2),
+        cars=cars,
+        actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
+        s0=float(s[0]),
+        rollout_accelerate=int(rollout[0]), rollout_hold=int(rollout[1]), rollout_brake=int(rollout[2]),
+        rollout_strong_brake=int(rollout[3]),
+        idm_accel=d.accel, idm_decel=d.decel, idm_tau=d.tau, idm_min_gap=d.min_gap, idm_delta=d.delta,
+        max_decel=d.max_decel, accel_noise=d.accel_noise,
+        dt=float(config.planner.period), substeps=int(p.substeps), v_max=float(world.ego_max_speed),
+        ego_length=float(ego.length), ego_width=float(ego.width),
+        ego_radius=0.5 * math.hypot(ego.length, ego.width),
+        s_entry=float(path.s_entry), s_exit=float(path.s_exit),
+        s_cross=float(path.s_goal if config.planner.crossing_at == "goal" else path.s_exit),
+        s_commit=float(path.s_entry + d.commit_offset), conflict_offset=float(d.conflict_offset),
+        collision=float(config.reward.collision), crossing=float(config.reward.crossing),
+        discount=float(config.planner.discount), politeness=float(p.politeness),
+        waiting_cost=float(p.waiting_cost), ttc_threshold=float(config.ttc.threshold),
+        leaf_value=p.leaf_value == "progress", obs_sigma_p=float(p.obs_sigma_p),
+        obs_sigma_v=float(p.obs_sigma_v))
+
+
+def belief_lane_states(belief: Belief) -> tuple[np.ndarray, np.ndarray]:
+    """Per track the Gaussian over [u, v, a] along its heading: (means (n, 3), factors (n, 3, 3)).
+
+    Only the along-lane part of the IMM's estimate is used: a car keeps its lane, so the filter's
+    sideways acceleration uncertainty (2 m/s^2 for a new track) imagines no phantom swerves."""
+    n = len(belief.tracks)
+    means, factors = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for i, t in enumerate(belief.tracks):
+        c, s = math.cos(t.heading), math.sin(t.heading)
+        project = np.zeros((3, 6))
+        project[0, 0], project[0, 3] = c, s
+        project[1, 1], project[1, 4] = c, s
+        project[2, 2], project[2, 5] = c, s
+        means[i] = project @ np.asarray(t.mean, float)
+        cov = project @ np.asarray(t.cov, float) @ project.T
+        values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
+        factors[i] = vectors * np.sqrt(np.clip(values, 0.0, None))
+    return means, factors
+
+
+# ----------------------------------------------------------------------------------------------
+# Drivers and the step (compiled)
+# ----------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def grid_point(scene: Scene, s: float) -> tuple[int, float]:
+    """(k, t): arc length s lies t of the way from table point k to k + 1 (clamped to the table)."""
+    last = scene.ego_table.shape[0] - 1
+    x = (s - scene.s0) / GRID
+    if x <= 0.0:
+        return 0, 0.0
+    k = int(x)
+    if k >= last:
+        return last - 1, 1.0
+    return k, x - k
+
+
+@njit(cache=True)
+def ego_pose(scene: Scene, s: float, first: int) -> tuple[float, float, float, float]:
+    """(x, y, cos, sin) interpolated from the table's columns first..first+3 (BODY_X: the body,
+    FRONT_X: the front point) at arc length s."""
+    k, t = grid_point(scene, s)
+    e = scene.ego_table
+    x = e[k, first] + t * (e[k + 1, first] - e[k, first])
+    y = e[k, first + 1] + t * (e[k + 1, first + 1] - e[k, first + 1])
+    c = e[k, first + 2] + t * (e[k + 1, first + 2] - e[k, first + 2])
+    sn = e[k, first + 3] + t * (e[k + 1, first + 3] - e[k, first + 3])
+    norm = math.sqrt(c * c + sn * sn)
+    return x, y, c / norm, sn / norm
+
+
+@njit(cache=True)
+def idm_accel(v: float, v0: float, gap: float, lead_v: float, a_max: float, b: float, tau: float, s0: float,
+              delta: float) -> float:
+    """IDM: a (1 - (v / v0)^delta - (s* / gap)^2), s* = s0 + max(0, v T + v dv / (2 sqrt(a b)))."""
+    ratio = v / max(v0, 0.1)
+    free = 1.0 - (ratio * ratio * ratio * ratio if delta == 4.0 else ratio**delta)
+    s_star = s0 + max(0.0, v * tau + v * (v - lead_v) / (2.0 * math.sqrt(a_max * b)))
+    g = max(gap, 0.1)
+    return a_max * (free - (s_star / g) ** 2)
+
+
+@njit(cache=True)
+def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> tuple[float, float]:
+    """Set each car's acceleration for the coming step (column A, noise included); return the
+    speed the ego takes from drivers over the step (m/s: IDM with the ego less IDM without it, where
+    the ego is the nearer obstacle) and the driver-seconds of standing for it."""
+    table, lanes = scene.cars, scene.lanes
+    k, t = grid_point(scene, ego_s)
+    j = k if t < 0.5 else k + 1
+    committed = ego_s >= scene.s_commit
+    _, _, ec, es = ego_pose(scene, ego_s, BODY_X)
+    imposed, waiting = 0.0, 0.0
+    for i in range(cars.shape[0]):
+        u, v, v0 = cars[i, U], cars[i, V], cars[i, V0]
+        front = u + 0.5 * table[i, LENGTH]
+        gap, lead_v = NO_OBSTACLE, 0.0
+        leader = int(table[i, LEADER])
+        if leader >= 0:
+            gap, lead_v = cars[leader, U] - front - 0.5 * table[leader, LENGTH], cars[leader, V]
+        egap, ego_lead_v = NO_OBSTACLE, 0.0
+        body = lanes[BODY, i, j]
+        if u < body < math.inf:
+            egap = body - front
+            along = ec * table[i, COS] + es * table[i, SIN]
+            ego_lead_v = ego_v * along if along > FOLLOW_COS else 0.0
+        remaining = lanes[REMAINING, i, j]
+        if committed and front < remaining < math.inf and remaining - front - scene.conflict_offset < egap:
+            egap, ego_lead_v = remaining - front - scene.conflict_offset, 0.0
+        accel = idm_accel(v, v0, gap, lead_v, scene.idm_accel, scene.idm_decel, scene.idm_tau,
+                          scene.idm_min_gap, scene.idm_delta)
+        if egap < gap:
+            with_ego = idm_accel(v, v0, max(egap, 0.0), ego_lead_v, scene.idm_accel, scene.idm_decel,
+                                 scene.idm_tau, scene.idm_min_gap, scene.idm_delta)
+            if with_ego < accel:
+                imposed += (min(accel, scene.idm_accel) - max(with_ego, -scene.max_decel)) * scene.dt
+                accel = with_ego
+                if v < 0.1:
+                    waiting += scene.dt
+        accel += scene.accel_noise * np.random.standard_normal()
+        cars[i, A] = min(max(accel, -scene.max_decel), scene.idm_accel)
+    return imposed, waiting
+
+
+@njit(cache=True)
+def _separated(ax: float, ay: float, ca: float, sa: float, al: float, aw: float, bx: float, by: float,
+               cb: float, sb: float, bl: float, bw: float) -> bool:
+    """Is one of a's two edge normals a separating axis of rectangles a and b (centre, heading's
+    cos and sin, length, width)?"""
+    dx, dy = bx - ax, by - ay
+    for axis in range(2):
+        nx, ny = (ca, sa) if axis == 0 else (-sa, ca)
+        half_a = 0.5 * al if axis == 0 else 0.5 * aw
+        half_b = 0.5 * bl * abs(nx * cb + ny * sb) + 0.5 * bw * abs(-nx * sb + ny * cb)
+        if abs(dx * nx + dy * ny) > half_a + half_b:
+            return True
+    return False
+
+
+@njit(cache=True)
+def boxes_overlap(ax: float, ay: float, ca: float, sa: float, al: float, aw: float, bx: float, by: float,
+                  cb: float, sb: float, bl: float, bw: float) -> bool:
+    """Separating-axis test of two oriented rectangles: geometry.rectangles_overlap's answer on
+    their corners, in closed form (four axes, no corners)."""
+    return not (_separated(ax, ay, ca, sa, al, aw, bx, by, cb, sb, bl, bw)
+                or _separated(bx, by, cb, sb, bl, bw, ax, ay, ca, sa, al, aw))
+
+
+@njit(cache=True)
+def car_position(scene: Scene, cars: np.ndarray, i: int) -> tuple[float, float]:
+    c, s, w = scene.cars[i, COS], scene.cars[i, SIN], scene.cars[i, LATERAL]
+    return cars[i, U] * c - w * s, cars[i, U] * s + w * c
+
+
+@njit(cache=True)
+def hits(scene: Scene, cars: np.ndarray, ego_s: float) -> bool:
+    """Does the ego's rectangle (front at ego_s) overlap any car's?"""
+    table = scene.cars
+    bx, by, bc, bs = ego_pose(scene, ego_s, BODY_X)
+    for i in range(cars.shape[0]):
+        x, y = car_position(scene, cars, i)
+        r = scene.ego_radius + table[i, RADIUS]
+        if (x - bx) ** 2 + (y - by) ** 2 <= r * r and boxes_overlap(
+                bx, by, bc, bs, scene.ego_length, scene.ego_width, x, y, table[i, COS], table[i, SIN],
+                table[i, LENGTH], table[i, WIDTH]):
+            return True
+    return False
+
+
+@njit(cache=True)
+def within_reach(scene: Scene, cars: np.ndarray, ego_s: float) -> bool:
+    """Could any car touch the ego within one step (however both move)?"""
+    bx, by, _, _ = ego_pose(scene, ego_s, BODY_X)
+    reach = 2.0 * (scene.v_max + 20.0) * scene.dt + scene.ego_radius
+    for i in range(cars.shape[0]):
+        x, y = car_position(scene, cars, i)
+        if (x - bx) ** 2 + (y - by) ** 2 < (reach + scene.cars[i, RADIUS]) ** 2:
+            return True
+    return False
+
+
+@njit(cache=True)
+def move_cars(cars: np.ndarray, dt: float) -> None:
+    """Each car dt seconds at its acceleration along its lane, stopping (never reversing) at rest."""
+    for i in range(cars.shape[0]):
+        v, a = cars[i, V], cars[i, A]
+        if v + a * dt < 0.0:
+            t = -v / a
+            cars[i, U] += v * t + 0.5 * a * t * t
+            cars[i, V] = 0.0
+        else:
+            cars[i, U] += v * dt + 0.5 * a * dt * dt
+            cars[i, V] = v + a * dt
+
+
+@njit(cache=True)
+def step(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float,
+         action: int) -> tuple[float, float, float, bool]:
+    """One planner step under `action` (cars in place): (ego_s', ego_v', reward, terminal).
+
+    Drivers choose their accelerations at the step's start (a reaction time of one step); the step
+    is integrated in `substeps` pieces with a collision test after each (skipped while no car is
+    within reach). Reward: the action's cost, the politeness costs, and the collision penalty or
+    the crossing reward (terminal; a step that both collides and crosses is a collision).
+    """
+    imposed, waiting = drive(scene, cars, ego_s, ego_v)
+    reward = scene.actions[action, 1] - scene.politeness * imposed - scene.waiting_cost * waiting
+    check = within_reach(scene, cars, ego_s)
+    h = scene.dt / scene.substeps
+    s, v = ego_s, ego_v
+    for _ in range(scene.substeps):
+        s, v = step_ego(s, v, scene.actions[action, 0], h, scene.v_max)
+        move_cars(cars, h)
+        if check and hits(scene, cars, s):
+            return s, v, reward + scene.collision, True
+    if s >= scene.s_cross:
+        return s, v, reward + scene.crossing, True
+    return s, v, reward, False
+
+
+# ----------------------------------------------------------------------------------------------
+# Sampling, observing, rolling out (compiled)
+# ----------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def sample_cars(means: np.ndarray, factors: np.ndarray, desired: float, desired_dev: float,
+                out: np.ndarray) -> None:
+    """A particle's cars from the belief: [u, v, a] ~ N(mean, L L^T) (speed kept >= 0), and a
+    desired speed: its own speed for a car cruising (|a| < 0.3 m/s^2 in the belief), else a draw
+    of the drivers' spread but no slower than it goes now."""
+    for i in range(means.shape[0]):
+        for r in range(3):
+            out[i, r] = means[i, r]
+        for c in range(3):
+            w = np.random.standard_normal()
+            for r in range(3):
+                out[i, r] += factors[i, r, c] * w
+        out[i, V] = max(out[i, V], 0.0)
+        if abs(means[i, 2]) < 0.3:
+            out[i, V0] = max(out[i, V], 0.5)
+        else:
+            out[i, V0] = max(desired + desired_dev * np.random.standard_normal(), out[i, V], 0.5)
+
+
+@njit(cache=True)
+def observe(scene: Scene, cars: np.ndarray, out: np.ndarray) -> None:
+    """A planning observation of each car: along-lane position and speed, Gaussian."""
+    for i in range(cars.shape[0]):
+        out[i, 0] = cars[i, U] + scene.obs_sigma_p * np.random.standard_normal()
+        out[i, 1] = cars[i, V] + scene.obs_sigma_v * np.random.standard_normal()
+
+
+@njit(cache=True)
+def observation_weight(scene: Scene, cars: np.ndarray, observation: np.ndarray) -> float:
+    """Z(o | s'): the planning observation density, up to a constant factor."""
+    total = 0.0
+    for i in range(cars.shape[0]):
+        zp = (observation[i, 0] - cars[i, U]) / scene.obs_sigma_p
+        zv = (observation[i, 1] - cars[i, V]) / scene.obs_sigma_v
+        total += zp * zp + zv * zv
+    return math.exp(-0.5 * total)
+
+
+@njit(cache=True)
+def rollout_action(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> int:
+    """The paper's TTC rollout rule (model.ttc_rollout_action) on lane coordinates: committed past
+    the junction's middle, or every car's time to the line through the ego's front (less the
+    clearance) above the threshold: accelerate; else hold at rest, or brake (moderately if that
+    stops the ego before the entry)."""
+    if ego_s > 0.5 * (scene.s_entry + scene.s_exit):
+        return scene.rollout_accelerate
+    fx, fy, ux, uy = ego_pose(scene, ego_s, FRONT_X)
+    best = math.inf
+    for i in range(cars.shape[0]):
+        x, y = car_position(scene, cars, i)
+        d = ux * (y - fy) - uy * (x - fx)
+        lateral_speed = cars[i, V] * (ux * scene.cars[i, SIN] - uy * scene.cars[i, COS])
+        gap = abs(d) - 0.5 * scene.cars[i, LENGTH] - 0.5 * scene.ego_width
+        if gap <= 0.0:
+            best = 0.0
+            break
+        closing = -lateral_speed if d > 0.0 else lateral_speed
+        if closing > CLOSING_EPS:
+            best = min(best, gap / closing)
+    if best > scene.ttc_threshold:
+        return scene.rollout_accelerate
+    if ego_v <= 1e-9:
+        return scene.rollout_hold
+    needed = ego_v * ego_v / (2.0 * max(scene.s_entry - ego_s, 0.1))
+    if needed <= -scene.actions[scene.rollout_brake, 0]:
+        return scene.rollout_brake
+    return scene.rollout_strong_brake
+
+
+@njit(cache=True)
+def progress_value(scene: Scene, ego_s: float, ego_v: float) -> float:
+    """The value beyond the horizon: the crossing reward discounted to the earliest step the ego
+    could reach the crossing point at full acceleration (optimistic; 0 when disabled)."""
+    if not scene.leaf_value:
+        return 0.0
+    a = scene.actions[scene.rollout_accelerate, 0]
+    s, v, steps = ego_s, ego_v, 0
+    while s < scene.s_cross and steps < 200:
+        s, v = step_ego(s, v, a, scene.dt, scene.v_max)
+        steps += 1
+    return scene.crossing * scene.discount**steps
+
+
+@njit(cache=True)
+def rollout(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float, steps: int) -> float:
+    """Discounted return of `steps` steps of the TTC rule from this state (cars changed in place),
+    then the value beyond the horizon. The first step's reward is undiscounted."""
+    total, weight = 0.0, 1.0
+    for _ in range(steps):
+        a = rollout_action(scene, cars, ego_s, ego_v)
+        ego_s, ego_v, reward, terminal = step(scene, cars, ego_s, ego_v, a)
+        total += weight * reward
+        if terminal:
+            return total
+        weight *= scene.discount
+    return total + weight * progress_value(scene, ego_s, ego_v)
+
+
+@njit(cache=True)
+def bare_rollouts(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: np.ndarray, ego_s: float,
+                  ego_v: float, count: int, steps: int, seed: int) -> float:
+    """`count` rollouts of `steps` steps from fresh belief samples, no tree: the speed yardstick.
+    desired: [mean, spread] of the drivers' desired speeds. Returns the mean return."""
+    np.random.seed(seed)
+    cars = np.empty((means.shape[0], CAR_SIZE))
+    total = 0.0
+    for _ in range(count):
+        sample_cars(means, factors, desired[0], desired[1], cars)
+        total += rollout(scene, cars, ego_s, ego_v, steps)
+    return total / max(count, 1)

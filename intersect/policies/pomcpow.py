@@ -1,0 +1,70 @@
+"""POMCPOW over the reactive driver model as a policy (beyond the paper): a fresh tree per decision."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from intersect.config import EpisodeConfig
+from intersect.geometry import EgoPath
+from intersect.planner.pomcpow import Budget, RootEstimate, rest_and_cruise, root_estimate, search
+from intersect.planner.traffic import belief_lane_states, scene_of
+from intersect.policies.base import Decision
+from intersect.policies.pomcp import SEED_BOUND
+from intersect.state import Belief, Observation
+
+
+def root_of(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
+            queries: int | None = None) -> RootEstimate:
+    """The root estimate POMCPOW builds from this belief (deterministic given the seed)."""
+    p, drivers = config.pomcpow, config.pomcpow.drivers
+    scene = scene_of(belief, path, config)
+    means, factors = belief_lane_states(belief)
+    budget = Budget(p.queries if queries is None else queries, p.depth, p.exploration, p.obs_k,
+                    p.obs_alpha, seed)
+    rest, cruise = rest_and_cruise(scene.actions[:, 0], scene.actions[:, 1])
+    desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
+    ego = np.array([belief.ego.s, belief.ego.speed])
+    tree = search(scene, budget, means, factors, desired, ego, rest, cruise)
+    return root_estimate(tree, scene, float(belief.ego.speed), rest, cruise)
+
+
+def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Decision:
+    """One decision: argmax-Q root action; re-planning with the recorded seed reproduces it."""
+    if not 0 <= seed < SEED_BOUND:
+        raise ValueError(f"planner seed {seed} must lie in [0, 2**32)")
+    start = time.perf_counter()
+    root = root_of(belief, path, config, seed)
+    plan_ms = (time.perf_counter() - start) * 1e3
+    best = root.best_action()
+    return Decision(accel=float(config.actions[best]), info={
+        "q": [float(q) for q in root.q],
+        "n": [int(n) for n in root.n],
+        "canonical": [int(c) for c in root.canonical],
+        "nodes": root.nodes,
+        "particles": root.particles,
+        "max_depth": root.max_depth,
+        "plan_ms": plan_ms,
+        "planner_seed": int(seed),
+        "action_index": best,
+    })
+
+
+class PomcpowPolicy:
+    """POMCPOW with the fitted reactive driver model, deciding every `planner.period` seconds."""
+
+    def __init__(self, config: EpisodeConfig) -> None:
+        self.config = config
+        self.period = config.planner.period
+        self.path: EgoPath | None = None
+        self.rng: np.random.Generator | None = None
+
+    def reset(self, path: EgoPath, rng: np.random.Generator) -> None:
+        self.path = path
+        self.rng = rng
+
+    def decide(self, belief: Belief, observation: Observation) -> Decision:
+        if self.path is None or self.rng is None:
+            raise RuntimeError("PomcpowPolicy.reset(path, rng) must be called before decide()")
+        return plan(belief, self.path, self.config, int(self.rng.integers(0, SEED_BOUND)))
