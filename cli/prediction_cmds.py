@@ -126,6 +126,33 @@ def fit_belief(
                                       f"{result['holdout_episodes']} episodes (base = current defaults)"))
 
 
+def fit_model(
+    dirs: Annotated[list[Path], typer.Argument(help="Training run directories (reactive traffic: pomcp, pomcpow)")],
+    out: Annotated[Path, typer.Option(help="Write the fitted model here (JSON; `intersect run --config` takes it)")],
+    holdout: Annotated[list[Path] | None, typer.Option(help="Held-out run directory (repeatable)")] = None,
+    rounds: Annotated[int, typer.Option(help="Rounds of coordinate descent over the parameter grid")] = 2,
+) -> None:
+    """Fit the pomcpow planner's driver model (IDM and the reaction to the ego) to recorded traffic."""
+    from analysis.drivers import fit, overrides
+    from analysis.tables import recording_paths
+
+    if rounds < 1:
+        fail(f"--rounds {rounds}: give at least 1")
+    if out.suffix != ".json":
+        fail(f"--out {out}: the model is written as JSON: give a path ending in .json")
+    result = fit(recording_paths(dirs), recording_paths(holdout) if holdout else (), rounds=rounds)
+    result["overrides"] = overrides(result)
+    tmp = out.with_name(f".{out.name}.part")
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(out)
+    rows = [{"set": name, **{k: result[name][k] for k in ("cases", "mean_error_m", "imm_mean_error_m", "nees")}}
+            for name in ("train", "holdout") if name in result]
+    sys.stdout.write(_table(rows, f"driver model at {result['horizon_s']} s: fitted vs the IMM's CV/CA "
+                                  "(NEES: 1 is calibrated)"))
+    print("fitted: " + " ".join(f"{k}={v}" for k, v in result["drivers"].items()))
+
+
 def register(app: typer.Typer) -> None:
     app.command("prediction")(guarded(prediction))
     app.command("fit-belief")(guarded(fit_belief))
+    app.command("fit-model")(guarded(fit_model))

@@ -343,7 +343,18 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 
 def load_toml(path: Path) -> dict[str, Any]:
-    """A TOML config file as dotted overrides."""
+    """A TOML config file as dotted overrides; or a JSON file whose "overrides" are dotted overrides
+    (what `intersect fit-model` writes)."""
+    if path.suffix == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"config file {path} is not valid JSON: {err}") from None
+        if not isinstance(data, dict) or not isinstance(data.get("overrides"), dict):
+            raise ConfigError(f"config file {path} has no \"overrides\" table: give a file `intersect fit-model` wrote")
+        return dict(data["overrides"])
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:

@@ -35,7 +35,7 @@ from recordings.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_
 
 SWEEP_FILE = ".sweep.json"  # hidden, so that `intersect metrics DIR/*` sees only the point directories
 SWEEP_FORMAT = "intersect-sweep/1"
-TOP_KEYS = ("name", "description", "seed", "episodes", "rrd", "base", "grid", "points")
+TOP_KEYS = ("name", "description", "seed", "episodes", "rrd", "paired", "base", "grid", "points")
 NAME_CHARS = re.compile(r"[^A-Za-z0-9._=,+-]")
 RAY_MISSING = "the Ray backend needs Ray: pip install 'intersect[ray]' (or use --backend local)"
 
@@ -174,6 +174,9 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
     rrd = data.get("rrd", False)
     if not isinstance(rrd, bool):
         raise ExperimentError(f"{source}: rrd must be true or false, got {rrd!r}")
+    paired = data.get("paired", False)  # every point on the same traffic: the experiment's seed as run seed
+    if not isinstance(paired, bool):
+        raise ExperimentError(f"{source}: paired must be true or false, got {paired!r}")
     base_table = data.get("base", {})
     if not isinstance(base_table, dict):
         raise ExperimentError(f"{source}: base must be a table of config fields")
@@ -203,7 +206,7 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
             config = with_overrides(base_config, settings)
         except ConfigError as err:
             raise ExperimentError(f"{source}: point {name}: {err}") from None
-        points.append(Point(index, name, settings, config, point_seed(seed, index)))
+        points.append(Point(index, name, settings, config, seed if paired else point_seed(seed, index)))
     return Experiment(str(data.get("name", source.stem)), str(data.get("description", "")), seed, count, rrd,
                       base, tuple(points), source)
 

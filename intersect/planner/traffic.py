@@ -522,3 +522,30 @@ def bare_rollouts(scene: Scene, means: np.ndarray, factors: np.ndarray, desired:
         sample_cars(means, factors, desired[0], desired[1], cars)
         total += rollout(scene, cars, ego_s, ego_v, steps)
     return total / max(count, 1)
+
+
+@njit(cache=True)
+def imagine(scene: Scene, cars: np.ndarray, ego_s: np.ndarray, ego_v: np.ndarray) -> np.ndarray:
+    """The drivers' along-lane positions over len(ego_s) - 1 steps while the ego follows the given
+    trajectory (its front's arc length and speed at each step), cars changed in place: (steps, cars).
+    What the planner imagines, replayed against a recorded ego for `intersect fit-model`."""
+    out = np.empty((ego_s.shape[0] - 1, cars.shape[0]))
+    for k in range(ego_s.shape[0] - 1):
+        drive(scene, cars, ego_s[k], ego_v[k])
+        move_cars(cars, scene.dt)
+        out[k] = cars[:, U]
+    return out
+
+
+@njit(cache=True)
+def imagine_many(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: np.ndarray,
+                 ego_s: np.ndarray, ego_v: np.ndarray, samples: int, seed: int) -> np.ndarray:
+    """`samples` draws of `imagine` from the belief (as the planner samples it, noise included):
+    (samples, steps, cars) along-lane positions."""
+    np.random.seed(seed)
+    out = np.empty((samples, ego_s.shape[0] - 1, means.shape[0]))
+    cars = np.empty((means.shape[0], CAR_SIZE))
+    for m in range(samples):
+        sample_cars(means, factors, desired[0], desired[1], cars)
+        out[m] = imagine(scene, cars, ego_s, ego_v)
+    return out
