@@ -42,6 +42,7 @@ GRID = {  # the values coordinate descent tries for each parameter
     "decel": (2.0, 3.0, 4.5, 6.0),
     "tau": (0.6, 0.8, 1.0, 1.2, 1.5),
     "min_gap": (1.5, 2.5, 3.5),
+    "yield_margin": (0.0, 0.5, 1.0, 2.0, 4.0),
 }
 NOISE_GRID = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8, 1.2)
 
@@ -110,7 +111,8 @@ def with_drivers(scene: Scene, drivers: DriverModelConfig) -> Scene:
     return scene._replace(idm_accel=drivers.accel, idm_decel=drivers.decel, idm_tau=drivers.tau,
                           idm_min_gap=drivers.min_gap, idm_delta=drivers.delta, max_decel=drivers.max_decel,
                           accel_noise=drivers.accel_noise, s_commit=scene.s_entry + drivers.commit_offset,
-                          conflict_offset=drivers.conflict_offset)
+                          conflict_offset=drivers.conflict_offset,
+                          yield_margin=drivers.yield_margin)
 
 
 def lane_xy(scene: Scene, index: int, u: np.ndarray) -> np.ndarray:

@@ -159,7 +159,8 @@ class DriverModelConfig:
     Each car follows IDM along its lane (Treiber et al. 2000) behind the nearest car ahead, behind
     the ego's body where it lies in the car's lane, and, once the ego's front is `commit_offset`
     metres past the junction's entry, short of where the ego's remaining path crosses the lane (the
-    junction foe SUMO's drivers yield to), `conflict_offset` metres nearer; plus white noise on the
+    junction foe SUMO's drivers yield to) unless they would reach it `yield_margin` seconds after
+    the ego left their lane, `conflict_offset` metres nearer; plus white noise on the
     acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/drivers.md).
     """
 
@@ -168,12 +169,13 @@ class DriverModelConfig:
     tau: float = 1.0  # s, desired time headway
     min_gap: float = 2.5  # m, standstill gap
     delta: float = 4.0  # free-road exponent
-    max_decel: float = 9.0  # m/s^2, the hardest braking a driver applies
+    max_decel: float = 4.5  # m/s^2, the hardest braking the planner counts on (SUMO's drivers can brake at 9)
     desired_speed: float = 13.88  # m/s, mean desired speed of a car whose own is not seen
     desired_speed_dev: float = 1.39  # m/s, its spread across drivers
     accel_noise: float = 0.3  # m/s^2 per step, white noise on each car's acceleration
     commit_offset: float = 0.0  # m past the junction's entry from which drivers yield to the ego
     conflict_offset: float = 0.0  # m: drivers stop this much nearer than IDM's min_gap short of the conflict
+    yield_margin: float = 1.0  # s: no yielding if the driver reaches the conflict this long after the ego left
 
 
 @dataclass(frozen=True)
@@ -188,7 +190,7 @@ class PomcpowConfig:
 
     queries: int = 2000
     depth: int = 20  # steps of `planner.period`: 5 s, so crossing is reachable from rest on both turns
-    exploration: float = 100.0  # UCB constant, on the rewards' scale
+    exploration: float = 30.0  # UCB constant
     obs_k: float = 2.0  # observation widening: a new child while children <= obs_k N(h,a)^obs_alpha
     obs_alpha: float = 0.1
     obs_sigma_p: float = 1.0  # m, planning observation noise along each car's lane (weights)
@@ -196,6 +198,15 @@ class PomcpowConfig:
     substeps: int = 5  # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
     politeness: float = 2.0  # reward per m/s of speed the ego's presence takes from other drivers
     waiting_cost: float = 2.0  # reward per second a driver stands for the ego
+    # The rollout policy is the paper's TTC rule with its own threshold (s): the imagined drivers
+    # react to the ego, so a rollout may go into gaps the independent CV/CA cars of `pomcp` forbid.
+    rollout_threshold: float = 2.0
+    # Root actions whose Q lie within tie_margin standard errors of the best, or within
+    # tie_tolerance of it (a fifth of one step's action cost), are ties: before the
+    # junction the slowest of them is taken (no creeping in on flat values), inside it the fastest
+    # (no stopping in other drivers' way). 0: plain argmax Q.
+    tie_margin: float = 2.0
+    tie_tolerance: float = 1.0
     # value beyond the horizon: the crossing reward, discounted to when full acceleration reaches it
     leaf_value: Literal["progress", "none"] = "progress"
     drivers: DriverModelConfig = field(default_factory=DriverModelConfig)

@@ -64,6 +64,7 @@ class Tree(NamedTuple):
     node_weight: np.ndarray  # sum of the particles' weights
     action_visits: np.ndarray  # N(h, a)
     action_value: np.ndarray  # Q(h, a)
+    action_spread: np.ndarray  # sum of squared deviations of the returns from Q(h, a) (Welford)
     action_children: np.ndarray
     action_first_child: np.ndarray
     particle_cars: np.ndarray  # (particles, cars, CAR_SIZE)
@@ -98,6 +99,7 @@ def new_tree(queries: int, depth: int, n_actions: int, n_cars: int) -> Tree:
         node_weight=np.zeros(nodes),
         action_visits=np.zeros(nodes * n_actions, dtype=np.int64),
         action_value=np.zeros(nodes * n_actions),
+        action_spread=np.zeros(nodes * n_actions),
         action_children=np.zeros(nodes * n_actions, dtype=np.int64),
         action_first_child=np.full(nodes * n_actions, NO_NODE, dtype=np.int64),
         particle_cars=np.empty((particles, n_cars, CAR_SIZE)),
@@ -255,7 +257,9 @@ def search(scene: Scene, budget: Budget, means: np.ndarray, factors: np.ndarray,
             value = path_rewards[i] + scene.discount * value
             ha = path_actions[i]
             tree.action_visits[ha] += 1
-            tree.action_value[ha] += (value - tree.action_value[ha]) / tree.action_visits[ha]
+            delta = value - tree.action_value[ha]
+            tree.action_value[ha] += delta / tree.action_visits[ha]
+            tree.action_spread[ha] += delta * (value - tree.action_value[ha])
             tree.node_visits[path_nodes[i]] += 1
     return tree
 
@@ -266,18 +270,30 @@ class RootEstimate:
 
     q: np.ndarray
     n: np.ndarray
+    se: np.ndarray  # standard error of each Q (inf below two visits)
     canonical: np.ndarray  # the action whose value each action shares (itself if distinct)
     nodes: int
     particles: int
     max_depth: int
 
-    def best_action(self, allowed: np.ndarray | None = None) -> int:
-        """argmax Q over the distinct tried actions (ties: the first, the strongest brake), among
-        the `allowed` ones when given."""
+    def best_action(self, accelerations: np.ndarray, margin: float, tolerance: float, prefer_slower: bool) -> int:
+        """argmax Q over the distinct tried actions; but among the actions whose Q is within
+        `tolerance` of it (values that differ by less than is worth acting on), or before the
+        junction within `margin` standard errors of it (values the search cannot tell apart), the
+        slowest when `prefer_slower` (before the junction: no creeping in on flat values), else the
+        fastest (inside it: no stopping in other drivers' way)."""
         tried = (self.n > 0) & (self.canonical == np.arange(len(self.q)))
-        if allowed is not None and (tried & allowed).any():
-            tried = tried & allowed
-        return int(np.argmax(np.where(tried, self.q, -np.inf)))
+        best = int(np.argmax(np.where(tried, self.q, -np.inf)))
+        if margin <= 0.0 and tolerance <= 0.0:
+            return best
+        gap = self.q[best] - self.q
+        # The standard errors widen ties only towards the slower actions: a noisy estimate never
+        # licenses going faster than the best estimate says.
+        noise = margin * np.sqrt(self.se**2 + self.se[best] ** 2) if prefer_slower else 0.0
+        ties = tried & (gap <= np.maximum(noise, tolerance))
+        ties[best] = True
+        order = np.where(ties, accelerations, np.inf if prefer_slower else -np.inf)
+        return int(np.argmin(order) if prefer_slower else np.argmax(order))
 
 
 def rest_and_cruise(actions: np.ndarray, costs: np.ndarray) -> tuple[int, int]:
@@ -294,7 +310,11 @@ def root_estimate(tree: Tree, scene: Scene, ego_v: float, rest: int, cruise: int
     mapping = np.array([canonical(a, float(scene.actions[a, 0]), ego_v, scene.v_max, rest, cruise)
                         for a in range(n_actions)])
     q = tree.action_value[:n_actions][mapping]
+    visits = tree.action_visits[:n_actions][mapping]
+    spread = tree.action_spread[:n_actions][mapping]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        se = np.where(visits > 1, np.sqrt(spread / np.maximum(visits - 1, 1) / np.maximum(visits, 1)), np.inf)
     n = np.where(mapping == np.arange(n_actions), tree.action_visits[:n_actions], 0)
     nodes = int(tree.count[NODES])
-    return RootEstimate(q=q.copy(), n=n.copy(), canonical=mapping, nodes=nodes,
+    return RootEstimate(q=q.copy(), n=n.copy(), se=se, canonical=mapping, nodes=nodes,
                         particles=int(tree.count[PARTICLES]), max_depth=int(tree.node_depth[:nodes].max()))

@@ -41,7 +41,7 @@ from intersect.state import Belief
 U, V, A, V0 = range(4)  # a car's columns in a particle
 CAR_SIZE = 4
 # columns of Scene.cars
-COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER = range(7)
+COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR = range(8)
 # columns of Scene.ego_table, per grid point (the ego's front at that arc length)
 BODY_X, BODY_Y, BODY_COS, BODY_SIN, FRONT_X, FRONT_Y, FRONT_COS, FRONT_SIN = range(8)
 BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: over the rest of the path
@@ -57,7 +57,8 @@ class Scene(NamedTuple):
 
     ego_table: np.ndarray  # (points, 8): the ego's body and front pose with its front at s0 + k GRID
     lanes: np.ndarray  # (2, cars, points): along-lane u where the body enters the lane (inf: it does not)
-    cars: np.ndarray  # (cars, 7): cos, sin, lateral of the lane line, length, width, radius, leader
+    cars: np.ndarray  # (cars, 8): cos, sin, lateral of the lane line, length, width, radius, leader,
+    # and the ego's front arc length at which its body leaves the lane for good (CLEAR)
     actions: np.ndarray  # (n_actions, 2): acceleration, cost
     s0: float  # arc length of the tables' first point
     rollout_accelerate: int
@@ -82,6 +83,7 @@ class Scene(NamedTuple):
     s_cross: float  # where the crossing reward is paid
     s_commit: float  # the ego's front from which drivers yield to it
     conflict_offset: float
+    yield_margin: float  # s: a driver yields unless it reaches the conflict this long after the ego has left it
     collision: float
     crossing: float
     discount: float
@@ -161,6 +163,17 @@ def leaders(headings: np.ndarray, laterals: np.ndarray, along: np.ndarray, half_
     return out
 
 
+def clear_points(body: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Per car the ego's front arc length past which its body never again lies in the car's lane
+    (the path's end if it stays there, as after a merge; -inf if it never enters)."""
+    out = np.full(body.shape[0], -np.inf)
+    for i, row in enumerate(body):
+        inside = np.flatnonzero(np.isfinite(row))
+        if inside.size:
+            out[i] = np.inf if inside[-1] == len(s) - 1 else s[inside[-1]]
+    return out
+
+
 def car_table(belief: Belief, half_lane: float) -> np.ndarray:
     """(cars, 7) constants of each track's car: heading cos/sin, lane line, size, bounding radius, leader."""
     headings = np.array([t.heading for t in belief.tracks], dtype=np.float64)
@@ -182,10 +195,11 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
     table = ego_poses(path, s, ego.length)
     cars = car_table(belief, world.lane_width / 2)
     rollout = rollout_action_indices(config.actions)
+    lanes = lane_occupancy(table, cars, ego.length, ego.width, world.lane_width / 2)
     return Scene(
         ego_table=table,
-        lanes=lane_occupancy(table, cars, ego.length, ego.width, world.lane_width / 2),
-        cars=cars,
+        lanes=lanes,
+        cars=np.ascontiguousarray(np.column_stack([cars, clear_points(lanes[BODY], s)])),
         actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
         s0=float(s[0]),
         rollout_accelerate=int(rollout[0]), rollout_hold=int(rollout[1]), rollout_brake=int(rollout[2]),
@@ -198,9 +212,10 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         s_entry=float(path.s_entry), s_exit=float(path.s_exit),
         s_cross=float(path.s_goal if config.planner.crossing_at == "goal" else path.s_exit),
         s_commit=float(path.s_entry + d.commit_offset), conflict_offset=float(d.conflict_offset),
+        yield_margin=float(d.yield_margin),
         collision=float(config.reward.collision), crossing=float(config.reward.crossing),
         discount=float(config.planner.discount), politeness=float(p.politeness),
-        waiting_cost=float(p.waiting_cost), ttc_threshold=float(config.ttc.threshold),
+        waiting_cost=float(p.waiting_cost), ttc_threshold=float(p.rollout_threshold),
         leaf_value=p.leaf_value == "progress", obs_sigma_p=float(p.obs_sigma_p),
         obs_sigma_v=float(p.obs_sigma_v))
 
@@ -269,6 +284,20 @@ def idm_accel(v: float, v0: float, gap: float, lead_v: float, a_max: float, b: f
 
 
 @njit(cache=True)
+def time_to_cover(distance: float, v: float, accel: float, v_max: float) -> float:
+    """Seconds to cover `distance` from speed v accelerating at `accel` up to v_max."""
+    if distance <= 0.0:
+        return 0.0
+    if distance == math.inf or accel <= 0.0:
+        return distance / max(v, 0.1)
+    t_top = (v_max - v) / accel
+    d_top = v * t_top + 0.5 * accel * t_top * t_top
+    if distance >= d_top:
+        return t_top + (distance - d_top) / v_max
+    return (-v + math.sqrt(v * v + 2.0 * accel * distance)) / accel
+
+
+@njit(cache=True)
 def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> tuple[float, float]:
     """Set each car's acceleration for the coming step (column A, noise included); return the
     speed the ego takes from drivers over the step (m/s: IDM with the ego less IDM without it, where
@@ -294,7 +323,11 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> tuple[f
             ego_lead_v = ego_v * along if along > FOLLOW_COS else 0.0
         remaining = lanes[REMAINING, i, j]
         if committed and front < remaining < math.inf and remaining - front - scene.conflict_offset < egap:
-            egap, ego_lead_v = remaining - front - scene.conflict_offset, 0.0
+            arrive = (remaining - front) / max(v, 0.1)
+            leave = time_to_cover(table[i, CLEAR] - ego_s, ego_v, scene.actions[scene.rollout_accelerate, 0],
+                                  scene.v_max)
+            if arrive < leave + scene.yield_margin:
+                egap, ego_lead_v = remaining - front - scene.conflict_offset, 0.0
         accel = idm_accel(v, v0, gap, lead_v, scene.idm_accel, scene.idm_decel, scene.idm_tau,
                           scene.idm_min_gap, scene.idm_delta)
         if egap < gap:

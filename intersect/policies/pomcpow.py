@@ -37,10 +37,13 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
     start = time.perf_counter()
     root = root_of(belief, path, config, seed)
     plan_ms = (time.perf_counter() - start) * 1e3
-    best = root.best_action()
+    before_junction = belief.ego.s <= path.s_entry
+    best = root.best_action(np.asarray(config.actions, float), config.pomcpow.tie_margin,
+                             config.pomcpow.tie_tolerance, before_junction)
     return Decision(accel=float(config.actions[best]), info={
         "q": [float(q) for q in root.q],
         "n": [int(n) for n in root.n],
+        "q_se": [float(s) if np.isfinite(s) else None for s in root.se],
         "canonical": [int(c) for c in root.canonical],
         "nodes": root.nodes,
         "particles": root.particles,
