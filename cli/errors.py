@@ -1,13 +1,26 @@
-"""Bad input -> one line on stderr, exit code 2, no traceback."""
+"""Errors reach the user as one line on stderr, never as a traceback.
+
+Exit codes: 0 success; 1 the environment failed (a read-only or full disk, a killed worker, a
+recording that did not reproduce); 2 the user's input is refused (a bad option or config value, a
+damaged or foreign file, a run directory in use); 130 interrupted (Ctrl-C or SIGTERM: the run is
+resumable). `INTERSECT_DEBUG=1` shows the traceback of an unexpected error instead of its one line.
+"""
 
 from __future__ import annotations
 
+import functools
+import os
+import signal
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
-from typing import TypeVar
+from types import FrameType
+from typing import Any, TypeVar
 
 import typer
+from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer 0.29 vendors click
+from typer.core import TyperGroup
 
 from intersect.config import ConfigError
 from recordings.mcap_reader import RecordingError
@@ -15,11 +28,24 @@ from recordings.run import RunError
 
 T = TypeVar("T")
 USER_ERRORS: tuple[type[Exception], ...] = (ConfigError, RunError, RecordingError, KeyError, FileNotFoundError)
+USER_EXIT, ENVIRONMENT_EXIT, INTERRUPTED_EXIT = 2, 1, 130
 
 
-def fail(message: str) -> None:
-    print(f"error: {message}", file=sys.stderr)
-    raise typer.Exit(code=2)
+def say(message: str) -> None:
+    """One line on stderr, whatever the message held (newlines would break the one-line promise)."""
+    print(f"error: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+def fail(message: str, code: int = USER_EXIT) -> None:
+    say(message)
+    raise typer.Exit(code=code)
+
+
+def environment_message(err: OSError) -> str:
+    """An OSError as one line: what failed, on which file, and the system's reason."""
+    where = f"{err.filename}: " if err.filename else ""
+    reason = err.strerror or str(err) or type(err).__name__
+    return f"{where}{reason}"
 
 
 @contextmanager
@@ -29,11 +55,34 @@ def user_errors() -> Iterator[None]:
     except USER_ERRORS as err:
         text = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
         fail(str(text))
+    except BrokenProcessPool:
+        fail("a worker process died (killed, or out of memory): the finished episodes are kept; "
+             "finish with the same command and --resume", ENVIRONMENT_EXIT)
+    except OSError as err:
+        fail(environment_message(err), ENVIRONMENT_EXIT)
+    except (typer.Exit, typer.Abort, ClickException, KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as err:  # noqa: BLE001 - a bug: one line unless asked for the traceback
+        if os.environ.get("INTERSECT_DEBUG"):
+            raise
+        fail(f"unexpected {type(err).__name__}: {err} (set INTERSECT_DEBUG=1 for the traceback)", ENVIRONMENT_EXIT)
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM handled as Ctrl-C for the body's life (the workers stopped, the run left resumable)."""
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def guarded(fn: Callable[..., T]) -> Callable[..., T]:
-    import functools
-
     @functools.wraps(fn)
     def wrapper(*args: object, **kwargs: object) -> T:
         with user_errors():
@@ -41,3 +90,25 @@ def guarded(fn: Callable[..., T]) -> Callable[..., T]:
         raise AssertionError("unreachable")
 
     return wrapper
+
+
+class OneLineGroup(TyperGroup):
+    """The app's command group: Click's usage errors (a wrong type, a missing argument, an unknown
+    option) become one `error:` line and exit 2, instead of the usage box."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except NoArgsIsHelpError as err:
+            err.show()  # no arguments at all: the help, as before
+            code = err.exit_code
+        except ClickException as err:
+            command = f"{err.ctx.command_path}: " if getattr(err, "ctx", None) is not None else ""
+            say(f"{command}{err.format_message()}")
+            code = err.exit_code
+        except typer.Abort:
+            code = INTERRUPTED_EXIT
+        if not standalone_mode:
+            return code
+        sys.exit(code if isinstance(code, int) else 0)

@@ -12,7 +12,7 @@ import typer
 
 warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
-from cli.errors import fail, guarded  # noqa: E402
+from cli.errors import INTERRUPTED_EXIT, OneLineGroup, fail, guarded, sigterm_as_interrupt  # noqa: E402
 from intersect.config import (  # noqa: E402
     POLICIES,
     SCENARIOS,
@@ -23,28 +23,43 @@ from intersect.config import (  # noqa: E402
     with_overrides,
 )
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+MAX_EPISODES = 1_000_000  # per run: its manifest then holds ~110 MB
+MAX_WORKERS = 256
+MAX_SEED = 2**63 - 1
+
+app = typer.Typer(cls=OneLineGroup, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Belief-state planning at an unsignalized T-junction: run, record, analyse.")
 
 
-def build_config(scenario: str, policy: str, density: float | None, config_file: Path | None,
+def build_config(scenario: str | None, policy: str | None, density: float | None, config_file: Path | None,
                  sets: list[str]) -> EpisodeConfig:
+    """Defaults, then the --config file, then --scenario/--policy/--density when given, then --set."""
     overrides: dict[str, Any] = {}
     if config_file is not None:
         overrides.update(load_toml(config_file))
-    overrides["scenario"] = scenario
-    overrides["policy"] = policy
-    if density is not None:
-        overrides["world.density"] = density
+    for key, value in (("scenario", scenario), ("policy", policy), ("world.density", density)):
+        if value is not None:
+            overrides[key] = value
     overrides.update(parse_overrides(sets))
     return with_overrides(EpisodeConfig(), overrides)
+
+
+def check_run_options(episodes: int, workers: int, seed: int) -> None:
+    if not 1 <= episodes <= MAX_EPISODES:
+        fail(f"--episodes {episodes}: give 1 to {MAX_EPISODES:,}")
+    if not 1 <= workers <= MAX_WORKERS:
+        fail(f"--workers {workers}: give 1 to {MAX_WORKERS}")
+    if not 0 <= seed <= MAX_SEED:
+        fail(f"--seed {seed}: give an integer from 0 to {MAX_SEED} (2^63 - 1)")
 
 
 @app.command()
 @guarded
 def run(
-    scenario: Annotated[str, typer.Option(help=f"One of: {', '.join(SCENARIOS)}")] = "right",
-    policy: Annotated[str, typer.Option(help=f"One of: {', '.join(POLICIES)}")] = "ttc",
+    scenario: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENARIOS)} (default: the --config "
+                                                 "file's, else right)")] = None,
+    policy: Annotated[str | None, typer.Option(help=f"One of: {', '.join(POLICIES)} (default: the --config "
+                                               "file's, else ttc)")] = None,
     episodes: Annotated[int, typer.Option(help="Number of episodes")] = 10,
     seed: Annotated[int, typer.Option(help="Run seed: determines every episode's seeds")] = 0,
     density: Annotated[float | None, typer.Option(help="Vehicles entering per second, per direction")] = None,
@@ -56,29 +71,37 @@ def run(
     quiet: Annotated[bool, typer.Option(help="No progress bar")] = False,
     rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="Also record a Rerun .rrd per episode")] = True,
 ) -> None:
-    """Run episodes, record each to DIR/episodes/, then print the run's metrics table."""
+    """Run episodes, record each to DIR/episodes/, then print the run's metrics table. One process
+    at a time writes a run directory (a second is refused, naming the first); Ctrl-C or SIGTERM
+    stops the workers and leaves a run that --resume finishes."""
+    from recordings.lock import exclusive, missing_parents
     from recordings.run import RunDirectory
 
     cfg = build_config(scenario, policy, density, config, set_ or [])
-    if episodes < 1:
-        fail(f"--episodes {episodes}: give at least 1")
-    if workers < 1:
-        fail(f"--workers {workers}: give at least 1")
-    if out.exists() and not out.is_dir():
-        fail(f"--out {out} is a file: give a directory path")
-    run_dir = RunDirectory(out)
-    if run_dir.exists():
-        if not resume:
-            fail(f"{out} already holds a run: pass --resume to finish it, or choose another --out")
-        manifest = run_dir.manifest()
-        if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(
-                manifest["episodes"]) != episodes:
-            fail(f"{out} was run with other settings: --resume needs the same command")
-        planned, rrd = run_dir.missing(), run_dir.rrd
-        run_dir.remove_partials()
-    else:
-        planned = run_dir.create(cfg, seed, episodes, rrd=rrd)
-    _run_with_progress(cfg, out, planned, workers, quiet, rrd)
+    check_run_options(episodes, workers, seed)
+    missing_parents(out)
+    if resume and not RunDirectory(out).exists():
+        fail(f"--resume: {out} holds no run to finish (no manifest.json): run without --resume")
+    with sigterm_as_interrupt(), exclusive(out):
+        run_dir = RunDirectory(out)
+        if run_dir.exists():
+            if not resume:
+                fail(f"{out} already holds a run: pass --resume to finish it, or choose another --out")
+            manifest = run_dir.manifest()
+            if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(
+                    manifest["episodes"]) != episodes:
+                fail(f"{out} was run with other settings: --resume needs the same command")
+            planned, rrd = run_dir.missing(), run_dir.rrd
+            run_dir.remove_partials()
+        else:
+            planned = run_dir.create(cfg, seed, episodes, rrd=rrd)
+        try:
+            _run_with_progress(cfg, out, planned, workers, quiet, rrd)
+        except KeyboardInterrupt:
+            run_dir.remove_partials()
+            left = len(run_dir.missing())
+            fail(f"interrupted: {episodes - left} of {episodes} episodes are finished; finish with the same "
+                 "command and --resume", INTERRUPTED_EXIT)
     _print_metrics([out], "table", ["policy", "scenario", "density"])
 
 

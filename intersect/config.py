@@ -186,16 +186,11 @@ class EpisodeConfig:
             raise ConfigError(f"unknown scenario {self.scenario!r}: use one of {', '.join(SCENARIOS)}")
         if self.policy not in POLICIES:
             raise ConfigError(f"unknown policy {self.policy!r}: use one of {', '.join(POLICIES)}")
-        if not 0.0 < self.world.density <= 1.0:
-            raise ConfigError(f"density {self.world.density} is outside (0, 1]: give a probability per second")
-        step = self.world.step_length
-        for name, period in (("ttc.period", self.ttc.period), ("random.period", self.random.period),
-                             ("planner.period", self.planner.period)):
-            ratio = period / step
-            if period <= 0 or abs(ratio - round(ratio)) > 1e-9:
-                raise ConfigError(f"{name}={period} must be a positive multiple of world.step_length={step}")
-        if self.planner.queries < 1 or self.planner.depth < 1:
-            raise ConfigError("planner.queries and planner.depth must be at least 1")
+        from intersect.limits import problems
+
+        problem = next(problems(self), None)
+        if problem is not None:
+            raise ConfigError(problem)
         return self
 
 
@@ -290,15 +285,27 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def read_text(path: Path, what: str) -> str:
+    """A user-given text file's contents, or a one-line ConfigError naming it and what is wrong."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {path} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{what} {path} is a directory: give a .toml file") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{what} {path} is not UTF-8 text (byte {err.start}): give a .toml file") from None
+    except OSError as err:
+        raise ConfigError(f"{what} {path} cannot be read: {err.strerror}") from None
+
+
 def load_toml(path: Path) -> dict[str, Any]:
     """A TOML config file as dotted overrides."""
+    text = read_text(path, "config file")
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} does not exist") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
-
     return dotted(data)
 
 

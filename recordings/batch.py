@@ -7,10 +7,11 @@ imports the simulator and loads the compiled planner once, then runs episode aft
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import os
 import signal
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -79,13 +80,17 @@ def worker_init() -> None:
 TaskOutcome = tuple[EpisodeTask, "dict[str, Any] | BaseException"]
 
 
-def iter_tasks(tasks: Sequence[EpisodeTask], workers: int = 1) -> Iterator[TaskOutcome]:
-    """Run the tasks; yield (task, summary) in completion order, or (task, exception) for an episode
-    that raised. Workers live for the whole batch. Closing the iterator (Ctrl-C in the caller, or
-    `break`) stops the workers at once: unfinished episodes leave only `.part` files behind."""
-    if workers <= 1 or len(tasks) <= 1:
+def iter_tasks(tasks: Iterable[EpisodeTask], workers: int = 1) -> Iterator[TaskOutcome]:
+    """Run the tasks (taken from `tasks` only as workers come free: a lazy iterable stays lazy);
+    yield (task, summary) in completion order, or (task, exception) for an episode that raised.
+    Workers live for the whole batch. Closing the iterator (Ctrl-C in the caller, or `break`) stops
+    the workers at once: unfinished episodes leave only `.part` files behind."""
+    queue = iter(tasks)
+    first = list(itertools.islice(queue, 2))
+    queue = itertools.chain(first, queue)
+    if workers <= 1 or len(first) <= 1:
         quiet_imports()
-        for task in tasks:
+        for task in queue:
             try:
                 yield task, task.run()
             except Exception as err:  # noqa: BLE001 - reported to the caller with its task
@@ -96,12 +101,12 @@ def iter_tasks(tasks: Sequence[EpisodeTask], workers: int = 1) -> Iterator[TaskO
     finished = False
     try:
         pending: dict[Future[dict[str, Any]], EpisodeTask] = {}
-        queue = list(reversed(tasks))
-        while queue or pending:
-            while queue and len(pending) < 2 * workers:
-                task = queue.pop()
-                pending[pool.submit(run_task, task)] = task
+        for task in itertools.islice(queue, 2 * workers):
+            pending[pool.submit(run_task, task)] = task
+        while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for task in itertools.islice(queue, len(done)):
+                pending[pool.submit(run_task, task)] = task
             for future in sorted(done, key=lambda f: (pending[f].key, pending[f].planned["index"])):
                 task = pending.pop(future)
                 error = future.exception()
@@ -127,12 +132,12 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
         process.join(timeout=10)
 
 
-def run_batch(config: EpisodeConfig, root: Path, planned: list[PlannedEpisode], workers: int = 1,
+def run_batch(config: EpisodeConfig, root: Path, planned: Iterable[PlannedEpisode], workers: int = 1,
               on_done: Callable[[dict[str, Any]], None] | None = None, rrd: bool = True) -> list[dict[str, Any]]:
     """Run every planned episode; results come back in completion order through `on_done`. The first
     episode that raises stops the batch and re-raises."""
     data = to_dict(config)
-    tasks = [EpisodeTask(data, str(root), p.to_dict(), rrd) for p in planned]
+    tasks = (EpisodeTask(data, str(root), p.to_dict(), rrd) for p in planned)
     results = []
     outcomes = iter_tasks(tasks, workers)
     try:

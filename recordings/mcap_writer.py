@@ -19,7 +19,7 @@ from mcap.writer import CompressionType, Writer
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
 from intersect.geometry import EgoPath
 from recordings.interactions import Interaction, InteractionTracker
-from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS
+from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS, part_path
 
 
 @functools.cache
@@ -133,7 +133,7 @@ class McapRecorder:
 
     def __init__(self, path: Path, chunk_size: int = 256 * 1024) -> None:
         self.path = Path(path)
-        self.part = self.path.with_name(self.path.name + ".part")
+        self.part = part_path(self.path)
         self.chunk_size = chunk_size
         self._file: IO[bytes] | None = None
         self._writer: Writer | None = None

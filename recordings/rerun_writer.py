@@ -27,6 +27,7 @@ from intersect.geometry import EgoPath
 from recordings.blueprint import LOG, PLOTS, WORLD, default_blueprint
 from recordings.interactions import Interaction, InteractionTracker
 from recordings.mcap_writer import git_commit, path_json
+from recordings.schema import part_path
 
 APP_ID = "intersect"
 EGO_COLOUR = (30, 144, 255)
@@ -174,7 +175,7 @@ class RerunRecorder:
 
     def __init__(self, path: Path, ended_at: float | None = None) -> None:
         self.path = Path(path)
-        self.part = self.path.with_name(self.path.name + ".part")
+        self.part = part_path(self.path)
         self.ended_at = ended_at  # wall clock of the episode's end; None: when end() is called
         self._header: EpisodeHeader | None = None
         self._steps: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Interaction, ...]]] = []

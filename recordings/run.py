@@ -6,28 +6,38 @@ import json
 import os
 import tempfile
 import time
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 from intersect.config import EpisodeConfig, to_dict
 from intersect.seeds import episode_seed
 
 MANIFEST = "manifest.json"
 RUN_FORMAT = "intersect-run/1"
+MANIFEST_KEYS = ("run_seed", "config", "episodes")
+EPISODE_KEYS = {"index", "episode_id", "seed", "file"}
 
 
 class RunError(Exception):
     """A run directory is unusable; the message says why and what to do."""
 
 
-def atomic_write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str | Iterable[str]) -> None:
+    """Write via a temporary file and a rename: the file is whole or absent (on a full disk the
+    temporary file is removed, and the error raised)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "w") as f:
+            for piece in [text] if isinstance(text, str) else text:
+                f.write(piece)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 @dataclass(frozen=True)
@@ -46,9 +56,47 @@ def rrd_file(mcap_file: str) -> str:
     return mcap_file.removesuffix(".mcap") + ".rrd"
 
 
-def plan_episodes(run_seed: int, episodes: int) -> list[PlannedEpisode]:
-    return [PlannedEpisode(i, f"ep-{i:05d}", episode_seed(run_seed, i), f"episodes/ep-{i:05d}.mcap")
-            for i in range(episodes)]
+def planned_episode(run_seed: int, index: int) -> PlannedEpisode:
+    return PlannedEpisode(index, f"ep-{index:05d}", episode_seed(run_seed, index), f"episodes/ep-{index:05d}.mcap")
+
+
+class EpisodePlan(Sequence[PlannedEpisode]):
+    """A run's episodes, each made when asked for: memory does not grow with their number."""
+
+    def __init__(self, run_seed: int, episodes: int) -> None:
+        self.run_seed, self.episodes = run_seed, episodes
+
+    def __len__(self) -> int:
+        return self.episodes
+
+    @overload
+    def __getitem__(self, index: int) -> PlannedEpisode: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[PlannedEpisode]: ...
+
+    def __getitem__(self, index: int | slice) -> PlannedEpisode | list[PlannedEpisode]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(self.episodes))]
+        if not -self.episodes <= index < self.episodes:
+            raise IndexError(index)
+        return planned_episode(self.run_seed, index % self.episodes)
+
+
+def plan_episodes(run_seed: int, episodes: int) -> EpisodePlan:
+    return EpisodePlan(run_seed, episodes)
+
+
+def manifest_text(manifest: dict[str, Any], episodes: Iterable[PlannedEpisode]) -> Iterator[str]:
+    """`json.dumps({**manifest, "episodes": [...]}, indent=1)`, piece by piece (one per episode)."""
+    head = json.dumps(manifest, indent=1)
+    yield (head[:-2] + ",\n" if manifest else "{\n") + ' "episodes": ['
+    empty = True
+    for n, episode in enumerate(episodes):
+        empty = False
+        entry = json.dumps(episode.to_dict(), indent=1).replace("\n", "\n  ")
+        yield f"{',' if n else ''}\n  {entry}"
+    yield "]\n}" if empty else "\n ]\n}"
 
 
 class RunDirectory:
@@ -71,9 +119,8 @@ class RunDirectory:
         planned = plan_episodes(run_seed, episodes)
         (self.root / "episodes").mkdir(parents=True, exist_ok=True)
         manifest = {"format": RUN_FORMAT, "run_seed": run_seed, "config": to_dict(config),
-                    "versions": software_versions(), "created_at": time.time(),
-                    "rrd": rrd, "episodes": [p.to_dict() for p in planned]}
-        atomic_write_text(self.manifest_path, json.dumps(manifest, indent=1))
+                    "versions": software_versions(), "created_at": time.time(), "rrd": rrd}
+        atomic_write_text(self.manifest_path, manifest_text(manifest, planned))
         return planned
 
     def manifest(self) -> dict[str, Any]:
@@ -84,8 +131,20 @@ class RunDirectory:
                            "`intersect run`") from None
         except json.JSONDecodeError as err:
             raise RunError(f"{self.manifest_path} is not valid JSON ({err})") from None
-        if data.get("format") != RUN_FORMAT:
+        except UnicodeDecodeError:
+            raise RunError(f"{self.manifest_path} is not UTF-8 text: not an intersect run manifest") from None
+        except IsADirectoryError:
+            raise RunError(f"{self.manifest_path} is a directory, not an intersect run manifest") from None
+        if not isinstance(data, dict) or data.get("format") != RUN_FORMAT:
             raise RunError(f"{self.manifest_path} is not an intersect run manifest")
+        missing = [key for key in MANIFEST_KEYS if key not in data]
+        if missing:
+            raise RunError(f"{self.manifest_path} is incomplete: it has no {missing[0]!r}; it was not written by "
+                           "`intersect run` or was edited")
+        if not isinstance(data["episodes"], list) or not all(
+                isinstance(e, dict) and set(e) == EPISODE_KEYS for e in data["episodes"]):
+            raise RunError(f"{self.manifest_path} is damaged: its episodes are not a list of "
+                           f"{{{', '.join(sorted(EPISODE_KEYS))}}}")
         return data
 
     def planned(self) -> list[PlannedEpisode]:

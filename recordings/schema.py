@@ -7,6 +7,8 @@ docs/recording-format.md for every field.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 FORMAT = "intersect-episode/1"
@@ -55,3 +57,9 @@ TOPICS = tuple(SCHEMAS)
 # Metadata records (string -> string maps; values that are structures are JSON text).
 META_HEADER = "episode"  # format, episode_id, config, seeds, path, versions, git_commit, started_at
 META_RESULT = "result"  # outcome, ended_at: written last, so its presence marks a finished episode
+
+
+def part_path(path: Path) -> Path:
+    """Where a writer puts a file until it is whole: named per process (`ep-00003.mcap.<pid>.part`),
+    so that no two processes ever write the same partial file; renamed into place when finished."""
+    return path.with_name(f"{path.name}.{os.getpid()}.part")

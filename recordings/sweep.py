@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from intersect.config import ConfigError, EpisodeConfig, dotted, to_dict, with_overrides
+from intersect.config import ConfigError, EpisodeConfig, dotted, read_text, to_dict, with_overrides
 from intersect.seeds import episode_seed
 from recordings.batch import EpisodeTask, TaskOutcome, iter_tasks, run_planned, worker_init
 from recordings.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text, rrd_file
+from recordings.schema import part_path
 
 SWEEP_FILE = ".sweep.json"  # hidden, so that `intersect metrics DIR/*` sees only the point directories
 SWEEP_FORMAT = "intersect-sweep/1"
@@ -210,11 +211,9 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
 
 def load_experiment(path: Path, episodes: int | None = None) -> Experiment:
     try:
-        text = Path(path).read_text()
-    except FileNotFoundError:
-        raise ExperimentError(f"experiment file {path} does not exist") from None
-    except IsADirectoryError:
-        raise ExperimentError(f"experiment file {path} is a directory: give a .toml file") from None
+        text = read_text(path, "experiment file")
+    except ConfigError as err:
+        raise ExperimentError(str(err)) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -323,7 +322,7 @@ def write_episode_files(root: Path, files: dict[str, bytes]) -> None:
     """Files an actor sent, each via `.part` and a rename, the .mcap last (it marks the episode done)."""
     for name in sorted(files, key=lambda n: n.endswith(".mcap")):
         target = Path(root) / name
-        part = target.with_name(target.name + ".part")
+        part = part_path(target)
         with open(part, "wb") as f:
             f.write(files[name])
             f.flush()

@@ -91,4 +91,4 @@ def test_an_unfinished_mcap_is_refused_naming_it(pair: tuple[Path, Path, Path], 
     cut.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
     with pytest.raises(RecordingError, match="cut.mcap"):
         rebuild_rrd(cut, tmp_path / "cut.rrd")
-    assert not (tmp_path / "cut.rrd").exists() and not (tmp_path / "cut.rrd.part").exists()
+    assert not (tmp_path / "cut.rrd").exists() and not list(tmp_path.glob("cut.rrd*.part"))

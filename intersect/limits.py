@@ -1,0 +1,189 @@
+"""What every config field may hold: one declared range per numeric field, and the relations
+between fields. `EpisodeConfig.validate` runs `check` once, before anything is written.
+
+A section added to the config gets the same checks by declaring its fields' ranges in `LIMITS`
+(a numeric field without a declared range is still refused when not finite, and
+tests/test_limits.py fails until it has one). Upper bounds are generous: they keep out values that
+cannot be meant (a 10-hour episode, a million queries per decision) and would only exhaust memory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Range:
+    """An interval of allowed values; `low_open`/`high_open` exclude the end itself."""
+
+    low: float
+    high: float
+    low_open: bool = False
+    high_open: bool = False
+    unit: str = ""
+
+    def allows(self, value: float) -> bool:
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        text = f"{'(' if self.low_open else '['}{_num(self.low)}, {_num(self.high)}{')' if self.high_open else ']'}"
+        return f"{text} {self.unit}".rstrip()
+
+
+def _num(value: float) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def positive(high: float, unit: str = "") -> Range:
+    return Range(0.0, high, low_open=True, unit=unit)
+
+
+def at_least(low: float, high: float, unit: str = "") -> Range:
+    return Range(low, high, unit=unit)
+
+
+PROBABILITY = Range(0.0, 1.0)
+HOUR = 3600.0
+
+LIMITS: dict[str, Range] = {
+    "actions": Range(-20.0, 20.0, unit="m/s^2"),
+    "world.density": Range(0.0, 1.0, low_open=True, unit="vehicles/s"),
+    "world.speed_limit": positive(70.0, "m/s"),
+    "world.main_road_length": at_least(30.0, 5000.0, "m"),
+    "world.minor_road_length": at_least(20.0, 5000.0, "m"),
+    "world.lane_width": at_least(2.0, 10.0, "m"),
+    "world.step_length": Range(0.001, 1.0, unit="s"),
+    "world.warmup": at_least(0.0, HOUR, "s"),
+    "world.timeout": positive(HOUR, "s"),
+    "world.goal_margin": at_least(0.0, 100.0, "m"),
+    "world.ego_length": Range(1.0, 20.0, unit="m"),
+    "world.ego_width": Range(0.5, 5.0, unit="m"),
+    "world.ego_max_speed": positive(70.0, "m/s"),
+    "world.idm.accel": positive(20.0, "m/s^2"),
+    "world.idm.decel": positive(20.0, "m/s^2"),
+    "world.idm.emergency_decel": positive(50.0, "m/s^2"),
+    "world.idm.tau": positive(10.0, "s"),
+    "world.idm.min_gap": at_least(0.0, 50.0, "m"),
+    "world.idm.delta": positive(20.0),
+    "world.idm.sigma": PROBABILITY,
+    "world.idm.speed_factor": positive(3.0),
+    "world.idm.speed_dev": at_least(0.0, 1.0),
+    "world.idm.length": Range(1.0, 30.0, unit="m"),
+    "world.idm.width": Range(0.5, 5.0, unit="m"),
+    "world.idm.reaction_time": positive(10.0, "s"),
+    "world.idm.ignore_junction_foe_prob": PROBABILITY,
+    "sensor.sigma_p": at_least(0.0, 100.0, "m"),
+    "sensor.sigma_v": at_least(0.0, 100.0, "m/s"),
+    "sensor.range": positive(10000.0, "m"),
+    "belief.sigma_cv": positive(100.0),
+    "belief.sigma_ca": positive(100.0),
+    "belief.p_stay": Range(0.0, 1.0, low_open=True),
+    "belief.mu0_cv": PROBABILITY,
+    "belief.prior_sigma_a": positive(100.0, "m/s^2"),
+    "belief.sigma_v_cross": positive(100.0, "m/s"),
+    "belief.horizons": at_least(1, 200, "steps"),
+    "belief.prediction_dt": Range(0.01, 10.0, unit="s"),
+    "ttc.threshold": positive(100.0, "s"),
+    "ttc.consecutive": at_least(1, 1000, "decisions"),
+    "ttc.period": positive(10.0, "s"),
+    "ttc.idm_accel": positive(20.0, "m/s^2"),
+    "ttc.idm_decel": positive(20.0, "m/s^2"),
+    "ttc.idm_tau": positive(10.0, "s"),
+    "ttc.idm_min_gap": at_least(0.0, 50.0, "m"),
+    "random.period": positive(10.0, "s"),
+    "planner.queries": at_least(1, 100_000),
+    "planner.depth": at_least(1, 200, "steps"),
+    "planner.exploration": at_least(0.0, 1e6),
+    "planner.pw_alpha": PROBABILITY,
+    "planner.pw_k": positive(1000.0),
+    "planner.discount": Range(0.0, 1.0, low_open=True),
+    "planner.period": positive(10.0, "s"),
+    "planner.lateral_noise": at_least(0.0, 10.0),
+    "planner.yield_min_gap": at_least(0.0, 50.0, "m"),
+    "planner.yield_max_decel": positive(50.0, "m/s^2"),
+    **{f"reward.{name}": Range(-1e6, 1e6) for name in
+       ("collision", "accelerate", "maintain", "moderate_brake", "strong_brake", "crossing")},
+}
+
+
+def leaves(config: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """(dotted key, value) of every field of a (nested) config dataclass, in declaration order."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            yield from leaves(value, f"{key}.")
+        else:
+            yield key, value
+
+
+def is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def field_problem(key: str, value: Any, limits: dict[str, Range] = LIMITS) -> str | None:
+    """Why this field's value is refused (one line naming key, value and what is allowed), or None."""
+    if isinstance(value, tuple):
+        if not value:
+            return f"{key}=[] is empty: give at least one value"
+        for item in value:
+            problem = field_problem(key, item, limits)
+            if problem is not None:
+                return f"{problem} (in {key}={list(value)})"
+        return None
+    if not is_number(value):
+        return None
+    allowed = limits.get(key)
+    if not math.isfinite(value):
+        return f"{key}={value} is not a finite number" + (f": allowed {allowed}" if allowed else "")
+    if allowed is not None and not allowed.allows(value):
+        return f"{key}={value} is outside the allowed range {allowed}"
+    return None
+
+
+def _multiple(value: float, step: float) -> bool:
+    ratio = value / step
+    return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio)
+
+
+def _periods(config: Any) -> Iterator[str]:
+    step = config.world.step_length
+    for key in ("ttc.period", "random.period", "planner.period", "world.idm.reaction_time"):
+        section, name = key.rsplit(".", 1)
+        node = config
+        for part in section.split("."):
+            node = getattr(node, part)
+        value = getattr(node, name)
+        if not _multiple(value, step):
+            yield f"{key}={value} must be a positive multiple of world.step_length={step}"
+
+
+def _actions(config: Any) -> Iterator[str]:
+    if len(set(config.actions)) != len(config.actions):
+        yield f"actions={list(config.actions)} repeats a value: give each acceleration once"
+
+
+def _decelerations(config: Any) -> Iterator[str]:
+    idm = config.world.idm
+    if idm.emergency_decel < idm.decel:
+        yield (f"world.idm.emergency_decel={idm.emergency_decel} is below world.idm.decel={idm.decel}: "
+               "the emergency deceleration must be at least the comfortable one")
+
+
+RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _actions, _decelerations]
+
+
+def problems(config: Any) -> Iterator[str]:
+    """Every reason the config is refused, fields first (each in declaration order), then relations."""
+    for key, value in leaves(config):
+        problem = field_problem(key, value)
+        if problem is not None:
+            yield problem
+    for relation in RELATIONS:
+        yield from relation(config)
