@@ -23,9 +23,7 @@ from intersect.config import (  # noqa: E402
     with_overrides,
 )
 
-MAX_EPISODES = 1_000_000  # per run: its manifest then holds ~110 MB
 MAX_WORKERS = 256
-MAX_SEED = 2**63 - 1
 
 app = typer.Typer(cls=OneLineGroup, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Belief-state planning at an unsignalized T-junction: run, record, analyse.")
@@ -45,6 +43,8 @@ def build_config(scenario: str | None, policy: str | None, density: float | None
 
 
 def check_run_options(episodes: int, workers: int, seed: int) -> None:
+    from recordings.run import MAX_EPISODES, MAX_SEED
+
     if not 1 <= episodes <= MAX_EPISODES:
         fail(f"--episodes {episodes}: give 1 to {MAX_EPISODES:,}")
     if not 1 <= workers <= MAX_WORKERS:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -17,14 +18,22 @@ def view(
     episode: Annotated[Path, typer.Argument(help="An episode's .rrd (or its .mcap: the .rrd beside it)")],
     at: Annotated[float | None, typer.Option(help="Simulation time to show, seconds")] = None,
     screenshot: Annotated[Path | None, typer.Option(help="Render headless to this PNG instead")] = None,
+    allow_remote: Annotated[bool, typer.Option(help="Let the viewer's server listen on every interface, not "
+                                               "only 127.0.0.1 (unauthenticated: only on a trusted network)")
+                            ] = False,
 ) -> None:
-    """Open an episode in the Rerun viewer at a time, or render it headless to a PNG."""
-    from recordings.viewer import ViewerError, open_viewer
+    """Open an episode in the Rerun viewer at a time, or render it headless to a PNG. The viewer's
+    server listens on 127.0.0.1 only, unless --allow-remote."""
+    from recordings.viewer import ALL_INTERFACES, LOOPBACK, ViewerError, open_viewer
     from recordings.viewer import screenshot as take
 
+    if at is not None and not (math.isfinite(at) and at >= 0):
+        fail(f"--at {at}: give a time in seconds, 0 or more")
+    if allow_remote and screenshot is not None:
+        fail("--allow-remote is for the windowed viewer; --screenshot never listens beyond 127.0.0.1")
     try:
         if screenshot is None:
-            open_viewer(episode, at)
+            open_viewer(episode, at, ALL_INTERFACES if allow_remote else LOOPBACK)
             return
         shot = take(episode, 0.0 if at is None else at)
     except ViewerError as err:

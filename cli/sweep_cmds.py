@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
-import signal
 import sys
 import time
 from collections import Counter
+from contextlib import ExitStack
 from pathlib import Path
-from types import FrameType
 from typing import Annotated, Any
 
 import typer
 
-from cli.errors import fail, guarded
+from cli.errors import INTERRUPTED_EXIT, fail, guarded, sigterm_as_interrupt
 
 OUTCOMES = ("success", "collision", "timeout")
 
@@ -41,10 +40,6 @@ class PointTally:
         return f"point {self.name}: {n} episodes{before}: {rates}{cross}{errors}"
 
 
-def _interrupt(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
-
-
 def _resume_command(experiment: Path, out: Path, episodes: int | None, points: str | None) -> str:
     extra = (f" --episodes {episodes}" if episodes is not None else "") + (f" --points '{points}'" if points else "")
     return f"intersect sweep {experiment} --out {out} --resume{extra}"
@@ -66,9 +61,14 @@ def sweep(
                                                "shell patterns (seeds unchanged)")] = None,
     dry_run: Annotated[bool, typer.Option(help="List the points, their settings and seeds; run nothing")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar")] = False,
+    allow_remote: Annotated[bool, typer.Option(help="With --backend ray and no --address: let the local Ray "
+                                               "cluster listen on every interface, not only 127.0.0.1 "
+                                               "(unauthenticated: only on a trusted network)")] = False,
 ) -> None:
-    """Run an experiment: every point of its grid becomes a run directory DIR/<point>/."""
+    """Run an experiment: every point of its grid becomes a run directory DIR/<point>/. One process
+    at a time writes a sweep directory and each of its points."""
     from recordings import sweep as sw
+    from recordings.lock import exclusive, missing_parents
 
     if backend not in ("local", "ray"):
         fail(f"--backend {backend}: use local or ray")
@@ -76,6 +76,8 @@ def sweep(
         fail(f"--workers {workers}: give at least 1")
     if address and backend != "ray":
         fail("--address is for --backend ray")
+    if allow_remote and (backend != "ray" or address):
+        fail("--allow-remote is for --backend ray without --address (the local Ray cluster it starts)")
     exp = sw.load_experiment(experiment, episodes)
     if rrd is not None:
         exp = dataclasses.replace(exp, rrd=rrd)
@@ -87,7 +89,30 @@ def sweep(
         return
     if backend == "ray":
         sw.import_ray()  # before anything is written: Ray missing is one line, exit 2
-    todo = sw.prepare(exp, root, chosen, resume)
+    missing_parents(root)
+    if resume and not (root / sw.SWEEP_FILE).exists():
+        fail(f"--resume: {root} holds no sweep to finish (no {sw.SWEEP_FILE}): run without --resume")
+    with sigterm_as_interrupt(), exclusive(root), ExitStack() as point_locks:
+        todo = sw.prepare(exp, root, chosen, resume, point_locks)
+        _sweep(sw, exp, root, chosen, todo, SweepArgs(experiment, backend, workers, address, episodes, points, quiet,
+                                                       allow_remote))
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepArgs:
+    experiment: Path
+    backend: str
+    workers: int | None
+    address: str | None
+    episodes: int | None
+    points: str | None
+    quiet: bool
+    allow_remote: bool
+
+
+def _sweep(sw: Any, exp: Any, root: Path, chosen: list[Any], todo: dict[int, list[Any]], args: SweepArgs) -> None:
+    experiment, backend, workers, address = args.experiment, args.backend, args.workers, args.address
+    episodes, points, quiet = args.episodes, args.points, args.quiet
     tasks = sw.tasks_for(exp, root, todo)
     tallies = {p.index: PointTally(p.name, len(todo[p.index]), exp.episodes - len(todo[p.index])) for p in chosen}
     print(f"{exp.name}: {len(chosen)} points x {exp.episodes} episodes -> {root} ({len(tasks)} to run, "
@@ -96,17 +121,16 @@ def sweep(
     for tally in tallies.values():
         if tally.todo == 0:
             print(f"point {tally.name}: already complete ({tally.before} episodes)", file=sys.stderr)
-    signal.signal(signal.SIGTERM, _interrupt)
     started = time.perf_counter()
     try:
-        _run(sw.run_backend(backend, tasks, workers, address), tallies, len(tasks), quiet)
+        _run(sw.run_backend(backend, tasks, workers, address, args.allow_remote), tallies, len(tasks), quiet)
     except KeyboardInterrupt:
         for p in chosen:
             sw.RunDirectory(sw.point_dir(root, p)).remove_partials()
         done = sum(t.seen - t.outcomes["error"] for t in tallies.values())
         print(f"interrupted: {done} of {len(tasks)} episodes finished; finish with: "
               f"{_resume_command(experiment, root, episodes, points)}", file=sys.stderr)
-        raise typer.Exit(code=130) from None
+        raise typer.Exit(code=INTERRUPTED_EXIT) from None
     elapsed = time.perf_counter() - started
     _summary(tallies, tasks, elapsed, root, exp, experiment, episodes, points)
 

@@ -24,6 +24,7 @@ import re
 import tempfile
 import tomllib
 from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,8 @@ from typing import Any
 from intersect.config import ConfigError, EpisodeConfig, dotted, read_text, to_dict, with_overrides
 from intersect.seeds import episode_seed
 from recordings.batch import EpisodeTask, TaskOutcome, iter_tasks, run_planned, worker_init
-from recordings.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text, rrd_file
+from recordings.lock import DirectoryLock
+from recordings.run import MANIFEST, MAX_EPISODES, MAX_SEED, PlannedEpisode, RunDirectory, atomic_write_text, rrd_file
 from recordings.schema import part_path
 
 SWEEP_FILE = ".sweep.json"  # hidden, so that `intersect metrics DIR/*` sees only the point directories
@@ -154,12 +156,12 @@ def _listed_points(items: Any, where: str) -> list[tuple[str, dict[str, Any]]]:
     return out
 
 
-def _require_int(data: dict[str, Any], key: str, source: Path, minimum: int) -> int:
+def _require_int(data: dict[str, Any], key: str, source: Path, minimum: int, maximum: int) -> int:
     value = data.get(key)
     if value is None:
         raise ExperimentError(f"{source}: missing {key!r} (an integer)")
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ExperimentError(f"{source}: {key} must be an integer of at least {minimum}, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= maximum:
+        raise ExperimentError(f"{source}: {key} must be an integer from {minimum} to {maximum}, got {value!r}")
     return value
 
 
@@ -168,10 +170,10 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
     unknown = sorted(set(data) - set(TOP_KEYS))
     if unknown:
         raise ExperimentError(f"{source}: unknown key {unknown[0]!r}: known keys are {', '.join(TOP_KEYS)}")
-    seed = _require_int(data, "seed", source, 0)
-    count = _require_int(data, "episodes", source, 1) if episodes is None else episodes
-    if count < 1:
-        raise ExperimentError(f"--episodes {count}: give at least 1")
+    seed = _require_int(data, "seed", source, 0, MAX_SEED)
+    count = _require_int(data, "episodes", source, 1, MAX_EPISODES) if episodes is None else episodes
+    if not 1 <= count <= MAX_EPISODES:
+        raise ExperimentError(f"--episodes {count}: give 1 to {MAX_EPISODES:,}")
     rrd = data.get("rrd", False)
     if not isinstance(rrd, bool):
         raise ExperimentError(f"{source}: rrd must be true or false, got {rrd!r}")
@@ -191,6 +193,10 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
     if not raw:
         raw = [("base", {})]
     names = [name for name, _ in raw]
+    hidden = next((n for n in names if n in ("", ".", "..") or n.startswith(".")), None)
+    if hidden is not None:
+        raise ExperimentError(f"{source}: point name {hidden!r} is not a directory name of its own (it is empty, "
+                              "'.', '..' or hidden): name the point with letters or digits first")
     duplicate = next((n for n in names if names.count(n) > 1), None)
     if duplicate is not None:
         raise ExperimentError(f"{source}: two points are both named {duplicate!r}: name them apart")
@@ -229,10 +235,24 @@ def point_dir(out: Path, point: Point) -> Path:
     return Path(out) / point.name
 
 
-def prepare(experiment: Experiment, out: Path, points: Sequence[Point], resume: bool
-            ) -> dict[int, list[PlannedEpisode]]:
+def read_sweep_file(out: Path) -> dict[str, Any]:
+    """The sweep directory's plan (.sweep.json), or ExperimentError naming the file and what is wrong."""
+    path = Path(out) / SWEEP_FILE
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, OSError) as err:
+        raise ExperimentError(f"{path} is damaged ({type(err).__name__}): not a sweep directory's plan") from None
+    points = stored.get("points") if isinstance(stored, dict) else None
+    if not isinstance(points, list) or stored.get("format") != SWEEP_FORMAT:
+        raise ExperimentError(f"{path} is not an intersect sweep plan (format {SWEEP_FORMAT})")
+    return stored
+
+
+def prepare(experiment: Experiment, out: Path, points: Sequence[Point], resume: bool,
+            locks: ExitStack | None = None) -> dict[int, list[PlannedEpisode]]:
     """Create (or, with `resume`, check and clean) the sweep directory and the points' run
-    directories; returns each chosen point's episodes still to run."""
+    directories, each point's locked into `locks` for the caller's life; returns each chosen
+    point's episodes still to run."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ExperimentError(f"--out {out} is a file: give a directory")
@@ -241,8 +261,7 @@ def prepare(experiment: Experiment, out: Path, points: Sequence[Point], resume: 
     if sweep_file.exists():
         if not resume:
             raise ExperimentError(f"{out} already holds a sweep: pass --resume to finish it, or choose another --out")
-        stored = json.loads(sweep_file.read_text())
-        _check_same(stored, plan, out)
+        _check_same(read_sweep_file(out), plan, out)
     else:
         taken = [p.name for p in points if (point_dir(out, p) / MANIFEST).exists()]
         if taken:
@@ -253,6 +272,9 @@ def prepare(experiment: Experiment, out: Path, points: Sequence[Point], resume: 
     todo: dict[int, list[PlannedEpisode]] = {}
     for point in points:
         run = RunDirectory(point_dir(out, point))
+        if locks is not None:
+            run.root.mkdir(exist_ok=True)
+            locks.enter_context(DirectoryLock(run.root))
         if run.exists():
             manifest = run.manifest()
             if (manifest["config"] != to_dict(point.config) or manifest["run_seed"] != point.seed
@@ -287,7 +309,7 @@ def expand_run_dirs(paths: Sequence[Path]) -> list[Path]:
     for path in map(Path, paths):
         sweep_file = path / SWEEP_FILE
         if sweep_file.exists() and not (path / MANIFEST).exists():
-            stored = json.loads(sweep_file.read_text())
+            stored = read_sweep_file(path)
             out += [path / p["name"] for p in stored["points"] if (path / p["name"] / MANIFEST).exists()]
         else:
             out.append(path)
@@ -338,8 +360,36 @@ def import_ray() -> Any:
     return ray
 
 
-def run_ray(tasks: Sequence[EpisodeTask], workers: int | None, address: str | None) -> Iterator[TaskOutcome]:
-    """Run the tasks on Ray actors, `workers` of them (default: the cluster's CPUs)."""
+# Ray's own switch for a single-node cluster on the loopback address (meant for macOS and Windows,
+# where it is the default; it works the same on Linux): the node's IP is then 127.0.0.1 and its GCS,
+# raylet, workers and agents listen on 127.0.0.1 only. Without it they listen on every interface.
+RAY_LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@contextmanager
+def loopback_ray() -> Iterator[None]:
+    """While a local Ray cluster starts in the body: its node's IP is 127.0.0.1 and every server
+    of it listens there only (this process decides the IP; the processes it starts read the
+    environment). Both switches are restored afterwards."""
+    from ray._private import ray_constants
+
+    before_env, before_flag = os.environ.get(RAY_LOOPBACK_ENV), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[RAY_LOOPBACK_ENV] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = before_flag
+        if before_env is None:
+            os.environ.pop(RAY_LOOPBACK_ENV, None)
+        else:
+            os.environ[RAY_LOOPBACK_ENV] = before_env
+
+
+def run_ray(tasks: Sequence[EpisodeTask], workers: int | None, address: str | None,
+            allow_remote: bool = False) -> Iterator[TaskOutcome]:
+    """Run the tasks on Ray actors, `workers` of them (default: the cluster's CPUs). Without
+    `address`, a local cluster is started, listening on 127.0.0.1 only unless `allow_remote`."""
     import logging
 
     ray = import_ray()
@@ -348,7 +398,8 @@ def run_ray(tasks: Sequence[EpisodeTask], workers: int | None, address: str | No
         if address:
             ray.init(address=address, **options)
         else:
-            ray.init(num_cpus=workers, include_dashboard=False, **options)
+            with nullcontext() if allow_remote else loopback_ray():
+                ray.init(num_cpus=workers, include_dashboard=False, **options)
     count = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     actor_class = ray.remote(num_cpus=1)(EpisodeWorker)
     actors = [actor_class.remote() for _ in range(min(count, max(1, len(tasks))))]
@@ -388,9 +439,9 @@ def run_ray(tasks: Sequence[EpisodeTask], workers: int | None, address: str | No
 
 
 def run_backend(backend: str, tasks: Sequence[EpisodeTask], workers: int | None,
-                address: str | None = None) -> Iterator[TaskOutcome]:
+                address: str | None = None, allow_remote: bool = False) -> Iterator[TaskOutcome]:
     if backend == "local":
         return run_local(tasks, workers or os.cpu_count() or 1)
     if backend == "ray":
-        return run_ray(tasks, workers, address)
+        return run_ray(tasks, workers, address, allow_remote)
     raise ExperimentError(f"--backend {backend}: use local or ray")

@@ -145,19 +145,34 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
             process.wait()
 
 
-def open_viewer(episode: str | Path, at: float | None = None) -> None:
-    """Open the episode in a (windowed) Rerun viewer, at `at` seconds if given."""
-    from rerun.experimental import ViewerClient
+LOOPBACK = "127.0.0.1"
+ALL_INTERFACES = "0.0.0.0"
 
+
+def viewer_command(port: int, host: str = LOOPBACK, headless: bool = False) -> list[str]:
+    """The viewer's command line: its server listens on `host` only (rerun's own default is every
+    interface)."""
+    return [str(viewer_binary()), "--bind", host, "--port", str(port), "--hide-welcome-screen",
+            "--memory-limit", "75%", *(["--headless"] if headless else [])]
+
+
+def open_viewer(episode: str | Path, at: float | None = None, host: str = LOOPBACK,
+                headless: bool = False) -> int:
+    """Open the episode in a Rerun viewer (a window; `headless` for tests) whose server listens on
+    `host` only, at `at` seconds if given; returns the viewer's pid. The viewer runs on after this
+    process exits (its own session), as `rerun FILE` does."""
     rrd = rrd_for(episode).resolve()
+    port = free_port()
+    process = subprocess.Popen(viewer_command(port, host, headless), env={**_viewer_env(), "RERUN_APP_ONLY": "true"},
+                               stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
     try:
-        client = ViewerClient.spawn(port=free_port(), hide_welcome_screen=True, detach_process=True,
-                                    executable_path=str(viewer_binary()))
+        client = _connect(port, process)
         client.open(str(rrd))
         if at is not None:
             _wait_loaded(client)
             client.set_time("sim_time", duration=float(at), play_state="paused")
-    except ViewerError:
-        raise
     except Exception as err:  # noqa: BLE001 - no display, no GPU: say so in one line
+        _stop(process)
         raise ViewerError(f"could not open the viewer ({err}); without a screen use --screenshot OUT.png") from None
+    return process.pid
