@@ -5,13 +5,16 @@
 numba's on-disk cache (`cache=True`) is keyed on each function's OWN source file only: the
 compiled `search` in pomcp.py inlines model.py's functions, and would silently keep an old copy of
 them after model.py changes. So on import the package fingerprints both sources and drops the
-cached machine code of both files when the fingerprint changed.
+cached machine code of both files when the fingerprint changed, in the directory numba itself
+would use for them (asked of numba's own cache locators, so NUMBA_CACHE_DIR, a read-only tree and
+the user-wide fallback are all covered).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import types
 from pathlib import Path
 from typing import Any
 
@@ -20,12 +23,21 @@ __all__ = ["bench_planner"]
 _COMPILED_SOURCES = ("model.py", "pomcp.py")
 
 
-def _cache_dir(package: Path) -> Path:
-    from numba.core.config import CACHE_DIR
+def _probe() -> None:
+    """A body for a stand-in function "defined" in a compiled source file (see `numba_cache_dir`)."""
 
-    if CACHE_DIR:  # NUMBA_CACHE_DIR mirrors the source tree under it
-        return Path(CACHE_DIR) / package.resolve().relative_to(package.resolve().anchor)
-    return package / "__pycache__"
+
+def numba_cache_dir(source: Path) -> Path | None:
+    """Where numba keeps the compiled code of `source`'s functions, as numba itself decides it (its
+    cache locators, in its order: NUMBA_CACHE_DIR/<folder>_<hash of the folder>, else __pycache__
+    beside the file when writable, else the user-wide cache); None when numba cannot cache there."""
+    from numba.core.caching import FunctionCache
+
+    stand_in = types.FunctionType(_probe.__code__.replace(co_filename=str(source)), {}, _probe.__name__)
+    try:
+        return Path(FunctionCache._impl_class(stand_in).locator.get_cache_path())
+    except RuntimeError:  # no locator can cache this file: nothing stale can be loaded from disk
+        return None
 
 
 def _drop_stale_compiled_cache() -> None:
@@ -34,7 +46,13 @@ def _drop_stale_compiled_cache() -> None:
     for name in _COMPILED_SOURCES:
         digest.update((package / name).read_bytes())
     fingerprint = digest.hexdigest()
-    cache = _cache_dir(package)
+    caches = {numba_cache_dir(package / name) for name in _COMPILED_SOURCES} - {None}
+    for cache in caches:
+        assert cache is not None
+        _drop_if_changed(cache, fingerprint)
+
+
+def _drop_if_changed(cache: Path, fingerprint: str) -> None:
     stamp = cache / "planner-sources.sha256"
     try:
         if stamp.read_text() == fingerprint:
@@ -50,7 +68,7 @@ def _drop_stale_compiled_cache() -> None:
         tmp.write_text(fingerprint)
         tmp.replace(stamp)
     except OSError:
-        pass  # a read-only tree: numba then compiles in memory or uses what it finds
+        pass  # numba cannot write there either: it compiles in memory
 
 
 _drop_stale_compiled_cache()
