@@ -7,6 +7,7 @@ match, so the cache rebuilds exactly what changed (new, rewritten or deleted rec
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
@@ -24,6 +25,19 @@ CACHE_FILE = "episodes.parquet"
 CACHE_VERSION = 3  # bump when episode_row's columns or definitions change
 PARALLEL_FROM = 64  # fewer files than this are read in-process (no pool start-up)
 KEY_COLUMNS = ("_name", "_size", "_mtime_ns", "_version")
+
+
+def unique_dirs(dirs: Sequence[Path]) -> list[Path]:
+    """The directories in order, each once: two arguments naming the same directory (`a a`, `a ./a`,
+    a symlink) are one."""
+    seen: set[Path] = set()
+    out = []
+    for d in map(Path, dirs):
+        key = d.resolve()
+        if key not in seen:
+            seen.add(key)
+            out.append(d)
+    return out
 
 
 def run_recordings(run: Path) -> list[Path]:
@@ -89,13 +103,14 @@ def reusable(cached: pl.DataFrame | None, keys: dict[str, tuple[str, int, int]])
 def save_cache(run: Path, frame: pl.DataFrame) -> None:
     """Atomic write; a read-only run directory (copied from elsewhere) just goes uncached."""
     target = cache_path(run)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}")
     try:
         target.parent.mkdir(exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{os.getpid()}")
         frame.write_parquet(tmp)
         os.replace(tmp, target)
     except OSError:
-        return
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)  # a full disk: no half-written cache left behind
 
 
 def run_episodes(run: Path, workers: int | None = None, use_cache: bool = True) -> pl.DataFrame:
@@ -116,6 +131,7 @@ def run_episodes(run: Path, workers: int | None = None, use_cache: bool = True) 
 
 
 def episodes(dirs: Sequence[Path], workers: int | None = None, use_cache: bool = True) -> pl.DataFrame:
-    """Per-episode rows of many run directories (each with its own cache), one frame."""
-    frames = [run_episodes(Path(d), workers, use_cache) for d in dirs]
+    """Per-episode rows of many run directories (each with its own cache), one frame; a directory
+    given twice (or by two paths) counts once."""
+    frames = [run_episodes(d, workers, use_cache) for d in unique_dirs(dirs)]
     return pl.concat(frames, how="diagonal_relaxed")

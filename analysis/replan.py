@@ -46,6 +46,9 @@ class Replan:
 
 def decision_at(recording: EpisodeRecording, at: float) -> dict[str, Any]:
     """The last /decision at or before `at` seconds (the one in force at that moment)."""
+    end = float(recording.summary["t_end"])
+    if at > end + 1e-9:
+        raise ReplanError(f"{recording.path}: --at {at} is past the episode's end (t={end:g} s): give 0 to {end:g}")
     decisions = [d for d in recording.records("/decision") if d["t"] <= at + 1e-9]
     if not decisions:
         raise ReplanError(f"{recording.path}: no decision at or before t={at} s")

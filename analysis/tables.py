@@ -12,7 +12,7 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from analysis.cache import episodes, run_recordings
+from analysis.cache import episodes, run_recordings, unique_dirs
 from analysis.metrics import group_metrics
 
 RATE_COLUMNS = ("collision_rate", "success_rate", "timeout_rate")
@@ -23,7 +23,7 @@ EXTRA_COLUMNS = (("min TTC (s)", "min_ttc_mean"), ("min PET (s)", "min_pet_mean"
 
 def recording_paths(dirs: Sequence[Path]) -> list[Path]:
     """Every finished episode file of the run directories, in order."""
-    return [p for d in dirs for p in run_recordings(Path(d))]
+    return [p for d in unique_dirs(dirs) for p in run_recordings(d)]
 
 
 def metrics_table(dirs: Sequence[Path], by: Sequence[str], use_cache: bool = True) -> list[dict[str, Any]]:

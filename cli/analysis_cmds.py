@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -77,6 +78,10 @@ def replan(
 
     if repeats < 1:
         fail(f"--repeats {repeats}: give at least 1")
+    if not (math.isfinite(at) and at >= 0):
+        fail(f"--at {at}: give a time in seconds, 0 or more")
+    if format not in ("table", "json"):
+        fail(f"--format {format}: use table or json")
     try:
         result = run_replan(episode, at, parse_overrides(set_ or []), repeats)
     except ReplanError as err:

@@ -22,6 +22,7 @@ from intersect.config import (  # noqa: E402
     to_dict,
     with_overrides,
 )
+from recordings.run import RunDirectory  # noqa: E402
 
 MAX_WORKERS = 256
 
@@ -53,6 +54,21 @@ def check_run_options(episodes: int, workers: int, seed: int) -> None:
         fail(f"--seed {seed}: give an integer from 0 to {MAX_SEED} (2^63 - 1)")
 
 
+def check_run_dir(run_dir: RunDirectory, cfg: EpisodeConfig, seed: int, episodes: int, resume: bool) -> bool:
+    """Whether the directory holds a run to resume (False: a new run goes there); refuses a run over
+    a run, a --resume of nothing, and a --resume with other settings. Reads only."""
+    if not run_dir.exists():
+        if resume:
+            fail(f"--resume: {run_dir.root} holds no run to finish (no manifest.json): run without --resume")
+        return False
+    if not resume:
+        fail(f"{run_dir.root} already holds a run: pass --resume to finish it, or choose another --out")
+    manifest = run_dir.manifest()
+    if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(manifest["episodes"]) != episodes:
+        fail(f"{run_dir.root} was run with other settings: --resume needs the same command")
+    return True
+
+
 @app.command()
 @guarded
 def run(
@@ -75,22 +91,14 @@ def run(
     at a time writes a run directory (a second is refused, naming the first); Ctrl-C or SIGTERM
     stops the workers and leaves a run that --resume finishes."""
     from recordings.lock import exclusive, missing_parents
-    from recordings.run import RunDirectory
 
     cfg = build_config(scenario, policy, density, config, set_ or [])
     check_run_options(episodes, workers, seed)
     missing_parents(out)
-    if resume and not RunDirectory(out).exists():
-        fail(f"--resume: {out} holds no run to finish (no manifest.json): run without --resume")
+    check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
     with sigterm_as_interrupt(), exclusive(out):
         run_dir = RunDirectory(out)
-        if run_dir.exists():
-            if not resume:
-                fail(f"{out} already holds a run: pass --resume to finish it, or choose another --out")
-            manifest = run_dir.manifest()
-            if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(
-                    manifest["episodes"]) != episodes:
-                fail(f"{out} was run with other settings: --resume needs the same command")
+        if check_run_dir(run_dir, cfg, seed, episodes, resume):  # again, now that no one else can write
             planned, rrd = run_dir.missing(), run_dir.rrd
             run_dir.remove_partials()
         else:

@@ -6,6 +6,7 @@ import io
 import json
 import struct
 import warnings
+import zlib
 from collections import defaultdict
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -54,7 +55,10 @@ class EpisodeRecording:
 
     def records(self, topic: str) -> list[dict[str, Any]]:
         raw = self.messages.get(topic)
-        return loads(b"[" + b",".join(raw) + b"]") if raw else []
+        try:
+            return loads(b"[" + b",".join(raw) + b"]") if raw else []
+        except ValueError:
+            raise RecordingError(f"{self.path}: a message of {topic} is not JSON: the file is damaged") from None
 
     def frame(self, topic: str) -> pl.DataFrame:
         """All messages of a topic as one frame (nested lists/structs kept as polars types)."""
@@ -63,7 +67,11 @@ class EpisodeRecording:
         raw = self.messages.get(topic, [])
         if not raw:
             return pl.DataFrame()
-        return pl.read_ndjson(io.BytesIO(b"\n".join(raw)), infer_schema_length=None)
+        try:
+            return pl.read_ndjson(io.BytesIO(b"\n".join(raw)), infer_schema_length=None)
+        except pl.exceptions.PolarsError as err:
+            raise RecordingError(f"{self.path}: the messages of {topic} do not read as JSON ({type(err).__name__}): "
+                                 "the file is damaged") from None
 
     @property
     def summary(self) -> dict[str, Any]:
@@ -81,25 +89,52 @@ def read_episode(path: str | Path, topics: tuple[str, ...] = TOPICS) -> EpisodeR
         raise RecordingError(f"{path}: no such recording")
     try:
         metadata, messages = fast_read(path, topics)
+    except RecordingError:
+        raise
     except Exception:  # noqa: BLE001 - any surprise: the library reads it (or says why it cannot)
         metadata, messages = _library_read(path, topics)
     if META_HEADER not in metadata or META_RESULT not in metadata:
         raise RecordingError(f"{path}: recording has no episode header or result; it was not finished")
+    check_header(path, metadata[META_HEADER])
+    if "/episode" in topics and len(messages.get("/episode", [])) != 1:
+        raise RecordingError(f"{path}: recording has {len(messages.get('/episode', []))} /episode summary messages, "
+                             "not one: the file is damaged or was not written by intersect")
     return EpisodeRecording(path, metadata, messages)
 
 
+HEADER_JSON = ("config", "seeds", "path", "versions")
+
+
+def check_header(path: Path, header: dict[str, str]) -> None:
+    """The episode header's fields are there and readable (RecordingError naming the field if not)."""
+    for key in ("episode_id", "started_at", *HEADER_JSON):
+        if key not in header:
+            raise RecordingError(f"{path}: its episode header has no {key!r}: the file is damaged")
+    for key in HEADER_JSON:
+        try:
+            value = json.loads(header[key])
+        except ValueError:
+            raise RecordingError(f"{path}: its episode header's {key!r} is not JSON: the file is damaged") from None
+        if not isinstance(value, dict | list):
+            raise RecordingError(f"{path}: its episode header's {key!r} is not a JSON object: the file is damaged")
+    try:
+        float(header["started_at"])
+    except ValueError:
+        raise RecordingError(f"{path}: its episode header's 'started_at' is not a number: the file is "
+                             "damaged") from None
+
+
 def _library_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, str]], dict[str, list[bytes]]]:
-    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     messages: dict[str, list[bytes]] = defaultdict(list)
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f)
+            reader = make_reader(f, validate_crcs=True)
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             for _schema, channel, message in reader.iter_messages(topics=list(topics)):
                 messages[channel.topic].append(message.data)
-    except (McapError, EOFError, ValueError, OSError, KeyError) as err:
+    except Exception as err:  # noqa: BLE001 - McapError, zstd, struct, EOF...: all mean a damaged file
         raise RecordingError(f"{path}: not a complete MCAP recording ({type(err).__name__}: {err}); "
                              "delete it and re-run with --resume") from None
     return metadata, dict(messages)
@@ -192,17 +227,24 @@ def fast_read(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, dict[str, 
         opcode, _ = _RECORD.unpack_from(data, chunk_start)
         if opcode != OP_CHUNK:
             raise _Unexpected("chunk index points elsewhere")
+        (crc,) = _U32.unpack_from(data, chunk_start + 9 + 24)
         _, after = _string(data, chunk_start + 9 + 28)
         (records_len,) = _U64.unpack_from(data, after)
         raw = data[after + 8:after + 8 + records_len]
         if compression == "zstd":
-            records = decompressor.decompress(raw, max_output_size=uncompressed)
+            try:
+                records = decompressor.decompress(raw, max_output_size=uncompressed)
+            except zstandard.ZstdError as err:
+                raise RecordingError(f"{path}: the chunk at byte {chunk_start} does not decompress ({err}): "
+                                     "the file is damaged") from None
         elif compression == "":
             records = raw
         else:
             raise _Unexpected(f"compression {compression!r}")
         if len(records) != uncompressed:
             raise _Unexpected("chunk size")
+        if crc and zlib.crc32(records) != crc:
+            raise RecordingError(f"{path}: the chunk at byte {chunk_start} fails its CRC check: the file is damaged")
         for channel_id in channels.keys() & wanted.keys():
             messages[wanted[channel_id]].extend(_indexed(data, channels[channel_id], channel_id, records))
     return metadata, {t: m for t, m in messages.items() if m}

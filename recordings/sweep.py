@@ -248,26 +248,39 @@ def read_sweep_file(out: Path) -> dict[str, Any]:
     return stored
 
 
+def check_sweep_dir(experiment: Experiment, out: Path, points: Sequence[Point], resume: bool) -> None:
+    """Every refusal `prepare` would make, without writing anything (not even a lock file)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ExperimentError(f"--out {out} is a file: give a directory")
+    if (out / SWEEP_FILE).exists():
+        if not resume:
+            raise ExperimentError(f"{out} already holds a sweep: pass --resume to finish it, or choose another --out")
+        _check_same(read_sweep_file(out), experiment.plan(), out)
+    else:
+        taken = [p.name for p in points if (point_dir(out, p) / MANIFEST).exists()]
+        if taken:
+            raise ExperimentError(f"{out / taken[0]} already holds a run: choose another --out")
+    for point in points:
+        run = RunDirectory(point_dir(out, point))
+        if run.exists():
+            manifest = run.manifest()
+            if (manifest["config"] != to_dict(point.config) or manifest["run_seed"] != point.seed
+                    or len(manifest["episodes"]) != experiment.episodes):
+                raise ExperimentError(f"{run.root} was run with other settings than point {point.name}")
+
+
 def prepare(experiment: Experiment, out: Path, points: Sequence[Point], resume: bool,
             locks: ExitStack | None = None) -> dict[int, list[PlannedEpisode]]:
     """Create (or, with `resume`, check and clean) the sweep directory and the points' run
     directories, each point's locked into `locks` for the caller's life; returns each chosen
     point's episodes still to run."""
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ExperimentError(f"--out {out} is a file: give a directory")
+    check_sweep_dir(experiment, out, points, resume)
     sweep_file = out / SWEEP_FILE
-    plan = experiment.plan()
-    if sweep_file.exists():
-        if not resume:
-            raise ExperimentError(f"{out} already holds a sweep: pass --resume to finish it, or choose another --out")
-        _check_same(read_sweep_file(out), plan, out)
-    else:
-        taken = [p.name for p in points if (point_dir(out, p) / MANIFEST).exists()]
-        if taken:
-            raise ExperimentError(f"{out / taken[0]} already holds a run: choose another --out")
+    if not sweep_file.exists():
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(sweep_file, json.dumps({**plan, "source": str(experiment.source),
+        atomic_write_text(sweep_file, json.dumps({**experiment.plan(), "source": str(experiment.source),
                                                   "description": experiment.description}, indent=1))
     todo: dict[int, list[PlannedEpisode]] = {}
     for point in points:
@@ -276,10 +289,6 @@ def prepare(experiment: Experiment, out: Path, points: Sequence[Point], resume: 
             run.root.mkdir(exist_ok=True)
             locks.enter_context(DirectoryLock(run.root))
         if run.exists():
-            manifest = run.manifest()
-            if (manifest["config"] != to_dict(point.config) or manifest["run_seed"] != point.seed
-                    or len(manifest["episodes"]) != experiment.episodes):
-                raise ExperimentError(f"{run.root} was run with other settings than point {point.name}")
             run.remove_partials()
             todo[point.index] = run.missing()
         else:
