@@ -22,6 +22,7 @@ from intersect.config import (  # noqa: E402
     to_dict,
     with_overrides,
 )
+from recordings.lock import in_use  # noqa: E402
 from recordings.run import RunDirectory  # noqa: E402
 
 MAX_WORKERS = 256
@@ -54,9 +55,13 @@ def check_run_options(episodes: int, workers: int, seed: int) -> None:
         fail(f"--seed {seed}: give an integer from 0 to {MAX_SEED} (2^63 - 1)")
 
 
-def check_run_dir(run_dir: RunDirectory, cfg: EpisodeConfig, seed: int, episodes: int, resume: bool) -> bool:
-    """Whether the directory holds a run to resume (False: a new run goes there); refuses a run over
-    a run, a --resume of nothing, and a --resume with other settings. Reads only."""
+def check_run_dir(run_dir: RunDirectory, cfg: EpisodeConfig, seed: int, episodes: int, resume: bool,
+                  locked: bool = False) -> bool:
+    """Whether the directory holds a run to resume (False: a new run goes there); refuses a run in
+    another writer's hands (unless `locked`: this process holds it), a run over a run, a --resume of
+    nothing, and a --resume with other settings. Reads only."""
+    if not locked:
+        in_use(run_dir.root)
     if not run_dir.exists():
         if resume:
             fail(f"--resume: {run_dir.root} holds no run to finish (no manifest.json): run without --resume")
@@ -98,7 +103,7 @@ def run(
     check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
     with sigterm_as_interrupt(), exclusive(out):
         run_dir = RunDirectory(out)
-        if check_run_dir(run_dir, cfg, seed, episodes, resume):  # again, now that no one else can write
+        if check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True):  # again: no one else writes now
             planned, rrd = run_dir.missing(), run_dir.rrd
             run_dir.remove_partials()
         else:

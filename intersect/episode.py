@@ -181,6 +181,11 @@ def run_episode(config: EpisodeConfig, seed: int, recorders: list[Recorder] | tu
         raise
     finally:
         world.close()
-    for r in recorders:
-        r.end(result)
+    try:
+        for r in recorders:
+            r.end(result)
+    except BaseException:  # a full disk, say: no recorder leaves a partial file behind
+        for r in recorders:
+            r.abort()
+        raise
     return result

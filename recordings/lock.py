@@ -53,8 +53,7 @@ class DirectoryLock:
         except BlockingIOError:
             info = self._read(fd)
             os.close(fd)
-            raise DirectoryInUse(f"{self.root} is in use by {holder_text(info)}: wait for it to finish or stop "
-                                 "it; one writer at a time") from None
+            raise DirectoryInUse(in_use_message(self.root, info)) from None
         except BaseException:
             os.close(fd)
             raise
@@ -92,6 +91,18 @@ class DirectoryLock:
             os.pwrite(fd, json.dumps(info).encode(), 0)
         except OSError:
             pass  # a full disk: the lock holds all the same, only its note of the holder is missing
+
+
+def in_use(root: Path) -> None:
+    """DirectoryInUse when a live process holds the directory's lock (reads only: a refusal
+    names the holder without writing anything)."""
+    info = holder(root)
+    if info is not None:
+        raise DirectoryInUse(in_use_message(Path(root), info))
+
+
+def in_use_message(root: Path, info: dict[str, Any]) -> str:
+    return f"{root} is in use by {holder_text(info)}: wait for it to finish or stop it; one writer at a time"
 
 
 def holder(root: Path) -> dict[str, Any] | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
@@ -187,7 +188,8 @@ class McapRecorder:
 
     def abort(self) -> None:
         if self._file is not None and not self._file.closed:
-            self._file.close()
+            with contextlib.suppress(OSError):  # its buffer may not fit on a full disk either
+                self._file.close()
         self.part.unlink(missing_ok=True)
 
 

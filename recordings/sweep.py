@@ -32,7 +32,7 @@ from typing import Any
 from intersect.config import ConfigError, EpisodeConfig, dotted, read_text, to_dict, with_overrides
 from intersect.seeds import episode_seed
 from recordings.batch import EpisodeTask, TaskOutcome, iter_tasks, run_planned, worker_init
-from recordings.lock import DirectoryLock
+from recordings.lock import DirectoryLock, in_use
 from recordings.run import MANIFEST, MAX_EPISODES, MAX_SEED, PlannedEpisode, RunDirectory, atomic_write_text, rrd_file
 from recordings.schema import part_path
 
@@ -248,11 +248,15 @@ def read_sweep_file(out: Path) -> dict[str, Any]:
     return stored
 
 
-def check_sweep_dir(experiment: Experiment, out: Path, points: Sequence[Point], resume: bool) -> None:
-    """Every refusal `prepare` would make, without writing anything (not even a lock file)."""
+def check_sweep_dir(experiment: Experiment, out: Path, points: Sequence[Point], resume: bool,
+                    locked: bool = False) -> None:
+    """Every refusal `prepare` would make, without writing anything (not even a lock file); a
+    directory in another writer's hands is refused too, unless `locked` (this process holds it)."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ExperimentError(f"--out {out} is a file: give a directory")
+    for root in ([] if locked else [out, *(point_dir(out, p) for p in points)]):
+        in_use(root)
     if (out / SWEEP_FILE).exists():
         if not resume:
             raise ExperimentError(f"{out} already holds a sweep: pass --resume to finish it, or choose another --out")
@@ -276,7 +280,7 @@ def prepare(experiment: Experiment, out: Path, points: Sequence[Point], resume: 
     directories, each point's locked into `locks` for the caller's life; returns each chosen
     point's episodes still to run."""
     out = Path(out)
-    check_sweep_dir(experiment, out, points, resume)
+    check_sweep_dir(experiment, out, points, resume, locked=True)
     sweep_file = out / SWEEP_FILE
     if not sweep_file.exists():
         out.mkdir(parents=True, exist_ok=True)
