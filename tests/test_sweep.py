@@ -135,7 +135,7 @@ def test_report_from_a_sweep(reference: tuple[Path, Path, str], tmp_path: Path) 
 BAD = [
     ("seed = 1\n", "missing 'episodes'"),
     ("episodes = 2\n", "missing 'seed'"),
-    ("seed = 1\nepisodes = 0\n", "episodes must be an integer of at least 1"),
+    ("seed = 1\nepisodes = 0\n", "episodes must be an integer from 1 to"),
     ("seed = 1\nepisodes = 2\ncolour = 3\n", "unknown key 'colour'"),
     ("seed = 1\nepisodes = 2\n[grid]\nttc.thresold = [1.0]\n", "unknown config key 'ttc.thresold'"),
     ("seed = 1\nepisodes = 2\n[grid]\nttc.threshold = 4.5\n", "must be a non-empty list"),
