@@ -120,3 +120,25 @@ def test_bench_recording_reports_both_measures_and_the_file_sizes() -> None:
 def test_bench_recording_rejects_too_few_episodes() -> None:
     result = runner.invoke(app, ["bench", "recording", "--episodes", "1"])
     assert result.exit_code == 2 and "at least 2" in result.stderr
+
+
+def test_a_config_file_keeps_its_policy_and_scenario(tmp_path: Path) -> None:
+    config = tmp_path / "left-random.toml"
+    config.write_text('policy = "random"\nscenario = "left"\n[world]\nwarmup = 2.0\ntimeout = 3.0\n')
+    quick = ["--episodes", "1", "--quiet", "--no-rrd", "--config", str(config)]
+    result = runner.invoke(app, ["run", "--out", str(tmp_path / "file"), *quick])
+    assert result.exit_code == 0, result.output
+    recorded = json.loads((tmp_path / "file" / "manifest.json").read_text())["config"]
+    assert (recorded["policy"], recorded["scenario"]) == ("random", "left")
+    result = runner.invoke(app, ["run", "--out", str(tmp_path / "flag"), "--policy", "go", *quick])
+    assert result.exit_code == 0, result.output
+    recorded = json.loads((tmp_path / "flag" / "manifest.json").read_text())["config"]
+    assert (recorded["policy"], recorded["scenario"]) == ("go", "left")  # the command line wins over the file
+
+
+def test_metrics_counts_a_directory_given_twice_once(ttc_run: Path) -> None:
+    once = runner.invoke(app, ["metrics", str(ttc_run), "--format", "json"])
+    twice = runner.invoke(app, ["metrics", str(ttc_run), str(ttc_run / "." / "episodes" / ".."), "--format", "json"])
+    assert once.exit_code == 0 and twice.exit_code == 0, twice.output
+    assert json.loads(once.stdout)["episodes"] == 3
+    assert twice.stdout == once.stdout
