@@ -12,7 +12,7 @@ import typer
 
 warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
-from cli.errors import fail, guarded  # noqa: E402
+from cli.errors import INTERRUPTED_EXIT, OneLineGroup, fail, guarded, sigterm_as_interrupt  # noqa: E402
 from intersect.config import (  # noqa: E402
     POLICIES,
     SCENARIOS,
@@ -22,29 +22,65 @@ from intersect.config import (  # noqa: E402
     to_dict,
     with_overrides,
 )
+from recordings.lock import in_use  # noqa: E402
+from recordings.run import RunDirectory  # noqa: E402
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+MAX_WORKERS = 256
+
+app = typer.Typer(cls=OneLineGroup, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Belief-state planning at an unsignalized T-junction: run, record, analyse.")
 
 
-def build_config(scenario: str, policy: str, density: float | None, config_file: Path | None,
+def build_config(scenario: str | None, policy: str | None, density: float | None, config_file: Path | None,
                  sets: list[str]) -> EpisodeConfig:
+    """Defaults, then the --config file, then --scenario/--policy/--density when given, then --set."""
     overrides: dict[str, Any] = {}
     if config_file is not None:
         overrides.update(load_toml(config_file))
-    overrides["scenario"] = scenario
-    overrides["policy"] = policy
-    if density is not None:
-        overrides["world.density"] = density
+    for key, value in (("scenario", scenario), ("policy", policy), ("world.density", density)):
+        if value is not None:
+            overrides[key] = value
     overrides.update(parse_overrides(sets))
     return with_overrides(EpisodeConfig(), overrides)
+
+
+def check_run_options(episodes: int, workers: int, seed: int) -> None:
+    from recordings.run import MAX_EPISODES, MAX_SEED
+
+    if not 1 <= episodes <= MAX_EPISODES:
+        fail(f"--episodes {episodes}: give 1 to {MAX_EPISODES:,}")
+    if not 1 <= workers <= MAX_WORKERS:
+        fail(f"--workers {workers}: give 1 to {MAX_WORKERS}")
+    if not 0 <= seed <= MAX_SEED:
+        fail(f"--seed {seed}: give an integer from 0 to {MAX_SEED} (2^63 - 1)")
+
+
+def check_run_dir(run_dir: RunDirectory, cfg: EpisodeConfig, seed: int, episodes: int, resume: bool,
+                  locked: bool = False) -> bool:
+    """Whether the directory holds a run to resume (False: a new run goes there); refuses a run in
+    another writer's hands (unless `locked`: this process holds it), a run over a run, a --resume of
+    nothing, and a --resume with other settings. Reads only."""
+    if not locked:
+        in_use(run_dir.root)
+    if not run_dir.exists():
+        if resume:
+            fail(f"--resume: {run_dir.root} holds no run to finish (no manifest.json): run without --resume")
+        return False
+    if not resume:
+        fail(f"{run_dir.root} already holds a run: pass --resume to finish it, or choose another --out")
+    manifest = run_dir.manifest()
+    if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(manifest["episodes"]) != episodes:
+        fail(f"{run_dir.root} was run with other settings: --resume needs the same command")
+    return True
 
 
 @app.command()
 @guarded
 def run(
-    scenario: Annotated[str, typer.Option(help=f"One of: {', '.join(SCENARIOS)}")] = "right",
-    policy: Annotated[str, typer.Option(help=f"One of: {', '.join(POLICIES)}")] = "ttc",
+    scenario: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENARIOS)} (default: the --config "
+                                                 "file's, else right)")] = None,
+    policy: Annotated[str | None, typer.Option(help=f"One of: {', '.join(POLICIES)} (default: the --config "
+                                               "file's, else ttc)")] = None,
     episodes: Annotated[int, typer.Option(help="Number of episodes")] = 10,
     seed: Annotated[int, typer.Option(help="Run seed: determines every episode's seeds")] = 0,
     density: Annotated[float | None, typer.Option(help="Vehicles entering per second, per direction")] = None,
@@ -56,29 +92,29 @@ def run(
     quiet: Annotated[bool, typer.Option(help="No progress bar")] = False,
     rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="Also record a Rerun .rrd per episode")] = True,
 ) -> None:
-    """Run episodes, record each to DIR/episodes/, then print the run's metrics table."""
-    from recordings.run import RunDirectory
+    """Run episodes, record each to DIR/episodes/, then print the run's metrics table. One process
+    at a time writes a run directory (a second is refused, naming the first); Ctrl-C or SIGTERM
+    stops the workers and leaves a run that --resume finishes."""
+    from recordings.lock import exclusive, missing_parents
 
     cfg = build_config(scenario, policy, density, config, set_ or [])
-    if episodes < 1:
-        fail(f"--episodes {episodes}: give at least 1")
-    if workers < 1:
-        fail(f"--workers {workers}: give at least 1")
-    if out.exists() and not out.is_dir():
-        fail(f"--out {out} is a file: give a directory path")
-    run_dir = RunDirectory(out)
-    if run_dir.exists():
-        if not resume:
-            fail(f"{out} already holds a run: pass --resume to finish it, or choose another --out")
-        manifest = run_dir.manifest()
-        if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(
-                manifest["episodes"]) != episodes:
-            fail(f"{out} was run with other settings: --resume needs the same command")
-        planned, rrd = run_dir.missing(), run_dir.rrd
-        run_dir.remove_partials()
-    else:
-        planned = run_dir.create(cfg, seed, episodes, rrd=rrd)
-    _run_with_progress(cfg, out, planned, workers, quiet, rrd)
+    check_run_options(episodes, workers, seed)
+    missing_parents(out)
+    check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
+    with sigterm_as_interrupt(), exclusive(out):
+        run_dir = RunDirectory(out)
+        if check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True):  # again: no one else writes now
+            planned, rrd = run_dir.missing(), run_dir.rrd
+            run_dir.remove_partials()
+        else:
+            planned = run_dir.create(cfg, seed, episodes, rrd=rrd)
+        try:
+            _run_with_progress(cfg, out, planned, workers, quiet, rrd)
+        except KeyboardInterrupt:
+            run_dir.remove_partials()
+            left = len(run_dir.missing())
+            fail(f"interrupted: {episodes - left} of {episodes} episodes are finished; finish with the same "
+                 "command and --resume", INTERRUPTED_EXIT)
     _print_metrics([out], "table", ["policy", "scenario", "density"])
 
 
