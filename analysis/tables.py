@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
@@ -61,7 +62,66 @@ def _display_rows(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]
     return header, body
 
 
-def render(rows: list[dict[str, Any]], fmt: str) -> str:
+# `metrics`' terminal table: the paper's columns by default (values only), any of COLUMNS on demand.
+# name -> (header, row key, percent)
+COLUMNS: dict[str, tuple[str, str, bool]] = {
+    "collision": ("collision\n%", "collision_rate", True), "success": ("success\n%", "success_rate", True),
+    "timeout": ("timeout\n%", "timeout_rate", True),
+    "time_to_cross": ("time to\ncross (s)", "time_to_cross_mean", False),
+    "braking": ("braking\n(s)", "braking_time_mean", False), "waiting": ("waiting\n(s)", "waiting_time_mean", False),
+    "duration": ("duration\n(s)", "duration_mean", False), "at_fault": ("at-fault\n%", "ego_at_fault_rate", True),
+    "min_ttc": ("min TTC\n(s)", "min_ttc_mean", False), "min_pet": ("min PET\n(s)", "min_pet_mean", False),
+    "peak_decel": ("peak decel\n(m/s2)", "ego_max_decel_mean", False),
+}
+PAPER_COLUMNS = ("collision", "success", "timeout", "time_to_cross", "braking", "waiting")
+WIDE_WIDTH = 260  # the table as it was before it fitted the terminal
+
+
+def parse_columns(text: str | None) -> tuple[str, ...]:
+    """`--columns a,b,...` -> column names (KeyError naming an unknown one); None -> the paper's."""
+    if text is None:
+        return PAPER_COLUMNS
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in COLUMNS]
+    if unknown or not names:
+        raise KeyError(f"--columns {text}: unknown column {unknown[0] if unknown else '(none)'!r}; "
+                       f"choose from {', '.join(COLUMNS)}")
+    return names
+
+
+def _cell(row: dict[str, Any], key: str, percent: bool, intervals: bool) -> str:
+    value = row.get(key)
+    if value is None:
+        return "-"
+    text = f"{value * 100:.2f}" if percent else f"{value:.2f}"
+    ci = row.get(f"{key}_ci") if intervals else None
+    if ci and ci[0] is not None and ci[1] is not None:
+        scale = 100.0 if percent else 1.0
+        text += f" [{ci[0] * scale:.2f}, {ci[1] * scale:.2f}]"
+    return text
+
+
+def terminal_rows(rows: list[dict[str, Any]], columns: Sequence[str],
+                  intervals: bool) -> tuple[list[str], list[list[str]]]:
+    keys = group_keys(rows[0])
+    header = keys + ["N"] + [COLUMNS[c][0] for c in columns]
+    body = [[str(r[k]) for k in keys] + [str(r["episodes"])]
+            + [_cell(r, COLUMNS[c][1], COLUMNS[c][2], intervals) for c in columns] for r in rows]
+    return header, body
+
+
+def terminal_width() -> int:
+    """The terminal's width (COLUMNS when set, as in a pipe), 100 when unknown."""
+    import shutil
+
+    return shutil.get_terminal_size((100, 24)).columns
+
+
+def render(rows: list[dict[str, Any]], fmt: str, columns: Sequence[str] | None = None, wide: bool = False,
+           width: int | None = None) -> str:
+    """`fmt` json, csv and markdown carry every field whatever `columns` and `wide`; the table shows
+    `columns` (the paper's by default) within `width` (the terminal's), or with `wide` every column
+    with its interval as before (260 characters)."""
     if fmt == "json":
         return "".join(json.dumps(r) + "\n" for r in rows)
     if fmt == "csv":
@@ -71,16 +131,24 @@ def render(rows: list[dict[str, Any]], fmt: str) -> str:
         writer.writeheader()
         writer.writerows(flat)
         return buf.getvalue()
-    header, body = _display_rows(rows)
     if fmt == "markdown":
+        header, body = _display_rows(rows)
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(row) + " |" for row in body]
         return "\n".join(lines) + "\n"
-    table = Table(title="Metrics (95% intervals)")
-    for h in header:
-        table.add_column(h)
+    if wide and columns is None:
+        header, body = _display_rows(rows)
+        title = "Metrics (95% intervals)"
+    else:
+        header, body = terminal_rows(rows, columns or PAPER_COLUMNS, intervals=wide)
+        title = "Metrics (95% intervals)" if wide else "Metrics (means; --wide for 95% intervals)"
+    old = wide and columns is None
+    table = Table(title=title) if old else Table(title=title, box=box.HEAVY_HEAD, show_edge=False, pad_edge=False)
+    for i, h in enumerate(header):
+        table.add_column(h, overflow="ellipsis" if old else "fold", justify="left" if old or i < 3 else "right")
     for row in body:
         table.add_row(*row)
-    console = Console(file=io.StringIO(), width=260, force_terminal=False)
+    console = Console(file=io.StringIO(), width=WIDE_WIDTH if wide else (width or terminal_width()),
+                      force_terminal=False)
     console.print(table)
     return console.file.getvalue()  # type: ignore[attr-defined]

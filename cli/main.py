@@ -103,11 +103,13 @@ def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: in
         run_batch(cfg, out, planned, workers, on_done=done, rrd=rrd)
 
 
-def _print_metrics(dirs: list[Path], fmt: str, by: list[str]) -> None:
-    from analysis.tables import metrics_table, render
+def _print_metrics(dirs: list[Path], fmt: str, by: list[str], columns: str | None = None,
+                   wide: bool = False) -> None:
+    from analysis.tables import metrics_table, parse_columns, render
 
+    chosen = parse_columns(columns) if columns is not None else None
     rows = metrics_table(dirs, by)
-    sys.stdout.write(render(rows, fmt))
+    sys.stdout.write(render(rows, fmt, chosen, wide))
 
 
 @app.command()
@@ -116,11 +118,16 @@ def metrics(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
     format: Annotated[str, typer.Option("--format", help="table, csv, json or markdown")] = "table",
     by: Annotated[str, typer.Option(help="Comma-separated config fields to group by")] = "policy,scenario,density",
+    columns: Annotated[str | None, typer.Option(help="Table columns, comma-separated: collision, success, timeout, "
+                                                     "time_to_cross, braking, waiting, duration, at_fault, min_ttc, "
+                                                     "min_pet, peak_decel (default: the paper's six)")] = None,
+    wide: Annotated[bool, typer.Option(help="Table with 95% intervals (every column unless --columns)")] = False,
 ) -> None:
-    """Aggregate recordings into the paper's metrics, per group, with 95% intervals."""
+    """Aggregate recordings into the paper's metrics, per group, with 95% intervals (csv, json and
+    markdown carry every field; the table fits the terminal)."""
     if format not in ("table", "csv", "json", "markdown"):
         fail(f"--format {format}: use table, csv, json or markdown")
-    _print_metrics(dirs, format, [b.strip() for b in by.split(",") if b.strip()])
+    _print_metrics(dirs, format, [b.strip() for b in by.split(",") if b.strip()], columns, wide)
 
 
 @app.command("config")
@@ -148,6 +155,10 @@ planner_cmds.register(app)
 from cli import sweep_cmds  # noqa: E402
 
 sweep_cmds.register(app)
+
+from cli import compare_cmds  # noqa: E402
+
+compare_cmds.register(app)
 
 if __name__ == "__main__":
     app()
