@@ -37,5 +37,52 @@ def compare(
         sys.stdout.write(render_table(result, terminal_width()))
 
 
+def browse(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories (one dataset each)")],
+    where: Annotated[str | None, typer.Option(help="Only the episodes matching this SQL condition, e.g. "
+                                                   "\"outcome = 'collision'\" or \"time_to_cross > 10\"")] = None,
+    sort: Annotated[str | None, typer.Option(help="Order the episodes by this column (-column: descending)")] = None,
+    screenshot: Annotated[Path | None, typer.Option(help="Render the first run's table headless to this PNG")] = None,
+    preview: Annotated[bool, typer.Option("--preview/--no-preview", help="A junction preview in each row")] = True,
+) -> None:
+    """A run's episodes in the Rerun viewer, through Rerun's catalog server on 127.0.0.1: a table of
+    every episode's metrics and failure class, each row a link to the episode."""
+    from analysis.browse import COLUMNS, BrowseError, dataset_names, episode_table, label, metrics_of, select
+    from recordings.catalog import RANK, CatalogEpisode, serve, wait_forever
+    from recordings.rerun_writer import recording_id
+    from recordings.viewer import ViewerError, open_url, rrd_for, screenshot_url
+
+    runs: dict[str, list[CatalogEpisode]] = {}
+    try:
+        for name, run in zip(dataset_names(dirs), dirs, strict=True):
+            table = select(episode_table(run), where, sort)
+            runs[name] = [CatalogEpisode(rrd_for(row["file"]), recording_id(row["episode_id"], row["seed"]),
+                                         {RANK: rank, **metrics_of(row)})
+                          for rank, row in enumerate(table.iter_rows(named=True))]
+    except BrowseError as err:
+        fail(str(err))
+    runs = {name: episodes for name, episodes in runs.items() if episodes}
+    if not runs:
+        fail(f"no episode of {', '.join(map(str, dirs))} matches --where {where!r}")
+    try:
+        with serve(runs, preview, {c: label(c) for c in COLUMNS}) as catalog:
+            first = next(iter(catalog.datasets.values()))
+            if screenshot is not None:
+                png = screenshot_url(first)
+                screenshot.parent.mkdir(parents=True, exist_ok=True)
+                screenshot.write_bytes(png)
+                shown = sum(len(e) for e in runs.values())
+                print(f"{screenshot}: {len(png)} bytes, {shown} episodes in {len(runs)} dataset(s)")
+                return
+            for name, url in catalog.datasets.items():
+                print(f"{name}: {len(runs[name])} episodes at {url}")
+            open_url(first)
+            print("serving on 127.0.0.1 until Ctrl-C", flush=True)
+            wait_forever()
+    except ViewerError as err:
+        fail(str(err))
+
+
 def register(app: typer.Typer) -> None:
     app.command()(guarded(compare))
+    app.command()(guarded(browse))

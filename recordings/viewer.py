@@ -12,8 +12,11 @@ import shutil
 import socket
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from recordings.mcap_reader import RecordingError
 
@@ -111,9 +114,12 @@ def _wait_loaded(client) -> None:  # noqa: ANN001 - experimental type
         time.sleep(0.1)
 
 
-def screenshot(episode: str | Path, at: float, size: str = "1600x900") -> Screenshot:
-    """Render the episode at `at` seconds of simulation time in a headless viewer."""
-    rrd = rrd_for(episode).resolve()
+TOAST_SECONDS = 3.0  # s after the viewer starts: its start-up notification is gone by then
+
+
+@contextmanager
+def headless_viewer(size: str = "1600x900") -> Iterator[Any]:
+    """A headless viewer on 127.0.0.1 (software Vulkan) and its client; stopped on exit."""
     reason = vulkan_missing()
     if reason:
         raise ViewerError(reason)
@@ -123,16 +129,54 @@ def screenshot(episode: str | Path, at: float, size: str = "1600x900") -> Screen
          "--hide-welcome-screen", "--window-size", size],
         env=_viewer_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        client = _connect(port, process)
+        yield _connect(port, process)
+    finally:
+        _stop(process)
+
+
+def settle(client: Any, started: float, seconds: float = TOAST_SECONDS) -> None:
+    """Let notification toasts expire before a screenshot: the viewer only ages them while it paints,
+    so paint small throwaway frames until `seconds` have passed since `started`."""
+    client.take_screenshot(max_size=160)
+    while time.monotonic() - started < seconds:
+        time.sleep(0.25)
+        client.take_screenshot(max_size=160)
+
+
+def view_reports(client: Any) -> dict[str, list[str]]:
+    return {v.name: [f"{r.severity}: {r.summary}" for r in v.reports] for v in client.get_state().views}
+
+
+def screenshot(episode: str | Path, at: float, size: str = "1600x900", ghost: str | Path | None = None) -> Screenshot:
+    """Render the episode at `at` seconds of simulation time in a headless viewer (with `ghost`:
+    the second episode's ego drawn in the first's scene, recordings.ghost)."""
+    rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
+    with headless_viewer(size) as client:
+        started = time.monotonic()
         client.open(str(rrd))
         _wait_loaded(client)
         client.set_time("sim_time", duration=float(at), play_state="paused")
-        client.take_screenshot()  # the first frame after a time change can still show the old time
+        settle(client, started)  # also: the first frame after a time change can still show the old time
         png = client.take_screenshot()
-        reports = {v.name: [f"{r.severity}: {r.summary}" for r in v.reports] for v in client.get_state().views}
-        return Screenshot(png, reports, at)
-    finally:
-        _stop(process)
+        return Screenshot(png, view_reports(client), at)
+
+
+def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0) -> bytes:
+    """Render a catalog location (a dataset's segment table, its previews loaded) headless."""
+    with headless_viewer(size) as client:
+        started = time.monotonic()
+        client.open(url)
+        deadline = started + LOAD_TIMEOUT
+        while (client.get_state().loading or not client.get_state().recordings) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        settle(client, started, settle_seconds)
+        return client.take_screenshot()
+
+
+def ghost_rrd_for(episode: str | Path, ghost: str | Path) -> Path:
+    from recordings.ghost import ghost_rrd
+
+    return ghost_rrd(rrd_for(episode), ghost)
 
 
 def _stop(process: subprocess.Popen[bytes]) -> None:
@@ -145,19 +189,32 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
             process.wait()
 
 
-def open_viewer(episode: str | Path, at: float | None = None) -> None:
+def open_viewer(episode: str | Path, at: float | None = None, ghost: str | Path | None = None) -> None:
     """Open the episode in a (windowed) Rerun viewer, at `at` seconds if given."""
-    from rerun.experimental import ViewerClient
-
-    rrd = rrd_for(episode).resolve()
+    rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
     try:
-        client = ViewerClient.spawn(port=free_port(), hide_welcome_screen=True, detach_process=True,
-                                    executable_path=str(viewer_binary()))
+        client = spawn_viewer()
         client.open(str(rrd))
         if at is not None:
             _wait_loaded(client)
             client.set_time("sim_time", duration=float(at), play_state="paused")
     except ViewerError:
         raise
+    except Exception as err:  # noqa: BLE001 - no display, no GPU: say so in one line
+        raise ViewerError(f"could not open the viewer ({err}); without a screen use --screenshot OUT.png") from None
+
+
+def spawn_viewer() -> Any:
+    """A windowed viewer (detached: it outlives the command) and its client."""
+    from rerun.experimental import ViewerClient
+
+    return ViewerClient.spawn(port=free_port(), hide_welcome_screen=True, detach_process=True,
+                              executable_path=str(viewer_binary()))
+
+
+def open_url(url: str) -> None:
+    """Open a catalog location in a windowed viewer."""
+    try:
+        spawn_viewer().open(url)
     except Exception as err:  # noqa: BLE001 - no display, no GPU: say so in one line
         raise ViewerError(f"could not open the viewer ({err}); without a screen use --screenshot OUT.png") from None
