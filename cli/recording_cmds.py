@@ -14,19 +14,25 @@ from cli.groups import bench_group
 
 
 def view(
-    episode: Annotated[Path, typer.Argument(help="An episode's .rrd (or its .mcap: the .rrd beside it)")],
+    episodes: Annotated[list[Path], typer.Argument(
+        help="An episode's .rrd (or its .mcap: the .rrd beside it); a second episode of the same seed (e.g. "
+             "another policy's) is drawn as a ghost in the first's scene", metavar="EPISODE [EPISODE_B]")],
     at: Annotated[float | None, typer.Option(help="Simulation time to show, seconds")] = None,
     screenshot: Annotated[Path | None, typer.Option(help="Render headless to this PNG instead")] = None,
 ) -> None:
-    """Open an episode in the Rerun viewer at a time, or render it headless to a PNG."""
+    """Open an episode in the Rerun viewer at a time, or render it headless to a PNG; given two
+    episodes of the same seed, the second's ego rides along as a ghost on the shared sim_time."""
     from recordings.viewer import ViewerError, open_viewer
     from recordings.viewer import screenshot as take
 
+    if len(episodes) > 2:
+        fail(f"{len(episodes)} episodes given: view takes one, or two of the same seed")
+    episode, ghost = episodes[0], (episodes[1] if len(episodes) == 2 else None)
     try:
         if screenshot is None:
-            open_viewer(episode, at)
+            open_viewer(episode, at, ghost)
             return
-        shot = take(episode, 0.0 if at is None else at)
+        shot = take(episode, 0.0 if at is None else at, ghost=ghost)
     except ViewerError as err:
         fail(str(err))
         return

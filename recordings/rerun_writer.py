@@ -24,7 +24,7 @@ import rerun as rr
 from intersect.config import dotted
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
-from recordings.blueprint import LOG, PLOTS, WORLD, default_blueprint
+from recordings.blueprint import DECISION, LOG, PLOTS, WORLD, default_blueprint
 from recordings.interactions import Interaction, InteractionTracker
 from recordings.mcap_writer import git_commit, path_json
 
@@ -52,6 +52,31 @@ def box_strips(boxes: np.ndarray) -> np.ndarray:
     hx, hy = CLOSED_BOX[None, :, 0] * length, CLOSED_BOX[None, :, 1] * width
     c, s = np.cos(heading), np.sin(heading)
     return np.stack([x + hx * c - hy * s, y + hx * s + hy * c], axis=-1)
+
+
+def box_filled(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Filled oriented rectangles as (n, 2, 2) segments and (n,) radii: a segment along the heading,
+    half a width short of each end, drawn with a radius of half the width, covers the rectangle
+    (with rounded corners). Rerun's 2D boxes can neither rotate nor fill."""
+    x, y, heading, length, width = (boxes[:, i] for i in range(5))
+    half = np.maximum(length - width, 0.0) / 2
+    dx, dy = half * np.cos(heading), half * np.sin(heading)
+    return np.stack([np.stack([x - dx, y - dy], -1), np.stack([x + dx, y + dy], -1)], axis=1), width / 2
+
+
+VELOCITY_SECONDS = 1.0  # an arrow spans the distance covered in this time at the current speed
+
+
+def velocity_arrows(boxes: np.ndarray, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2) origins (the box fronts) and (n, 2) vectors of VELOCITY_SECONDS of travel."""
+    x, y, heading, length = (boxes[:, i] for i in range(4))
+    c, s = np.cos(heading), np.sin(heading)
+    origins = np.stack([x + length / 2 * c, y + length / 2 * s], -1)
+    return origins, np.stack([c, s], -1) * (np.asarray(speeds, float) * VELOCITY_SECONDS)[:, None]
+
+
+def with_alpha(rgb: np.ndarray, alpha: int) -> np.ndarray:
+    return np.concatenate([rgb, np.full((len(rgb), 1), alpha, np.uint8)], axis=1)
 
 
 def covariance_ellipses(centres: np.ndarray, covs: np.ndarray, sigmas: float = SIGMAS) -> np.ndarray:
@@ -157,6 +182,9 @@ class EpisodeBuffer:
 
     ego: Batches = field(default_factory=Batches)
     cars: Batches = field(default_factory=Batches)
+    bodies: Batches = field(default_factory=Batches)  # ego and cars, filled
+    velocities: Batches = field(default_factory=Batches)
+    decision_text: Batches = field(default_factory=Batches)
     measurements: Batches = field(default_factory=Batches)
     estimates: Batches = field(default_factory=Batches)
     covariances: Batches = field(default_factory=Batches)
@@ -246,8 +274,9 @@ def build_buffer(kept: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Int
     n = len(records)
     # ego and cars: one box_strips over every step's boxes
     ego_boxes = np.array([(e.x, e.y, e.heading, e.length, e.width) for e in egos], float)
-    b.ego = _rows(steps, times, [1] * n, strips=box_strips(ego_boxes), labels=["ego"] * n,
-                  colors=np.tile(np.array(EGO_COLOUR, np.uint8), (n, 1)))
+    ego_colours = np.tile(np.array(EGO_COLOUR, np.uint8), (n, 1))
+    b.ego = _rows(steps, times, [1] * n, strips=box_strips(ego_boxes), labels=ego_labels(records),
+                  colors=ego_colours)
     car_lengths = [len(r.truth.cars) for r in records]
     cars = [c for r in records for c in r.truth.cars]
     boxes = np.array([(c.x, c.y, c.heading, c.length, c.width) for c in cars], float).reshape(-1, 5)
@@ -264,6 +293,8 @@ def build_buffer(kept: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Int
         start += count
     b.cars = _rows(steps, times, car_lengths, strips=box_strips(boxes), labels=[c.id for c in cars],
                    colors=car_colours)
+    _add_bodies(b, steps, times, ego_boxes, boxes, car_lengths, np.array([e.speed for e in egos], float),
+                np.array([c.speed for c in cars], float), ego_colours, car_colours)
     b.series["ego"] = Series(EGO_COLUMNS, steps=steps, times=times,
                              values=[(float(e.speed), float(e.accel)) for e in egos])
     _add_observations(b, records)
@@ -273,6 +304,34 @@ def build_buffer(kept: list[tuple[StepRecord, tuple[Interaction, ...], tuple[Int
     _add_prediction_errors(b, records, horizons, prediction_dt)
     _add_events(b, kept)
     return b
+
+
+def ego_labels(records: list[StepRecord]) -> list[str]:
+    """The ego's label at every step: "ego" and the acceleration last commanded (m/s^2)."""
+    labels, accel = [], None
+    for r in records:
+        if r.decision is not None:
+            accel = r.decision.accel
+        labels.append("ego" if accel is None else f"ego {accel:+.0f} m/s²")
+    return labels
+
+
+def _add_bodies(b: EpisodeBuffer, steps: list[int], times: list[float], ego_boxes: np.ndarray, car_boxes: np.ndarray,
+                car_lengths: list[int], ego_speeds: np.ndarray, car_speeds: np.ndarray, ego_colours: np.ndarray,
+                car_colours: np.ndarray) -> None:
+    """Per step, the ego's and every car's filled body and velocity arrow (ego first)."""
+    starts = np.concatenate([[0], np.cumsum(car_lengths)]).astype(int)
+    order = np.concatenate([np.concatenate([[len(car_boxes) + i], np.arange(starts[i], starts[i + 1])])
+                            for i in range(len(steps))]).astype(int) if steps else np.empty(0, int)
+    all_boxes = np.concatenate([car_boxes, ego_boxes])[order]
+    speeds = np.concatenate([car_speeds, ego_speeds])[order]
+    rgb = np.concatenate([car_colours, ego_colours])[order]
+    lengths = [k + 1 for k in car_lengths]
+    segments, radii = box_filled(all_boxes)
+    b.bodies = _rows(steps, times, lengths, strips=segments, radii=radii.astype(np.float32),
+                     colors=with_alpha(rgb, 150))
+    origins, vectors = velocity_arrows(all_boxes, speeds)
+    b.velocities = _rows(steps, times, lengths, origins=origins, vectors=vectors, colors=rgb)
 
 
 def _add_observations(b: EpisodeBuffer, records: list[StepRecord]) -> None:
@@ -330,6 +389,8 @@ def _add_decisions(b: EpisodeBuffer, records: list[StepRecord], actions: tuple[f
             continue
         step, t, info = record.truth.step, record.truth.t, record.decision.info
         series["decision/action"].add(step, t, record.decision.accel)
+        b.decision_text.add(step, t, text=[decision_markdown(record.decision_index, t, record.decision.accel, info,
+                                                             actions)], media_type=["text/markdown"])
         for key, entity in (("q", "decision/q"), ("n", "planner/n")):
             if key in info:
                 row = [math.nan] * len(per_action)
@@ -344,6 +405,30 @@ def _add_decisions(b: EpisodeBuffer, records: list[StepRecord], actions: tuple[f
             series["decision/min_ttc"].add(step, t, info["min_ttc"])
         for car, ttc in info.get("ttc", {}).items():
             series[f"ttc/{car}"].add(step, t, ttc)
+
+
+def decision_markdown(index: int | None, t: float, accel: float, info: dict[str, Any],
+                      actions: tuple[float, ...]) -> str:
+    """The decision in force, readable at a glance: the action, then the root Q and visits per
+    action (POMCP; the chosen one marked) or the policy's own info (TTC: phase and smallest TTC)."""
+    lines = [f"**{accel:+.1f} m/s²** (decision {index} at t = {t:.2f} s)", ""]
+    if "q" in info:
+        lines += ["| action (m/s²) | root Q | visits |", "|---:|---:|---:|"]
+        for i, q in enumerate(info["q"]):
+            a = actions[i] if i < len(actions) else math.nan
+            n = info.get("n", [None] * len(info["q"]))[i]
+            mark = " **◀**" if a == accel else ""
+            lines.append(f"| {a:+g}{mark} | {q:.2f} | {'-' if n is None else n} |")
+        lines += ["", " · ".join(f"{k} {info[k]:.4g}" for k in ("nodes", "max_depth", "plan_ms") if k in info)]
+    else:
+        lines += [f"- {k}: {_short_value(v)}" for k, v in info.items() if not isinstance(v, dict | list)]
+    return "\n".join(lines)
+
+
+def _short_value(v: Any) -> str:
+    if isinstance(v, float):
+        return "never" if not math.isfinite(v) else f"{v:.2f}"
+    return str(v)
 
 
 def horizon_names(horizons: int, dt: float) -> tuple[str, ...]:
@@ -543,6 +628,21 @@ def send_buffer(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
         batches = getattr(buffer, attr)
         if batches.steps:
             send_shapes(rec, f"{WORLD}/{name}", rr.Points2D, batches, radius, order)
+    if buffer.bodies.steps:
+        values = buffer.bodies.columns()
+        n = len(values["strips"])
+        rec.send_columns(f"{WORLD}/bodies", indexes=buffer.bodies.indexes(), columns=rr.LineStrips2D.columns(
+            **values, draw_order=np.full(n, 5.0, np.float32)).partition(buffer.bodies.lengths))
+    if buffer.velocities.steps:
+        values = buffer.velocities.columns()
+        n = len(values["origins"])
+        rec.send_columns(f"{WORLD}/velocity", indexes=buffer.velocities.indexes(), columns=rr.Arrows2D.columns(
+            **values, radii=np.full(n, 0.12, np.float32), draw_order=np.full(n, 9.5, np.float32)
+        ).partition(buffer.velocities.lengths))
+    if buffer.decision_text.steps:
+        rec.send_columns(DECISION, indexes=buffer.decision_text.indexes(),
+                         columns=rr.TextDocument.columns(**buffer.decision_text.columns()).partition(
+                             buffer.decision_text.lengths))
     if buffer.log.steps:
         rec.send_columns(LOG, indexes=buffer.log.indexes(),
                          columns=rr.TextLog.columns(**buffer.log.columns()).partition(buffer.log.lengths))

@@ -1,0 +1,116 @@
+"""Two egos in one scene: episode A's recording with the ego of episode B, of the same seed (so the
+same arrivals), drawn as a ghost on the shared sim_time, with B's speed and action beside A's in the
+plots. Where the two boxes part is where the two policies first acted differently.
+
+The .rrd is written once into the user's cache (keyed by both files' names, sizes and mtimes): A's
+chunks copied as they are, B's ego added from B's .mcap.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from intersect.network import cache_dir
+from recordings.blueprint import PLOTS, WORLD
+from recordings.mcap_reader import RecordingError, read_episode
+from recordings.rerun_writer import (
+    APP_ID,
+    box_filled,
+    box_strips,
+    cleanup_recordings,
+    save_with_blueprint,
+    send_property,
+    time_columns,
+)
+
+GHOST_COLOUR = (255, 150, 30)
+GHOST = f"{WORLD}/ghost"
+
+
+def mcap_of(episode: str | Path) -> Path:
+    """The .mcap of an episode given as its .mcap, its .rrd or its path without suffix."""
+    path = Path(episode)
+    for candidate in (path.with_suffix(".mcap"), Path(f"{path}.mcap")):
+        if candidate.is_file():
+            return candidate
+    raise RecordingError(f"{path}: no .mcap beside it: two egos in one view need both episodes' .mcap files")
+
+
+def _key(path: Path) -> str:
+    st = path.stat()
+    return f"{path.stem}-{st.st_size}-{st.st_mtime_ns}"
+
+
+def ghost_rrd(rrd_a: Path, episode_b: str | Path) -> Path:
+    """The .rrd of A (`rrd_a`, beside its .mcap) with B's ego as a ghost; refused when the two
+    episodes do not share their seed."""
+    mcap_a, mcap_b = mcap_of(rrd_a), mcap_of(episode_b)
+    target = cache_dir() / "ghost" / f"{_key(mcap_a)}+{_key(mcap_b)}-{_key(Path(rrd_a))}.rrd"
+    if target.is_file():
+        return target
+    a = read_episode(mcap_a, topics=("/episode",))
+    b = read_episode(mcap_b, topics=("/truth", "/decision", "/episode"))
+    seed_a, seed_b = a.header["seeds"]["episode"], b.header["seeds"]["episode"]
+    if seed_a != seed_b:
+        raise RecordingError(f"{mcap_a} and {mcap_b} are episodes of different seeds ({seed_a}, {seed_b}): "
+                             "two egos share a scene only in the same traffic")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    part = target.with_name(target.name + ".part")
+    write_ghost(Path(rrd_a), b.records("/truth"), b.records("/decision"), label_of(b.header, b.summary), part)
+    os.replace(part, target)
+    return target
+
+
+def label_of(header: dict[str, Any], summary: dict[str, Any]) -> str:
+    return f"B: {header['config']['policy']} ({summary['outcome']} at {summary['t_end']:.2f} s)"
+
+
+def write_ghost(rrd_a: Path, truth_b: list[dict[str, Any]], decisions_b: list[dict[str, Any]], label: str,
+                path: Path) -> None:
+    reader = rr.chunk.RrdReader(rrd_a)
+    (entry,) = reader.recordings()
+    rec = rr.RecordingStream(APP_ID, recording_id=f"{entry.recording_id}+ghost", send_properties=False)
+    try:
+        save_with_blueprint(rec, path)
+        rec.send_chunks(list(reader.stream(store=entry).to_chunks()))
+        send_ghost(rec, truth_b, decisions_b, label)
+        send_property(rec, "ghost", {"label": label})
+        rec.flush()
+        rec.disconnect()
+    finally:
+        del rec
+        cleanup_recordings()
+
+
+def send_ghost(rec: rr.RecordingStream, truth: list[dict[str, Any]], decisions: list[dict[str, Any]],
+               label: str) -> None:
+    """B's ego box (filled, translucent), its speed and its commanded acceleration."""
+    steps = [int(m["step"]) for m in truth]
+    times = [float(m["t"]) for m in truth]
+    boxes = np.array([(m["ego"]["x"], m["ego"]["y"], m["ego"]["heading"], m["ego"]["length"], m["ego"]["width"])
+                      for m in truth], float).reshape(-1, 5)
+    n = len(truth)
+    ones = [1] * n
+    colour = np.tile(np.array(GHOST_COLOUR, np.uint8), (n, 1))
+    outline = rr.LineStrips2D.columns(strips=box_strips(boxes), colors=colour, radii=np.full(n, 0.15, np.float32),
+                                      labels=[label] * n,
+                                      draw_order=np.full(n, 10.5, np.float32))
+    rec.send_columns(f"{GHOST}/ego", indexes=time_columns(steps, times), columns=outline.partition(ones))
+    fill, radius = box_filled(boxes)
+    body = rr.LineStrips2D.columns(strips=fill, colors=np.tile(np.array((*GHOST_COLOUR, 110), np.uint8), (n, 1)),
+                                   radii=radius.astype(np.float32), draw_order=np.full(n, 10.4, np.float32))
+    rec.send_columns(f"{GHOST}/ego_fill", indexes=time_columns(steps, times), columns=body.partition(ones))
+    rec.log(f"{PLOTS}/ego/ghost_speed", rr.SeriesLines(names=["B speed (m/s)"], colors=[GHOST_COLOUR]), static=True)
+    rec.send_columns(f"{PLOTS}/ego/ghost_speed", indexes=time_columns(steps, times),
+                     columns=rr.Scalars.columns(scalars=np.array([m["ego"]["speed"] for m in truth], float)))
+    if decisions:
+        rec.log(f"{PLOTS}/decision/ghost_action", rr.SeriesLines(names=["B action"], colors=[GHOST_COLOUR]),
+                static=True)
+        rec.send_columns(f"{PLOTS}/decision/ghost_action",
+                         indexes=time_columns([int(d["step"]) for d in decisions], [float(d["t"]) for d in decisions]),
+                         columns=rr.Scalars.columns(scalars=np.array([d["accel"] for d in decisions], float)))
