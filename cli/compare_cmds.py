@@ -68,11 +68,12 @@ def browse(
         with serve(runs, preview, {c: label(c) for c in COLUMNS}) as catalog:
             first = next(iter(catalog.datasets.values()))
             if screenshot is not None:
-                png = screenshot_url(first)
+                png, loaded = screenshot_url(first)
                 screenshot.parent.mkdir(parents=True, exist_ok=True)
                 screenshot.write_bytes(png)
                 shown = sum(len(e) for e in runs.values())
-                print(f"{screenshot}: {len(png)} bytes, {shown} episodes in {len(runs)} dataset(s)")
+                print(f"{screenshot}: {len(png)} bytes, {shown} episodes in {len(runs)} dataset(s), "
+                      f"{loaded} episode previews loaded")
                 return
             for name, url in catalog.datasets.items():
                 print(f"{name}: {len(runs[name])} episodes at {url}")

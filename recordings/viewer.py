@@ -161,8 +161,9 @@ def screenshot(episode: str | Path, at: float, size: str = "1600x900", ghost: st
         return Screenshot(png, view_reports(client), at)
 
 
-def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0) -> bytes:
-    """Render a catalog location (a dataset's segment table, its previews loaded) headless."""
+def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0) -> tuple[bytes, int]:
+    """Render a catalog location (a dataset's segment table, its previews loaded) headless; the PNG
+    and how many recordings the viewer had loaded from the server (the previews' episodes)."""
     with headless_viewer(size) as client:
         started = time.monotonic()
         client.open(url)
@@ -170,7 +171,8 @@ def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0
         while (client.get_state().loading or not client.get_state().recordings) and time.monotonic() < deadline:
             time.sleep(0.2)
         settle(client, started, settle_seconds)
-        return client.take_screenshot()
+        png = client.take_screenshot()
+        return png, len(client.get_state().recordings)
 
 
 def ghost_rrd_for(episode: str | Path, ghost: str | Path) -> Path:

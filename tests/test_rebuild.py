@@ -58,8 +58,10 @@ def test_rebuilt_rrd_verifies_and_matches_the_loops_own(pair: tuple[Path, Path, 
             if left[column].dtype in (pl.String, pl.List(pl.String)):  # labels, log texts and levels
                 assert left[column].to_list() == right[column].to_list(), column
             else:
+                # 0.1 mm; a velocity arrow (1 s of travel) also carries the heading's rounding, 1e-4 rad x speed
+                atol = 1e-3 if column.startswith("/world/velocity") else 2e-4
                 for x, y in zip(left[column].to_list(), right[column].to_list(), strict=True):
-                    np.testing.assert_allclose(_numbers(y), _numbers(x), atol=2e-4, err_msg=column)  # 0.1 mm
+                    np.testing.assert_allclose(_numbers(y), _numbers(x), atol=atol, err_msg=column)
             compared += 1
         assert compared >= {"/world/**": 15, "/plots/**": 5, "/log": 2}[contents], (contents, left.columns)
     pa, pb = a.properties(), b.properties()

@@ -1,0 +1,127 @@
+"""`intersect browse` (Rerun's catalog server on 127.0.0.1, a metrics table beside the episodes) and
+two egos in one view, on real runs in the real viewer (headless, software Vulkan)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from analysis.browse import BrowseError, episode_table, select
+from cli.main import app
+from intersect.config import EpisodeConfig
+from recordings.batch import run_batch
+from recordings.catalog import CatalogEpisode, metric_column, serve
+from recordings.mcap_reader import read_episode
+from recordings.rerun_writer import decision_markdown, recording_id
+from recordings.rrd_reader import read_rrd
+from recordings.run import RunDirectory
+from recordings.viewer import rrd_for, vulkan_missing
+
+needs_viewer = pytest.mark.skipif(vulkan_missing() is not None, reason=f"headless viewer: {vulkan_missing()}")
+
+
+@pytest.fixture(scope="module")
+def random_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The shared TTC run's traffic (seed 7, 2 of its 3 episodes) under the random policy, without .rrd."""
+    root = tmp_path_factory.mktemp("random-run")
+    config = EpisodeConfig(scenario="right", policy="random").validate()
+    run_batch(config, root, RunDirectory(root).create(config, run_seed=7, episodes=2, rrd=False), rrd=False)
+    return root
+
+
+@pytest.fixture(autouse=True)
+def own_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("INTERSECT_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def test_where_and_sort_select_and_order_the_episodes(ttc_run: Path) -> None:
+    table = episode_table(ttc_run)
+    assert table.height == 3 and {"outcome", "failure_class", "min_ttc", "file"} <= set(table.columns)
+    ordered = select(table, "outcome = 'success'", "-time_to_cross")
+    assert ordered["time_to_cross"].to_list() == sorted(table["time_to_cross"].to_list(), reverse=True)
+    assert select(table, "time_to_cross > 1000", None).is_empty()
+    with pytest.raises(BrowseError, match="--where"):
+        select(table, "no_such_column > 1", None)
+    with pytest.raises(BrowseError, match="--sort speed: no such column"):
+        select(table, None, "speed")
+
+
+def test_catalog_serves_the_episodes_with_their_metrics_on_localhost(ttc_run: Path, random_run: Path) -> None:
+    runs = {}
+    for name, run in (("ttc", ttc_run), ("random", random_run)):
+        table = episode_table(run)
+        runs[name] = [CatalogEpisode(rrd_for(r["file"]), recording_id(r["episode_id"], r["seed"]),
+                                     {"rank": i, "outcome": r["outcome"], "time_to_cross": r["time_to_cross"]})
+                      for i, r in enumerate(table.iter_rows(named=True))]
+    with serve(runs) as catalog:
+        assert urlparse(catalog.url).hostname == "127.0.0.1"
+        import rerun as rr
+
+        client = rr.catalog.CatalogClient(catalog.url)
+        segments = pl.from_arrow(client.get_dataset("random").segment_table().to_arrow_table())
+        assert segments.height == 2  # the --no-rrd run, through its rebuilt .rrd files
+        outcomes = segments[metric_column("outcome")].list.first().to_list()
+        assert sorted(outcomes) == ["timeout", "timeout"]
+        ttc = pl.from_arrow(client.get_dataset("ttc").segment_table().to_arrow_table())
+        assert sorted(ttc[metric_column("outcome")].list.first().to_list()) == ["success"] * 3
+        assert all("metrics" in layers for layers in ttc["rerun_layer_names"].to_list())
+
+
+def test_browse_refuses_bad_input_in_one_line(ttc_run: Path) -> None:
+    for args, message in ((["--where", "outcome = 'collision'"], "no episode of"),
+                          (["--where", "bogus >"], "--where"), (["--sort", "nope"], "--sort nope")):
+        result = CliRunner().invoke(app, ["browse", str(ttc_run), *args])
+        assert result.exit_code == 2 and result.stderr.count("\n") == 1 and message in result.stderr, result.output
+
+
+@needs_viewer
+def test_browse_screenshot_shows_the_table_and_the_episodes(ttc_run: Path, random_run: Path, tmp_path: Path) -> None:
+    from PIL import Image
+
+    out = tmp_path / "browse.png"
+    result = CliRunner().invoke(app, ["browse", str(ttc_run), str(random_run), "--sort", "-time_to_cross",
+                                      "--screenshot", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "5 episodes in 2 dataset(s)" in result.stdout
+    assert int(result.stdout.split(" dataset(s), ")[1].split()[0]) >= 1  # previews' episodes loaded
+    image = np.asarray(Image.open(io.BytesIO(out.read_bytes())).convert("RGB"), float)
+    assert image.shape[:2] == (900, 1600) and image.std() > 10
+    toast = image[35:68, 1266:1591].mean()  # where notifications appear: the viewer's dark background
+    assert toast < 40, toast
+
+
+@needs_viewer
+def test_two_egos_in_one_view(ttc_run: Path, random_run: Path, tmp_path: Path) -> None:
+    a, b = ttc_run / "episodes" / "ep-00001.mcap", random_run / "episodes" / "ep-00001.mcap"
+    out = tmp_path / "two.png"
+    result = CliRunner().invoke(app, ["view", str(a), str(b), "--at", "3", "--screenshot", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "0 with reports" in result.stdout and out.read_bytes()[:4] == b"\x89PNG"
+    from recordings.ghost import ghost_rrd
+
+    ghost = read_rrd(ghost_rrd(rrd_for(a), b))
+    boxes = ghost.entity("/world/ghost/ego")
+    truth_b = read_episode(b, topics=("/truth",)).records("/truth")
+    strip = boxes.filter(pl.col("step") == 40)["/world/ghost/ego:LineStrips2D:strips"].to_list()[0][0]
+    centre = np.asarray(strip, float)[:4].mean(axis=0)
+    ego_b = next(m["ego"] for m in truth_b if m["step"] == 40)
+    assert centre == pytest.approx([ego_b["x"], ego_b["y"]], abs=1e-3)
+    assert ghost.entity("/world/ego").height == read_rrd(rrd_for(a)).entity("/world/ego").height  # A's, whole
+    other = CliRunner().invoke(app, ["view", str(a), str(ttc_run / "episodes" / "ep-00002.mcap"),
+                                     "--screenshot", str(tmp_path / "x.png")])
+    assert other.exit_code == 2 and "different seeds" in other.stderr
+
+
+def test_decision_panel_marks_the_chosen_action() -> None:
+    text = decision_markdown(7, 1.75, 2.0, {"q": [-9.0, -5.5, -3.25, -1.0], "n": [10, 20, 30, 940], "nodes": 1000},
+                             (-4.0, -2.0, 0.0, 2.0))
+    assert text.startswith("**+2.0 m/s²** (decision 7 at t = 1.75 s)")
+    assert "| +2 **◀** | -1.00 | 940 |" in text and "| -4 | -9.00 | 10 |" in text and "nodes 1000" in text
+    ttc = decision_markdown(3, 0.3, 0.0, {"phase": "waiting", "min_ttc": float("inf")}, (-4.0, -2.0, 0.0, 2.0))
+    assert "- phase: waiting" in ttc and "- min_ttc: never" in ttc
