@@ -86,20 +86,20 @@ def _viewer_env() -> dict[str, str]:
     return env
 
 
-def _connect(port: int, process: subprocess.Popen[bytes]):  # noqa: ANN202 - experimental type
+def _connect(port: int, process: subprocess.Popen[bytes], kind: str = "headless viewer"):  # noqa: ANN202
     from rerun.experimental import ViewerClient
 
     deadline = time.monotonic() + 30.0
     while True:
         if process.poll() is not None:
-            raise ViewerError(f"the headless viewer exited with code {process.returncode} before answering")
+            raise ViewerError(f"the {kind} exited with code {process.returncode} before answering (no display?)")
         try:
             client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
             client.get_state()
             return client
         except Exception as err:  # noqa: BLE001 - not up yet: retry until the deadline
             if time.monotonic() > deadline:
-                raise ViewerError(f"the headless viewer did not answer on port {port}: {err}") from None
+                raise ViewerError(f"the {kind} did not answer on port {port}: {err}") from None
             time.sleep(0.2)
 
 
@@ -207,16 +207,22 @@ def open_viewer(episode: str | Path, at: float | None = None, ghost: str | Path 
 
 
 def spawn_viewer() -> Any:
-    """A windowed viewer (detached: it outlives the command) and its client."""
-    from rerun.experimental import ViewerClient
-
-    return ViewerClient.spawn(port=free_port(), hide_welcome_screen=True, detach_process=True,
-                              executable_path=str(viewer_binary()))
+    """A windowed viewer bound to 127.0.0.1 (rerun's own `ViewerClient.spawn` binds 0.0.0.0),
+    in a session of its own so that it outlives the command, and its client."""
+    env = dict(os.environ)
+    env.setdefault("XDG_CONFIG_HOME", "/tmp/intersect-viewer-config")
+    port = free_port()
+    process = subprocess.Popen([str(viewer_binary()), "--bind", "127.0.0.1", "--port", str(port),
+                                "--hide-welcome-screen"], env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, start_new_session=True)
+    return _connect(port, process, "viewer")
 
 
 def open_url(url: str) -> None:
     """Open a catalog location in a windowed viewer."""
     try:
         spawn_viewer().open(url)
+    except ViewerError:
+        raise
     except Exception as err:  # noqa: BLE001 - no display, no GPU: say so in one line
         raise ViewerError(f"could not open the viewer ({err}); without a screen use --screenshot OUT.png") from None

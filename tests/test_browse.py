@@ -125,3 +125,11 @@ def test_decision_panel_marks_the_chosen_action() -> None:
     assert "| +2 **◀** | -1.00 | 940 |" in text and "| -4 | -9.00 | 10 |" in text and "nodes 1000" in text
     ttc = decision_markdown(3, 0.3, 0.0, {"phase": "waiting", "min_ttc": float("inf")}, (-4.0, -2.0, 0.0, 2.0))
     assert "- phase: waiting" in ttc and "- min_ttc: never" in ttc
+
+
+def test_browse_without_a_screen_is_one_line(ttc_run: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(name, raising=False)
+    result = CliRunner().invoke(app, ["browse", str(ttc_run), "--where", "outcome = 'success'"])
+    assert result.exit_code == 2 and result.stderr.count("\n") == 1, result.output
+    assert "viewer exited" in result.stderr and "127.0.0.1" in result.stdout
