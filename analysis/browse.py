@@ -10,7 +10,7 @@ from typing import Any
 
 import polars as pl
 
-from analysis.cache import episodes
+from analysis.cache import episodes, with_current_files
 from analysis.failures import classify
 from recordings.mcap_reader import read_episode
 
@@ -37,7 +37,7 @@ def failure_classes(frame: pl.DataFrame) -> pl.Series:
 
 def episode_table(run: Path) -> pl.DataFrame:
     """One row per finished episode of the run: COLUMNS, plus `file`."""
-    frame = episodes([run])
+    frame = with_current_files(episodes([run]), run)
     frame = frame.with_columns(failure_classes(frame))
     return frame.select([c for c in ("episode_id", *COLUMNS, "file") if c in frame.columns])
 

@@ -115,6 +115,13 @@ def run_episodes(run: Path, workers: int | None = None, use_cache: bool = True) 
     return frame
 
 
+def with_current_files(frame: pl.DataFrame, run: Path) -> pl.DataFrame:
+    """`frame`'s rows of `run` with `file` where the recording is now: a cached row keeps the path it
+    was computed under, stale once the run directory is moved or reached from another directory."""
+    current = {p.name: str(p) for p in run_recordings(run)}
+    return frame.with_columns(pl.col("_name").replace_strict(current, default=pl.col("file")).alias("file"))
+
+
 def episodes(dirs: Sequence[Path], workers: int | None = None, use_cache: bool = True) -> pl.DataFrame:
     """Per-episode rows of many run directories (each with its own cache), one frame."""
     frames = [run_episodes(Path(d), workers, use_cache) for d in dirs]

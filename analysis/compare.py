@@ -160,9 +160,10 @@ def _discordant(pairs: pl.DataFrame, flag: str) -> dict[str, int]:
 
 
 def compare_runs(run_a: Path, run_b: Path) -> Comparison:
-    from analysis.cache import episodes
+    from analysis.cache import episodes, with_current_files
 
-    return compare_frames(episodes([run_a]), episodes([run_b]), str(run_a), str(run_b))
+    return compare_frames(with_current_files(episodes([run_a]), run_a), with_current_files(episodes([run_b]), run_b),
+                          str(run_a), str(run_b))
 
 
 # -- rendering -----------------------------------------------------------------------------------

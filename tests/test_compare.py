@@ -129,3 +129,18 @@ def test_metrics_wide_shows_intervals_and_machine_formats_keep_every_field(ttc_r
         assert full.stdout == narrowed.stdout and "min_pet_mean_ci" in full.stdout
     bad = CliRunner().invoke(app, ["metrics", str(ttc_run), "--columns", "speed"])
     assert bad.exit_code == 2 and "unknown column 'speed'" in bad.stderr
+
+
+def test_a_moved_run_names_its_files_where_they_are_now(ttc_run: Path, tmp_path: Path) -> None:
+    import shutil
+
+    episodes([ttc_run])  # the cache, written beside the run, keeps the paths of this place
+    moved = Path(shutil.copytree(ttc_run, tmp_path / "moved"))  # copy2: sizes and mtimes kept, the cache reused
+    a = episodes([moved])
+    assert a["file"].str.starts_with(str(ttc_run)).all()  # what the cached rows say
+    b = a.with_columns(pl.when(pl.col("episode_id") == "ep-00000").then(pl.lit("timeout"))
+                       .otherwise(pl.col("outcome")).alias("outcome"))
+    from analysis.cache import with_current_files
+
+    (change,) = compare_frames(with_current_files(a, moved), b).outcome_changes
+    assert change.file_a == str(moved / "episodes" / "ep-00000.mcap")
