@@ -12,8 +12,11 @@ import shutil
 import socket
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from recordings.mcap_reader import RecordingError
 
@@ -83,20 +86,20 @@ def _viewer_env() -> dict[str, str]:
     return env
 
 
-def _connect(port: int, process: subprocess.Popen[bytes]):  # noqa: ANN202 - experimental type
+def _connect(port: int, process: subprocess.Popen[bytes], kind: str = "headless viewer"):  # noqa: ANN202
     from rerun.experimental import ViewerClient
 
     deadline = time.monotonic() + 30.0
     while True:
         if process.poll() is not None:
-            raise ViewerError(f"the headless viewer exited with code {process.returncode} before answering")
+            raise ViewerError(f"the {kind} exited with code {process.returncode} before answering (no display?)")
         try:
             client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
             client.get_state()
             return client
         except Exception as err:  # noqa: BLE001 - not up yet: retry until the deadline
             if time.monotonic() > deadline:
-                raise ViewerError(f"the headless viewer did not answer on port {port}: {err}") from None
+                raise ViewerError(f"the {kind} did not answer on port {port}: {err}") from None
             time.sleep(0.2)
 
 
@@ -111,9 +114,12 @@ def _wait_loaded(client) -> None:  # noqa: ANN001 - experimental type
         time.sleep(0.1)
 
 
-def screenshot(episode: str | Path, at: float, size: str = "1600x900") -> Screenshot:
-    """Render the episode at `at` seconds of simulation time in a headless viewer."""
-    rrd = rrd_for(episode).resolve()
+TOAST_SECONDS = 3.0  # s after the viewer starts: its start-up notification is gone by then
+
+
+@contextmanager
+def headless_viewer(size: str = "1600x900") -> Iterator[Any]:
+    """A headless viewer on 127.0.0.1 (software Vulkan) and its client; stopped on exit."""
     reason = vulkan_missing()
     if reason:
         raise ViewerError(reason)
@@ -123,16 +129,56 @@ def screenshot(episode: str | Path, at: float, size: str = "1600x900") -> Screen
          "--hide-welcome-screen", "--window-size", size],
         env=_viewer_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        client = _connect(port, process)
+        yield _connect(port, process)
+    finally:
+        _stop(process)
+
+
+def settle(client: Any, started: float, seconds: float = TOAST_SECONDS) -> None:
+    """Let notification toasts expire before a screenshot: the viewer only ages them while it paints,
+    so paint small throwaway frames until `seconds` have passed since `started`."""
+    client.take_screenshot(max_size=160)
+    while time.monotonic() - started < seconds:
+        time.sleep(0.25)
+        client.take_screenshot(max_size=160)
+
+
+def view_reports(client: Any) -> dict[str, list[str]]:
+    return {v.name: [f"{r.severity}: {r.summary}" for r in v.reports] for v in client.get_state().views}
+
+
+def screenshot(episode: str | Path, at: float, size: str = "1600x900", ghost: str | Path | None = None) -> Screenshot:
+    """Render the episode at `at` seconds of simulation time in a headless viewer (with `ghost`:
+    the second episode's ego drawn in the first's scene, recordings.ghost)."""
+    rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
+    with headless_viewer(size) as client:
+        started = time.monotonic()
         client.open(str(rrd))
         _wait_loaded(client)
         client.set_time("sim_time", duration=float(at), play_state="paused")
-        client.take_screenshot()  # the first frame after a time change can still show the old time
+        settle(client, started)  # also: the first frame after a time change can still show the old time
         png = client.take_screenshot()
-        reports = {v.name: [f"{r.severity}: {r.summary}" for r in v.reports] for v in client.get_state().views}
-        return Screenshot(png, reports, at)
-    finally:
-        _stop(process)
+        return Screenshot(png, view_reports(client), at)
+
+
+def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0) -> tuple[bytes, int]:
+    """Render a catalog location (a dataset's segment table, its previews loaded) headless; the PNG
+    and how many recordings the viewer had loaded from the server (the previews' episodes)."""
+    with headless_viewer(size) as client:
+        started = time.monotonic()
+        client.open(url)
+        deadline = started + LOAD_TIMEOUT
+        while (client.get_state().loading or not client.get_state().recordings) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        settle(client, started, settle_seconds)
+        png = client.take_screenshot()
+        return png, len(client.get_state().recordings)
+
+
+def ghost_rrd_for(episode: str | Path, ghost: str | Path) -> Path:
+    from recordings.ghost import ghost_rrd
+
+    return ghost_rrd(rrd_for(episode), ghost)
 
 
 def _stop(process: subprocess.Popen[bytes]) -> None:
@@ -156,18 +202,24 @@ def viewer_command(port: int, host: str = LOOPBACK, headless: bool = False) -> l
             "--memory-limit", "75%", *(["--headless"] if headless else [])]
 
 
-def open_viewer(episode: str | Path, at: float | None = None, host: str = LOOPBACK,
-                headless: bool = False) -> int:
-    """Open the episode in a Rerun viewer (a window; `headless` for tests) whose server listens on
-    `host` only, at `at` seconds if given; returns the viewer's pid. The viewer runs on after this
-    process exits (its own session), as `rerun FILE` does."""
-    rrd = rrd_for(episode).resolve()
+def spawn_viewer(host: str = LOOPBACK, headless: bool = False) -> tuple[Any, subprocess.Popen[bytes]]:
+    """A viewer whose server listens on `host` only (rerun's own `ViewerClient.spawn` binds
+    0.0.0.0), in a session of its own so that it outlives the command, and its client."""
     port = free_port()
     process = subprocess.Popen(viewer_command(port, host, headless), env={**_viewer_env(), "RERUN_APP_ONLY": "true"},
                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                start_new_session=True)
+    return _connect(port, process, "viewer"), process
+
+
+def open_viewer(episode: str | Path, at: float | None = None, host: str = LOOPBACK,
+                headless: bool = False, ghost: str | Path | None = None) -> int:
+    """Open the episode (with `ghost`'s ego riding along, if given) in a Rerun viewer (a window;
+    `headless` for tests) whose server listens on `host` only, at `at` seconds if given; returns
+    the viewer's pid. The viewer runs on after this process exits, as `rerun FILE` does."""
+    rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
+    client, process = spawn_viewer(host, headless)
     try:
-        client = _connect(port, process)
         client.open(str(rrd))
         if at is not None:
             _wait_loaded(client)
@@ -176,3 +228,14 @@ def open_viewer(episode: str | Path, at: float | None = None, host: str = LOOPBA
         _stop(process)
         raise ViewerError(f"could not open the viewer ({err}); without a screen use --screenshot OUT.png") from None
     return process.pid
+
+
+def open_url(url: str, host: str = LOOPBACK) -> None:
+    """Open a catalog location in a windowed viewer."""
+    try:
+        client, _ = spawn_viewer(host)
+        client.open(url)
+    except ViewerError:
+        raise
+    except Exception as err:  # noqa: BLE001 - no display, no GPU: say so in one line
+        raise ViewerError(f"could not open the viewer ({err}); without a screen use --screenshot OUT.png") from None
