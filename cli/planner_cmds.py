@@ -14,6 +14,7 @@ def bench_planner(
     queries: Annotated[int, typer.Option(help="Tree queries per decision (Table II: 2000)")] = 2000,
     repeats: Annotated[int, typer.Option(help="Decisions to time")] = 30,
     scenario: Annotated[str, typer.Option(help="right or left")] = "right",
+    policy: Annotated[str, typer.Option(help="pomcp (the paper's) or pomcpow (beyond it)")] = "pomcp",
     cold: Annotated[bool, typer.Option(help="Also time a fresh process's first decision")] = True,
     format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
 ) -> None:
@@ -24,10 +25,13 @@ def bench_planner(
         fail("--queries and --repeats must be at least 1")
     if scenario not in ("right", "left"):
         fail(f"unknown scenario {scenario!r}: use right or left")
+    if policy not in ("pomcp", "pomcpow"):
+        fail(f"unknown policy {policy!r}: the planner bench takes pomcp or pomcpow")
     from intersect.planner.bench import bench_planner as run
-    from intersect.planner.bench import format_result
+    from intersect.planner.bench import bench_pomcpow, format_result
 
-    print(format_result(run(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold),
+    bench = run if policy == "pomcp" else bench_pomcpow
+    print(format_result(bench(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold),
                         format == "json"))
 
 

@@ -197,6 +197,7 @@ class PomcpowConfig:
     obs_sigma_v: float = 0.5  # m/s, planning observation noise of each car's speed (weights)
     substeps: int = 5  # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
     politeness: float = 2.0  # reward per m/s of speed the ego's presence takes from other drivers
+    braking_cost: float = 0.0  # reward per second a driver brakes harder than 1 m/s^2 for the ego
     waiting_cost: float = 2.0  # reward per second a driver stands for the ego
     # The rollout policy is the paper's TTC rule with its own threshold (s): the imagined drivers
     # react to the ego, so a rollout may go into gaps the independent CV/CA cars of `pomcp` forbid.

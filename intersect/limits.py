@@ -117,6 +117,7 @@ LIMITS: dict[str, Range] = {
     "pomcpow.substeps": at_least(1, 100),
     "pomcpow.politeness": at_least(0.0, 1e6),
     "pomcpow.waiting_cost": at_least(0.0, 1e6),
+    "pomcpow.braking_cost": at_least(0.0, 1e6),
     "pomcpow.rollout_threshold": at_least(0.0, 100.0, "s"),
     "pomcpow.tie_margin": at_least(0.0, 100.0),
     "pomcpow.tie_tolerance": at_least(0.0, 1e6),

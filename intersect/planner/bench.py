@@ -94,6 +94,56 @@ def bench_planner(queries: int = 2000, repeats: int = 30, scenario: str = "right
     return result
 
 
+_COLD_POMCPOW = _COLD_SNIPPET.replace("intersect.policies.pomcp import", "intersect.policies.pomcpow import").replace(
+    'policy="pomcp"', 'policy="pomcpow"')
+
+
+def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right",
+                  measure_cold: bool = True) -> dict[str, Any]:
+    """bench_planner for `--policy pomcpow`: the same keys, the same 6-track belief, its own bare
+    rollouts (the reactive driver model, `queries` rollouts of the full depth, no tree)."""
+    from intersect.planner.pomcpow import Budget, rest_and_cruise, search
+    from intersect.planner.traffic import bare_rollouts, belief_lane_states, scene_of
+    from intersect.policies.pomcpow import root_of
+
+    config = EpisodeConfig(policy="pomcpow")
+    config = replace(config, pomcpow=replace(config.pomcpow, queries=queries))
+    p, drivers = config.pomcpow, config.pomcpow.drivers
+    path = turn_path(scenario)
+    belief = six_track_belief(path, config)
+    scene = scene_of(belief, path, config)
+    means, factors = belief_lane_states(belief)
+    desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
+    rest, cruise = rest_and_cruise(scene.actions[:, 0], scene.actions[:, 1])
+    ego = np.array([belief.ego.s, belief.ego.speed])
+    search(scene, Budget(10, p.depth, p.exploration, p.obs_k, p.obs_alpha, 0), means, factors, desired, ego,
+           rest, cruise)
+    bare_rollouts(scene, means, factors, desired, ego[0], ego[1], 10, p.depth, 0)
+    plan_ms, bare_ms, nodes, depths = [], [], [], []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        root = root_of(belief, path, config, i)  # the whole decision: scene, search and root, as the policy
+        t1 = time.perf_counter()
+        bare_rollouts(scene, means, factors, desired, ego[0], ego[1], queries, p.depth, i)
+        t2 = time.perf_counter()
+        plan_ms.append((t1 - t0) * 1e3)
+        bare_ms.append((t2 - t1) * 1e3)
+        nodes.append(root.nodes)
+        depths.append(root.max_depth)
+    median, bare = float(np.median(plan_ms)), float(np.median(bare_ms))
+    result: dict[str, Any] = {
+        "policy": "pomcpow", "median_ms": round(median, 3),
+        "p95_ms": round(float(np.percentile(plan_ms, 95)), 3), "queries": queries,
+        "tracks": len(belief.tracks), "depth": p.depth, "repeats": repeats,
+        "bare_rollouts_ms": round(bare, 3), "ratio": round(median / bare, 3),
+        "mean_nodes": float(np.mean(nodes)), "mean_max_depth": float(np.mean(depths)), "scenario": scenario,
+    }
+    if measure_cold:
+        out = subprocess.run([sys.executable, "-c", _COLD_POMCPOW], check=True, capture_output=True, text=True)
+        result["cold_first_decision_s"] = round(float(out.stdout.strip().splitlines()[-1]), 3)
+    return result
+
+
 def format_result(result: dict[str, Any], as_json: bool) -> str:
     if as_json:
         return json.dumps(result)

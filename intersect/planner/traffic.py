@@ -50,6 +50,7 @@ FOLLOW_COS = 0.7  # the ego's body counts as a moving leader when aligned with t
 NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
 CLOSING_EPS = 0.1  # m/s, as the TTC rule's (model.CLOSING_EPS)
 GRID = 0.1  # m between the tables' arc lengths
+BRAKING = 1.0  # m/s^2: braking harder than this counts (analysis.metrics.BRAKING_THRESHOLD)
 
 
 class Scene(NamedTuple):
@@ -88,6 +89,7 @@ class Scene(NamedTuple):
     crossing: float
     discount: float
     politeness: float
+    braking_cost: float
     waiting_cost: float
     ttc_threshold: float
     leaf_value: bool
@@ -215,6 +217,7 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         yield_margin=float(d.yield_margin),
         collision=float(config.reward.collision), crossing=float(config.reward.crossing),
         discount=float(config.planner.discount), politeness=float(p.politeness),
+        braking_cost=float(p.braking_cost),
         waiting_cost=float(p.waiting_cost), ttc_threshold=float(p.rollout_threshold),
         leaf_value=p.leaf_value == "progress", obs_sigma_p=float(p.obs_sigma_p),
         obs_sigma_v=float(p.obs_sigma_v))
@@ -298,16 +301,17 @@ def time_to_cover(distance: float, v: float, accel: float, v_max: float) -> floa
 
 
 @njit(cache=True)
-def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> tuple[float, float]:
+def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     """Set each car's acceleration for the coming step (column A, noise included); return the
-    speed the ego takes from drivers over the step (m/s: IDM with the ego less IDM without it, where
-    the ego is the nearer obstacle) and the driver-seconds of standing for it."""
+    politeness cost the ego causes over the step: the speed it takes from drivers (m/s: IDM with
+    the ego less IDM without it, where the ego is the nearer obstacle), the driver-seconds of
+    braking harder than BRAKING (the metrics' threshold) and of standing for it, each weighted."""
     table, lanes = scene.cars, scene.lanes
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
     committed = ego_s >= scene.s_commit
     _, _, ec, es = ego_pose(scene, ego_s, BODY_X)
-    imposed, waiting = 0.0, 0.0
+    imposed, braking, waiting = 0.0, 0.0, 0.0
     for i in range(cars.shape[0]):
         u, v, v0 = cars[i, U], cars[i, V], cars[i, V0]
         front = u + 0.5 * table[i, LENGTH]
@@ -336,11 +340,13 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> tuple[f
             if with_ego < accel:
                 imposed += (min(accel, scene.idm_accel) - max(with_ego, -scene.max_decel)) * scene.dt
                 accel = with_ego
+                if with_ego < -BRAKING:
+                    braking += scene.dt
                 if v < 0.1:
                     waiting += scene.dt
         accel += scene.accel_noise * np.random.standard_normal()
         cars[i, A] = min(max(accel, -scene.max_decel), scene.idm_accel)
-    return imposed, waiting
+    return scene.politeness * imposed + scene.braking_cost * braking + scene.waiting_cost * waiting
 
 
 @njit(cache=True)
@@ -424,8 +430,7 @@ def step(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float,
     within reach). Reward: the action's cost, the politeness costs, and the collision penalty or
     the crossing reward (terminal; a step that both collides and crosses is a collision).
     """
-    imposed, waiting = drive(scene, cars, ego_s, ego_v)
-    reward = scene.actions[action, 1] - scene.politeness * imposed - scene.waiting_cost * waiting
+    reward = scene.actions[action, 1] - drive(scene, cars, ego_s, ego_v)
     check = within_reach(scene, cars, ego_s)
     h = scene.dt / scene.substeps
     s, v = ego_s, ego_v
@@ -485,15 +490,20 @@ def observation_weight(scene: Scene, cars: np.ndarray, observation: np.ndarray) 
 
 @njit(cache=True)
 def rollout_action(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> int:
-    """The paper's TTC rollout rule (model.ttc_rollout_action) on lane coordinates: committed past
-    the junction's middle, or every car's time to the line through the ego's front (less the
-    clearance) above the threshold: accelerate; else hold at rest, or brake (moderately if that
+    """The paper's TTC rollout rule (model.ttc_rollout_action) on lane coordinates, counting only
+    the cars whose lanes the ego's remaining path enters (the right turn never meets the far lane):
+    committed past the junction's middle, or every such car's time to the line through the ego's
+    front (less the clearance) above the threshold: accelerate; else hold at rest, or brake (moderately if that
     stops the ego before the entry)."""
     if ego_s > 0.5 * (scene.s_entry + scene.s_exit):
         return scene.rollout_accelerate
     fx, fy, ux, uy = ego_pose(scene, ego_s, FRONT_X)
+    k, t = grid_point(scene, ego_s)
+    j = k if t < 0.5 else k + 1
     best = math.inf
     for i in range(cars.shape[0]):
+        if scene.lanes[REMAINING, i, j] == math.inf:
+            continue  # the ego's remaining path never enters this car's lane
         x, y = car_position(scene, cars, i)
         d = ux * (y - fy) - uy * (x - fx)
         lateral_speed = cars[i, V] * (ux * scene.cars[i, SIN] - uy * scene.cars[i, COS])
