@@ -122,20 +122,19 @@ def yield_belief(path: EgoPath, config: EpisodeConfig) -> Belief:
 
 
 def test_politeness_moves_behaviour_the_expected_way(config: EpisodeConfig) -> None:
+    """An eastbound car 45 m out at 13 m/s: a right turn now makes it brake behind the ego. Without
+    politeness costs the planner goes now; priced, it mostly waits for the car to pass."""
     right = turn_path("right")
     belief = yield_belief(right, config)
 
-    def advantage(politeness: float) -> float:
-        cfg = with_overrides(config, {"pomcpow.politeness": politeness, "pomcpow.waiting_cost": politeness})
-        gaps = [root_of(belief, right, cfg, seed).q for seed in range(6)]
-        return float(np.mean([q[ACCELERATE] - q[HOLD] for q in gaps]))
+    def goes(weight: float) -> int:
+        cfg = with_overrides(config, {"pomcpow.politeness": weight, "pomcpow.waiting_cost": weight,
+                                      "pomcpow.braking_cost": weight})
+        return decisions(belief, right, cfg, 10).count(ACCELERATE)
 
-    rude, polite = advantage(0.0), advantage(20.0)
-    assert rude > 0.0  # without politeness, going now beats waiting
-    assert polite < rude  # the more it costs to make others brake, the less going is worth
-    polite_config = with_overrides(config, {"pomcpow.politeness": 20.0, "pomcpow.waiting_cost": 20.0})
-    assert decisions(belief, right, polite_config, 10).count(ACCELERATE) < decisions(belief, right, config, 10).count(
-        ACCELERATE) or polite < 0.0
+    rude, polite = goes(0.0), goes(20.0)
+    assert rude >= 9
+    assert polite <= rude - 4
 
 
 def test_drivers_yield_to_a_committed_ego_and_follow_it_after_the_merge(config: EpisodeConfig) -> None:
@@ -167,20 +166,21 @@ def test_collision_test_matches_the_corner_based_one() -> None:
 
 
 def test_collisions_between_planner_steps_are_caught(config: EpisodeConfig) -> None:
-    """A car crossing the ego's front at 30 m/s passes through it within one 0.25 s step: the
-    substeps see it, a check only at the step's end would not."""
+    """A (blind) car at 50 m/s passes through the ego's front within one 0.25 s step: the substeps
+    see it, a check only at the step's end would not."""
     left = turn_path("left")
-    belief = belief_with(left, config, car_track("fast", -6.0, "east", 30.0), s=2.0)
+    belief = belief_with(left, config, car_track("fast", -6.0, "east", 50.0), s=5.0)
     quiet = replace(config, pomcpow=replace(config.pomcpow, drivers=replace(config.pomcpow.drivers,
                                                                              accel_noise=0.0)))
     fine = traffic.scene_of(belief, left, quiet)
+    fine = fine._replace(lanes=np.full_like(fine.lanes, np.inf))  # a driver blind to the ego
     coarse = fine._replace(substeps=1)
     means, _ = traffic.belief_lane_states(belief)
     for scene, expect in ((fine, True), (coarse, False)):
         cars = np.zeros((1, 4))
         cars[0, :3] = means[0]
-        cars[0, traffic.V0] = 30.0
-        *_, reward, terminal = traffic.step(scene, cars, 2.0, 0.0, HOLD)
+        cars[0, traffic.V0] = 50.0
+        *_, reward, terminal = traffic.step(scene, cars, 5.0, 0.0, HOLD)
         assert (reward < -1000) is expect and terminal is expect
 
 

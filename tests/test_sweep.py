@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tomllib
+
 import os
 import signal
 import subprocess
@@ -205,9 +207,11 @@ def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path
 @pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.toml")), ids=lambda p: p.stem)
 def test_every_shipped_experiment_loads_and_its_points_validate(path: Path) -> None:
     experiment = sw.load_experiment(path)
-    assert experiment.points and experiment.episodes >= 100
+    assert experiment.points and experiment.episodes >= (30 if path.stem.startswith("tune_") else 100)
     names = [p.name for p in experiment.points]
-    assert len(set(names)) == len(names) and len({p.seed for p in experiment.points}) == len(names)
+    seeds = {p.seed for p in experiment.points}
+    paired = tomllib.loads(path.read_text()).get("paired", False)
+    assert len(set(names)) == len(names) and (seeds == {experiment.seed} if paired else len(seeds) == len(names))
     for point in experiment.points:
         point.config.validate()
         for key, value in point.settings.items():  # each setting reached the point's config

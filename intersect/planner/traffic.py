@@ -309,7 +309,7 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     table, lanes = scene.cars, scene.lanes
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
-    committed = ego_s >= scene.s_commit
+    committed = ego_s > scene.s_commit  # an ego standing at the stop line is not yet on the junction
     _, _, ec, es = ego_pose(scene, ego_s, BODY_X)
     imposed, braking, waiting = 0.0, 0.0, 0.0
     for i in range(cars.shape[0]):
