@@ -53,7 +53,7 @@ def one_error_line(stderr: str) -> str:
 
 def test_a_second_writer_is_refused_naming_the_first_and_a_dead_ones_lock_is_stale(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    args = ["run", "--out", str(out), "--episodes", "200", *QUICK]
+    args = ["run", "--out", str(out), "--episodes", "5000", *QUICK]  # still running when the second comes
     first = start(*args)
     try:
         wait_for(lambda: len(finished(out)) >= 1)
@@ -79,7 +79,9 @@ def test_a_second_writer_is_refused_naming_the_first_and_a_dead_ones_lock_is_sta
 
 def test_a_second_sweep_on_the_same_directory_is_refused(tmp_path: Path) -> None:
     experiment = tmp_path / "exp.toml"
-    experiment.write_text('name = "two"\nseed = 2\nepisodes = 200\n[base]\npolicy = "random"\n'
+    # 5000 episodes: the first sweep must still hold its point when the two refusals are tried,
+    # however slowly a loaded machine starts their interpreters
+    experiment.write_text('name = "two"\nseed = 2\nepisodes = 5000\n[base]\npolicy = "random"\n'
                           '"world.warmup" = 2.0\n"world.timeout" = 3.0\n')
     out = tmp_path / "sweep"
     first = start("sweep", str(experiment), "--out", str(out), "--workers", "1", "--quiet")
@@ -87,7 +89,7 @@ def test_a_second_sweep_on_the_same_directory_is_refused(tmp_path: Path) -> None
         wait_for(lambda: len(finished(out / "base")) >= 1)
         second = cli("sweep", str(experiment), "--out", str(out), "--workers", "1", "--quiet", "--resume")
         assert second.returncode == 2 and f"in use by pid {first.pid}" in one_error_line(second.stderr)
-        point = cli("run", "--out", str(out / "base"), "--episodes", "200", "--resume", *QUICK)
+        point = cli("run", "--out", str(out / "base"), "--episodes", "5000", "--resume", *QUICK)
         assert point.returncode == 2 and f"in use by pid {first.pid}" in one_error_line(point.stderr)
     finally:
         os.killpg(first.pid, signal.SIGKILL)
