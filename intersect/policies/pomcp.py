@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -65,8 +66,12 @@ def allowed_actions(belief: Belief, path: EgoPath, config: EpisodeConfig) -> np.
     return allowed if allowed.any() else None
 
 
-class PomcpPolicy:
-    """POMCP with progressive widening (Table II) deciding every `planner.period` seconds."""
+class TreeSearchPolicy:
+    """A planner that builds a fresh tree from the belief every `planner.period` seconds; `plan`
+    (belief, path, config, seed) -> Decision is its decision, seeded from the episode's policy
+    stream."""
+
+    plan: Callable[[Belief, EgoPath, EpisodeConfig, int], Decision]
 
     def __init__(self, config: EpisodeConfig) -> None:
         self.config = config
@@ -80,6 +85,12 @@ class PomcpPolicy:
 
     def decide(self, belief: Belief, observation: Observation) -> Decision:
         if self.path is None or self.rng is None:
-            raise RuntimeError("PomcpPolicy.reset(path, rng) must be called before decide()")
+            raise RuntimeError(f"{type(self).__name__}.reset(path, rng) must be called before decide()")
         seed = int(self.rng.integers(0, SEED_BOUND))
-        return plan(belief, self.path, self.config, seed)
+        return type(self).plan(belief, self.path, self.config, seed)
+
+
+class PomcpPolicy(TreeSearchPolicy):
+    """POMCP with progressive widening (Table II) deciding every `planner.period` seconds."""
+
+    plan = staticmethod(plan)

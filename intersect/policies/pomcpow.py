@@ -11,8 +11,8 @@ from intersect.geometry import EgoPath
 from intersect.planner.pomcpow import Budget, RootEstimate, rest_and_cruise, root_estimate, search
 from intersect.planner.traffic import belief_lane_states, scene_of
 from intersect.policies.base import Decision
-from intersect.policies.pomcp import SEED_BOUND
-from intersect.state import Belief, Observation
+from intersect.policies.pomcp import SEED_BOUND, TreeSearchPolicy
+from intersect.state import Belief
 
 
 def root_of(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
@@ -54,20 +54,7 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
     })
 
 
-class PomcpowPolicy:
-    """POMCPOW with the fitted reactive driver model, deciding every `planner.period` seconds."""
+class PomcpowPolicy(TreeSearchPolicy):
+    """POMCPOW with the reactive driver model, deciding every `planner.period` seconds."""
 
-    def __init__(self, config: EpisodeConfig) -> None:
-        self.config = config
-        self.period = config.planner.period
-        self.path: EgoPath | None = None
-        self.rng: np.random.Generator | None = None
-
-    def reset(self, path: EgoPath, rng: np.random.Generator) -> None:
-        self.path = path
-        self.rng = rng
-
-    def decide(self, belief: Belief, observation: Observation) -> Decision:
-        if self.path is None or self.rng is None:
-            raise RuntimeError("PomcpowPolicy.reset(path, rng) must be called before decide()")
-        return plan(belief, self.path, self.config, int(self.rng.integers(0, SEED_BOUND)))
+    plan = staticmethod(plan)
