@@ -129,7 +129,6 @@ def mean_error(cases: Sequence[Case], drivers: DriverModelConfig) -> float:
     for case in cases:
         scene = scenes.setdefault(id(case.scene), with_drivers(case.scene, quiet))
         cars = np.empty((len(case.means), 4))
-        np.random.seed(0)
         sample_cars(case.means, np.zeros_like(case.factors), drivers.desired_speed, 0.0, cars)
         u = imagine(scene, cars, case.ego_s, case.ego_v)[-1, case.index]
         errors.append(float(np.hypot(*(lane_xy(scene, case.index, np.array(u)) - case.true_xy))))
