@@ -35,7 +35,7 @@ from numba import njit
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.planner.model import action_costs, rollout_action_indices, step_ego
+from intersect.planner.model import CLOSING_EPS, action_costs, rollout_action_indices, step_ego
 from intersect.state import Belief
 
 U, V, A, V0 = range(4)  # a car's columns in a particle
@@ -48,7 +48,6 @@ BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: 
 SAME_LANE_COS = 0.9  # cos of the largest heading difference of two cars in one lane
 FOLLOW_COS = 0.7  # the ego's body counts as a moving leader when aligned with the lane this well
 NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
-CLOSING_EPS = 0.1  # m/s, as the TTC rule's (model.CLOSING_EPS)
 GRID = 0.1  # m between the tables' arc lengths
 BRAKING = 1.0  # m/s^2: braking harder than this counts (analysis.metrics.BRAKING_THRESHOLD)
 
