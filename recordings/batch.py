@@ -123,14 +123,20 @@ def iter_tasks(tasks: Iterable[EpisodeTask], workers: int = 1) -> Iterator[TaskO
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:
-    """End a pool's workers now (Python 3.11 has no public way: ProcessPoolExecutor._processes)."""
+    """End a pool's workers now (Python 3.11 has no public way: ProcessPoolExecutor._processes and
+    _executor_manager_thread)."""
     processes = list(getattr(pool, "_processes", {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)  # shutdown() forgets it
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         if process.is_alive():
             process.terminate()
     for process in processes:
         process.join(timeout=10)
+    # Python 3.11's exit hook writes to the manager thread's wakeup pipe unless the thread has closed
+    # it first (a race that prints "Bad file descriptor" at exit): wait for the thread to finish.
+    if manager is not None:
+        manager.join(timeout=10)
 
 
 def run_batch(config: EpisodeConfig, root: Path, planned: Iterable[PlannedEpisode], workers: int = 1,

@@ -186,3 +186,26 @@ def test_a_full_disk_is_one_line_exit_1_and_leaves_nothing_half_written(small_di
     assert "No space left on device" in one_error_line(result.stderr)
     assert not list(out.rglob("*.part")) and not list(out.rglob(".manifest.json.*"))
     assert (out / "manifest.json").exists()  # a run that --resume finishes on a bigger disk
+
+
+def sleep_then_return(seconds: float) -> float:
+    time.sleep(seconds)
+    return seconds
+
+
+def test_stopping_a_pool_leaves_no_thread_for_the_exit_hook_to_wake() -> None:
+    """The CI failure of stop 16: Python 3.11's exit hook wrote to the wakeup pipe of a manager
+    thread that was still closing it ("Bad file descriptor" after the one error line)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from recordings.batch import stop_pool
+
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+    futures = [pool.submit(sleep_then_return, 30.0) for _ in range(4)]
+    wait_for(lambda: len(getattr(pool, "_processes", {})) == 2, seconds=60)
+    manager = pool._executor_manager_thread  # type: ignore[attr-defined]
+    wakeup = pool._executor_manager_thread_wakeup  # type: ignore[attr-defined]
+    stop_pool(pool)
+    assert not manager.is_alive() and wakeup._closed
+    assert all(f.done() for f in futures)
