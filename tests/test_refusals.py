@@ -14,6 +14,7 @@ from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from cli.main import app
+from tests.mcap_edit import rewrite_mcap
 
 runner = CliRunner()
 QUICK = ["--set", "world.warmup=2", "--set", "world.timeout=4", "--quiet", "--no-rrd"]
@@ -35,35 +36,6 @@ def invoke(args: list[str]) -> tuple[int, list[str], str]:
     return result.exit_code, lines, result.output
 
 
-def rewrite_mcap(src: Path, dst: Path, header_config: str | None = None, drop_topic: str | None = None) -> None:
-    """A copy of an episode file with its header's config replaced, or one topic left out."""
-    from mcap.writer import Writer
-
-    with open(src, "rb") as f:
-        reader = make_reader(f)
-        metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
-        messages = list(reader.iter_messages())
-    with open(dst, "wb") as out:
-        writer = Writer(out)
-        writer.start()
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        for schema, channel, message in messages:
-            if channel.topic == drop_topic:
-                continue
-            if schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-            if channel.id not in channels:
-                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
-                                                               schemas[schema.id])
-            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
-        for name, data in metadata:
-            if header_config is not None and "config" in data:
-                data = {**data, "config": header_config}
-            writer.add_metadata(name, data)
-        writer.finish()
-
-
 def flip_a_chunk_bit(path: Path) -> None:
     """One bit flipped in the middle of the file's largest compressed chunk."""
     with open(path, "rb") as f:
@@ -78,7 +50,7 @@ def damaged_run(good: Path, target: Path, damage: str) -> Path:
     shutil.copytree(good, target, ignore=shutil.ignore_patterns(".cache", ".intersect.lock"))
     episode = target / "episodes" / "ep-00000.mcap"
     if damage == "header":
-        rewrite_mcap(good / "episodes" / "ep-00000.mcap", episode, header_config="{not json")
+        rewrite_mcap(good / "episodes" / "ep-00000.mcap", episode, header={"config": "{not json"})
     elif damage == "no-episode":
         rewrite_mcap(good / "episodes" / "ep-00000.mcap", episode, drop_topic="/episode")
     elif damage == "bit":
