@@ -11,8 +11,8 @@ from typing import Any
 import polars as pl
 
 from analysis.cache import episodes, with_current_files
-from analysis.failures import classify
-from recordings.mcap_reader import read_episode
+from analysis.failures import CLASSIFY_TOPICS, classify
+from recordings.history import read_history
 
 # The columns shown, in order (failure_class: analysis.failures; "-" for a success).
 COLUMNS = ("outcome", "failure_class", "time_to_cross", "braking_time", "waiting_time", "min_ttc",
@@ -28,7 +28,7 @@ def failure_classes(frame: pl.DataFrame) -> pl.Series:
     classes = []
     for outcome, file in zip(frame["outcome"], frame["file"], strict=True):
         if outcome in ("collision", "timeout"):
-            failure = classify(read_episode(Path(file), topics=("/truth", "/belief", "/event", "/episode")))
+            failure = classify(read_history(Path(file), topics=CLASSIFY_TOPICS))
             classes.append(failure.failure_class if failure else "-")
         else:
             classes.append("-")

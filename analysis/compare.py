@@ -18,7 +18,7 @@ from typing import Any
 
 import polars as pl
 
-from analysis.metrics import t95
+from analysis.statistics import t95
 
 DIFF_METRICS = ("time_to_cross", "braking_time", "waiting_time", "duration")
 PAIR_COLUMNS = ("seed", "episode_id", "file", "policy", "scenario", "density", "outcome", "collision", "success",

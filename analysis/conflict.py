@@ -16,47 +16,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import polars as pl
 
 from intersect.geometry import EgoPath
+from intersect.measures import STOPPED_SPEED
+from recordings.codec import CarTracks, EgoTrack
 
-MOVING = 0.1  # m/s: slower than this does not approach anything
 HEADING_ROUND = 1  # decimals: cars of one lane share their heading ...
 OFFSET_ROUND = 0  # ... and their lateral offset to the metre
-
-
-@dataclass(frozen=True)
-class EgoTrack:
-    t: np.ndarray
-    step: np.ndarray
-    s: np.ndarray  # front bumper's arc length along the path
-    speed: np.ndarray
-    accel: np.ndarray
-
-    @staticmethod
-    def from_frame(ego: pl.DataFrame) -> EgoTrack:
-        return EgoTrack(*(ego[c].to_numpy() for c in ("t", "step", "s", "speed", "accel")))
-
-
-@dataclass(frozen=True)
-class CarTracks:
-    """Every (step, car) row of the other cars, as arrays."""
-
-    step: np.ndarray
-    t: np.ndarray
-    id: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    heading: np.ndarray
-    speed: np.ndarray
-    accel: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-
-    @staticmethod
-    def from_frame(cars: pl.DataFrame) -> CarTracks:
-        cols = ("step", "t", "id", "x", "y", "heading", "speed", "accel", "length", "width")
-        return CarTracks(*(cars[c].to_numpy() for c in cols))
 
 
 @dataclass(frozen=True)
@@ -119,7 +85,7 @@ def lane_keys(cars: CarTracks) -> tuple[np.ndarray, np.ndarray]:
 
 def _entry_exit(dist_in: np.ndarray, dist_out: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Seconds until entering / leaving an area `dist_in`/`dist_out` metres ahead at constant speed."""
-    moving = speed > MOVING
+    moving = speed > STOPPED_SPEED  # a stopped car approaches nothing
     with np.errstate(divide="ignore", invalid="ignore"):
         t_in = np.where(dist_in <= 0, 0.0, np.where(moving, dist_in / speed, np.inf))
         t_out = np.where(dist_out < 0, -np.inf, np.where(moving, dist_out / speed, np.inf))

@@ -26,11 +26,9 @@ from typing import Any
 import numpy as np
 
 from intersect.belief import predict_tracks
-from intersect.config import DriverModelConfig, EpisodeConfig, from_dict
-from intersect.geometry import EgoPath
+from intersect.config import DriverModelConfig, EpisodeConfig
 from intersect.planner.traffic import Scene, belief_lane_states, imagine, imagine_many, sample_cars, scene_of
-from recordings.mcap_reader import read_episode
-from recordings.rebuild import step_records
+from recordings.history import read_history
 from recordings.run import RunError
 
 HORIZON = 10  # planner steps: 2.5 s at 0.25 s, the paper's prediction figure
@@ -68,10 +66,9 @@ class Case:
 def episode_cases(path: Path, every: float = 0.5) -> list[Case]:
     """The cases of one recording: each decision `every` seconds apart, each track within NEAR m
     of the junction that is still seen HORIZON steps later."""
-    recording = read_episode(path)
-    config = from_dict(recording.config)
-    ego_path = EgoPath.from_dict(recording.header["path"])
-    records = step_records(recording)
+    history = read_history(path)
+    config, ego_path = history.config, history.ego_path
+    records = history.steps()
     dt = config.planner.period
     per_step = int(round(dt / config.world.step_length))
     cases: list[Case] = []

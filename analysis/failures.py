@@ -17,18 +17,24 @@ Timeout classes:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
-from analysis.metrics import BRAKING_THRESHOLD, collision_type
-from recordings.mcap_reader import EpisodeRecording, read_episode
+from analysis.metrics import collision_type
+from intersect.geometry import EgoPath
+from intersect.measures import BRAKING_THRESHOLD
+from intersect.state import CarState, EgoState, Track, WorldState
+from recordings.codec import Prediction
+from recordings.history import EpisodeHistory, read_history
 
 WINDOW = 2.0  # s before a collision in which the belief is checked
 CHI2_2D_95 = 5.991  # 95% quantile of chi-squared with 2 degrees of freedom: the 2-sigma-like ellipse
 STOP_LINE_TOL = 0.5  # m past the stop line that still counts as waiting at it
+CLASSIFY_TOPICS = ("/truth", "/belief", "/event", "/episode")
 EXPLAIN_TOPICS = ("/truth", "/belief", "/prediction", "/decision", "/event", "/episode")
 KINDS = ("collision", "timeout")
 
@@ -76,39 +82,38 @@ class TrackCheck:
                 and abs(self.true_accel) > BRAKING_THRESHOLD and self.mu_ca < 0.5)
 
 
-def track_check(t: float, track: dict[str, Any] | None, car: dict[str, Any] | None) -> TrackCheck:
-    """Compare a /belief track with the car's /truth box at the same step."""
+def track_check(t: float, track: Track | None, car: CarState | None) -> TrackCheck:
+    """Compare a belief's track with the car's true box at the same step."""
     if track is None or car is None:
         return TrackCheck(t, tracked=track is not None)
-    mean = np.asarray(track["mean"], float)
-    cov = np.asarray(track["cov"], float).reshape(6, 6)[np.ix_([0, 3], [0, 3])]
-    delta = np.array([car["x"] - mean[0], car["y"] - mean[3]])
+    mean = track.mean
+    cov = track.cov[np.ix_([0, 3], [0, 3])]
+    delta = np.array([car.x - mean[0], car.y - mean[3]])
     m2 = float(delta @ np.linalg.solve(cov, delta)) if np.linalg.det(cov) > 0 else math.inf
     return TrackCheck(t, True, float(mean[0]), float(mean[3]), 2 * math.sqrt(cov[0, 0]), 2 * math.sqrt(cov[1, 1]),
-                      car["x"], car["y"], car["accel"], math.sqrt(m2), track["mu_ca"])
+                      car.x, car.y, car.accel, math.sqrt(m2), float(track.mu[1]))
 
 
-def by_step(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
-    return {r["step"]: r for r in records}
+T = TypeVar("T", CarState, Track)
 
 
-def find(items: list[dict[str, Any]], car_id: str | None) -> dict[str, Any] | None:
-    return next((c for c in items if c["id"] == car_id), None)
+def find(items: Iterable[T], car_id: str | None) -> T | None:
+    return next((c for c in items if c.id == car_id), None)
 
 
-def belief_checks(recording: EpisodeRecording, car_id: str, t_from: float, t_to: float) -> list[TrackCheck]:
+def belief_checks(history: EpisodeHistory, car_id: str, t_from: float, t_to: float) -> list[TrackCheck]:
     """The belief about `car_id` at every decision in [t_from, t_to], against the truth."""
-    truth = by_step(recording.records("/truth"))
+    truth = history.truth_by_step
     checks = []
-    for b in recording.records("/belief"):
-        if t_from - 1e-9 <= b["t"] <= t_to + 1e-9:
-            checks.append(track_check(b["t"], find(b["tracks"], car_id), find(truth[b["step"]]["cars"], car_id)))
+    for step, belief in history.beliefs.items():
+        if t_from - 1e-9 <= belief.t <= t_to + 1e-9:
+            checks.append(track_check(belief.t, find(belief.tracks, car_id), find(truth[step].cars, car_id)))
     return checks
 
 
-def collision_class(ego: dict[str, Any], car: dict[str, Any], checks: list[TrackCheck]) -> tuple[str, str]:
-    if collision_type(ego, car) == "ego_stopped":
-        return "hit_while_stopped", f"ego speed {ego['speed']:.2f} m/s when {car['id']} hit it"
+def collision_class(ego: EgoState, car: CarState | None, checks: list[TrackCheck]) -> tuple[str, str]:
+    if car is not None and collision_type(ego, car) == "ego_stopped":
+        return "hit_while_stopped", f"ego speed {ego.speed:.2f} m/s when {car.id} hit it"
     wrong = [c for c in checks if c.position_wrong or c.model_wrong]
     if wrong:
         c = wrong[0]
@@ -122,45 +127,44 @@ def collision_class(ego: dict[str, Any], car: dict[str, Any], checks: list[Track
     return "planner_chose_go", f"belief within 2 sigma at all {len(checks)} decisions of the last {WINDOW:g} s"
 
 
-def nearest_car(row: dict[str, Any]) -> str | None:
-    ego = row["ego"]
-    cars = row["cars"]
-    if not cars:
+def nearest_car(world: WorldState) -> str | None:
+    ego = world.ego
+    if not world.cars:
         return None
-    return min(cars, key=lambda c: math.hypot(c["x"] - ego["x"], c["y"] - ego["y"]))["id"]
+    return min(world.cars, key=lambda c: math.hypot(c.x - ego.x, c.y - ego.y)).id
 
 
-def timeout_class(ego: dict[str, Any], path: dict[str, Any]) -> tuple[str, str]:
-    if ego["s"] <= path["s_entry"] + STOP_LINE_TOL:
-        return "timeout_waiting", f"ego front {ego['s']:.1f} m past the stop line at the timeout"
-    return "timeout_blocked", (f"ego inside at s={ego['s']:.1f} m (junction exit {path['s_exit']:.1f} m, "
-                               f"goal {path['s_goal']:.1f} m), speed {ego['speed']:.2f} m/s")
+def timeout_class(ego: EgoState, path: EgoPath) -> tuple[str, str]:
+    if ego.s <= path.s_entry + STOP_LINE_TOL:
+        return "timeout_waiting", f"ego front {ego.s:.1f} m past the stop line at the timeout"
+    return "timeout_blocked", (f"ego inside at s={ego.s:.1f} m (junction exit {path.s_exit:.1f} m, "
+                               f"goal {path.s_goal:.1f} m), speed {ego.speed:.2f} m/s")
 
 
-def classify(recording: EpisodeRecording) -> Failure | None:
+def classify(history: EpisodeHistory) -> Failure | None:
     """The failure of one recorded episode, or None if it succeeded."""
-    summary = recording.summary
-    if summary["outcome"] not in KINDS:
+    outcome = history.outcome
+    if outcome not in KINDS:
         return None
-    event = next(e for e in recording.records("/event") if e["kind"] == summary["outcome"])
-    final = by_step(recording.records("/truth"))[event["step"]]
-    ego = final["ego"]
-    if summary["outcome"] == "collision":
-        car_id = event["other_id"]
-        checks = belief_checks(recording, car_id, event["t"] - WINDOW, event["t"])
-        cls, detail = collision_class(ego, find(final["cars"], car_id) or {}, checks)
+    event = next(e for e in history.events if e.kind == outcome)
+    final = history.truth_by_step[event.step]
+    ego = final.ego
+    if outcome == "collision":
+        car_id = event.other_id
+        checks = belief_checks(history, car_id, event.t - WINDOW, event.t)  # type: ignore[arg-type]
+        cls, detail = collision_class(ego, find(final.cars, car_id), checks)
     else:
         car_id = nearest_car(final)
-        cls, detail = timeout_class(ego, recording.header["path"])
-    return Failure(summary["episode_id"], str(recording.path), summary["outcome"], event["t"], car_id, ego["s"],
-                   ego["speed"], ego["accel"], cls, detail)
+        cls, detail = timeout_class(ego, history.ego_path)
+    return Failure(history.episode_id, str(history.path), outcome, event.t, car_id, ego.s, ego.speed, ego.accel,
+                   cls, detail)
 
 
 def failures(paths: list[Path], kind: str | None = None) -> list[Failure]:
     """Every failed episode among `paths` (optionally only collisions or only timeouts)."""
     out = []
     for path in paths:
-        failure = classify(read_episode(path, topics=("/truth", "/belief", "/event", "/episode")))
+        failure = classify(read_history(path, topics=CLASSIFY_TOPICS))
         if failure is not None and (kind is None or failure.kind == kind):
             out.append(failure)
     return out
@@ -184,45 +188,42 @@ class DecisionStep:
     info: dict[str, Any]
 
 
-def predicted_at(prediction: dict[str, Any] | None, car_id: str | None, t_made: float,
+def predicted_at(prediction: Prediction | None, car_id: str | None, t_made: float,
                  t_at: float) -> tuple[float, float] | None:
     """The car's position predicted at `t_made` for time `t_at` (nearest horizon, within the 15)."""
     if prediction is None:
         return None
-    track = find(prediction["tracks"], car_id)
-    k = round((t_at - t_made) / prediction["dt"])
-    if track is None or not 1 <= k <= len(track["x"]):
+    track = prediction.tracks.get(car_id) if car_id is not None else None
+    k = round((t_at - t_made) / prediction.dt)
+    if track is None or not 1 <= k <= len(track):
         return None
-    return track["x"][k - 1], track["y"][k - 1]
+    return float(track[k - 1, 0]), float(track[k - 1, 1])
 
 
-def explain_steps(recording: EpisodeRecording, seconds: float) -> tuple[Failure, list[DecisionStep]]:
-    failure = classify(recording)
+def explain_steps(history: EpisodeHistory, seconds: float) -> tuple[Failure, list[DecisionStep]]:
+    failure = classify(history)
     if failure is None:
-        raise ValueError(f"{recording.path} did not fail: it succeeded")
-    truth = by_step(recording.records("/truth"))
-    beliefs = by_step(recording.records("/belief"))
-    predictions = by_step(recording.records("/prediction"))
+        raise ValueError(f"{history.path} did not fail: it succeeded")
+    truth, beliefs, predictions = history.truth_by_step, history.beliefs, history.predictions
     steps = []
-    for d in recording.records("/decision"):
-        if not failure.t - seconds - 1e-9 <= d["t"] <= failure.t + 1e-9:
+    for d in history.decisions:
+        if not failure.t - seconds - 1e-9 <= d.t <= failure.t + 1e-9:
             continue
-        row, belief = truth[d["step"]], beliefs.get(d["step"])
-        check = track_check(d["t"], find(belief["tracks"], failure.car) if belief else None,
-                            find(row["cars"], failure.car))
-        prediction = next((predictions[s] for s in range(d["step"], d["step"] - 10, -1) if s in predictions), None)
-        made = prediction["t"] if prediction else d["t"]
-        steps.append(DecisionStep(d["t"], row["ego"]["s"], row["ego"]["speed"], d["accel"], check,
+        world, belief = truth[d.step], beliefs.get(d.step)
+        check = track_check(d.t, find(belief.tracks, failure.car) if belief else None, find(world.cars, failure.car))
+        prediction = next((predictions[s] for s in range(d.step, d.step - 10, -1) if s in predictions), None)
+        made = prediction.t if prediction else d.t
+        steps.append(DecisionStep(d.t, world.ego.s, world.ego.speed, d.accel, check,
                                   predicted_at(prediction, failure.car, made, failure.t),
-                                  d["info"].get("q"), d["info"].get("n"), d["info"]))
+                                  d.info.get("q"), d.info.get("n"), d.info))
     return failure, steps
 
 
-def true_position(recording: EpisodeRecording, car_id: str | None, t: float) -> tuple[float, float] | None:
-    for row in recording.records("/truth"):
-        if abs(row["t"] - t) < 1e-6:
-            car = find(row["cars"], car_id)
-            return (car["x"], car["y"]) if car else None
+def true_position(history: EpisodeHistory, car_id: str | None, t: float) -> tuple[float, float] | None:
+    for world in history.truth:
+        if abs(world.t - t) < 1e-6:
+            car = find(world.cars, car_id)
+            return (car.x, car.y) if car else None
     return None
 
 
@@ -238,10 +239,10 @@ def _fmt(v: float | None, spec: str = ".2f") -> str:
     return "-" if v is None else format(v, spec)
 
 
-def explain_text(recording: EpisodeRecording, seconds: float = 3.0) -> str:
+def explain_text(history: EpisodeHistory, seconds: float = 3.0) -> str:
     """The decision-by-decision account of the last `seconds` before the failure, as text."""
-    failure, steps = explain_steps(recording, seconds)
-    at = true_position(recording, failure.car, failure.t)
+    failure, steps = explain_steps(history, seconds)
+    at = true_position(history, failure.car, failure.t)
     lines = [f"{failure.episode_id} ({failure.file}): {failure.kind} at t={failure.t:.2f} s with {failure.car}",
              f"class: {failure.failure_class} ({failure.detail})",
              f"ego at the failure: s={failure.ego_s:.2f} m, v={failure.ego_speed:.2f} m/s, "
@@ -260,7 +261,7 @@ def explain_text(recording: EpisodeRecording, seconds: float = 3.0) -> str:
         lines.append(f"{s.t:6.2f} {s.ego_s:6.2f} {s.ego_speed:6.2f} {s.accel:+6.1f} | {belief:>28} {truth:>15} "
                      f"{_fmt(c.mahalanobis, '5.1f'):>5} {_fmt(c.mu_ca):>5} | {_xy(s.predicted):>15} "
                      f"{_fmt(err, '5.2f'):>5} | {q}")
-    lines += ["", f"open the viewer at that moment: {viewer_command(recording.path, failure.t)}"]
+    lines += ["", f"open the viewer at that moment: {viewer_command(history.path, failure.t)}"]
     return "\n".join(lines)
 
 
@@ -273,4 +274,4 @@ def _short(v: Any) -> str:
 
 
 def explain(path: Path, seconds: float = 3.0) -> str:
-    return explain_text(read_episode(path, topics=EXPLAIN_TOPICS), seconds)
+    return explain_text(read_history(path, topics=EXPLAIN_TOPICS), seconds)

@@ -23,10 +23,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import polars as pl  # noqa: E402
 
+from analysis.aggregate import group_metrics  # noqa: E402
 from analysis.cache import episodes, run_recordings  # noqa: E402
-from analysis.metrics import Z95, group_metrics  # noqa: E402
+from analysis.statistics import Z95  # noqa: E402
+from intersect.measures import PAPER_ERROR_M  # noqa: E402
 
-PAPER_ERROR_M = 2.15
 PAPER_HORIZON_S = 2.5
 PANELS = {"collision_rate": "collision rate (%)", "success_rate": "success rate (%)",
           "time_to_cross_mean": "time to cross (s)", "braking_time_mean": "braking time (s)",

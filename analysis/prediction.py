@@ -28,11 +28,12 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from intersect.config import BeliefConfig, SensorConfig, from_dict
-from recordings.mcap_reader import EpisodeRecording, read_episode
+from intersect.config import BeliefConfig, SensorConfig
+from intersect.measures import PAPER_ERROR_M
+from recordings.codec import CarTracks
+from recordings.history import EpisodeHistory, read_history
 from recordings.run import RunError
 
-PAPER_ERROR_M = 2.15  # Bouton et al. 2017, Section V: mean error ten steps (2.5 s) ahead
 PAPER_HORIZON = 10
 SPEED_BANDS = (2.0, 6.0, 10.0)  # m/s: edges of [0, 2), [2, 6), [6, 10), [10, inf)
 DISTANCE_BANDS = (20.0, 50.0, 100.0)  # m from the junction centre: [0, 20), [20, 50), [50, 100), [100, inf)
@@ -86,14 +87,14 @@ def belief_rows(belief: pl.DataFrame) -> pl.DataFrame:
                        (m.get(0) ** 2 + m.get(3) ** 2).sqrt().cast(pl.Float64).alias("distance"))
 
 
-def episode_errors(recording: EpisodeRecording) -> pl.DataFrame:
+def episode_errors(history: EpisodeHistory) -> pl.DataFrame:
     """An episode's realised errors, each with its track's belief at t_made (ERROR_SCHEMA)."""
-    dt = float(recording.config["belief"]["prediction_dt"])
-    errors = error_rows(recording.frame("/prediction_error"))
-    beliefs = belief_rows(recording.frame("/belief"))
+    dt = history.config.belief.prediction_dt
+    errors = error_rows(history.frame("/prediction_error"))
+    beliefs = belief_rows(history.frame("/belief"))
     joined = (errors.with_columns(_time_key("t_made"))
               .join(beliefs, on=["t_ms", "id"], how="left")
-              .with_columns(pl.lit(str(recording.path)).alias("episode"),
+              .with_columns(pl.lit(str(history.path)).alias("episode"),
                             (pl.col("horizon") * dt).alias("seconds")))
     return joined.select([pl.col(k).cast(v) for k, v in ERROR_SCHEMA.items()])
 
@@ -117,7 +118,7 @@ def with_groups(errors: pl.DataFrame) -> pl.DataFrame:
 
 def load_errors(paths: Iterable[Path]) -> pl.DataFrame:
     """Every realised error of many recordings, with its breakdown columns."""
-    frames = [episode_errors(read_episode(p, topics=("/prediction_error", "/belief"))) for p in paths]
+    frames = [episode_errors(read_history(p, topics=("/prediction_error", "/belief"))) for p in paths]
     frame = pl.concat(frames) if frames else pl.DataFrame(schema=ERROR_SCHEMA)
     if frame.is_empty():
         raise PredictionDataError("the recordings hold no prediction errors (/prediction_error is empty): "
@@ -197,16 +198,14 @@ def plot_curve(errors: pl.DataFrame, out: Path, title: str = "") -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def car_trajectories(truth: pl.DataFrame, sensor_range: float, min_rows: int = 2) -> list[np.ndarray]:
+def car_trajectories(tracks: CarTracks, sensor_range: float, min_rows: int = 2) -> list[np.ndarray]:
     """Each other car's true trajectory inside the sensor's range, as (T, 5) arrays of t, x, y,
     heading, speed (every SUMO step), one per contiguous stretch in range, ordered by id."""
-    if truth.is_empty():
+    if tracks.step.size == 0:
         return []
-    cars = truth.select("t", "step", "cars").explode("cars").drop_nulls("cars")
-    if cars.is_empty():
-        return []
-    cars = (cars.with_columns(pl.col("cars").struct.field(f) for f in ("id", "x", "y", "heading", "speed"))
-            .filter((pl.col("x") ** 2 + pl.col("y") ** 2).sqrt() <= sensor_range)
+    cars = pl.DataFrame({"t": tracks.t, "step": tracks.step, "id": pl.Series(tracks.id.tolist(), dtype=pl.String),
+                         "x": tracks.x, "y": tracks.y, "heading": tracks.heading, "speed": tracks.speed})
+    cars = (cars.filter((pl.col("x") ** 2 + pl.col("y") ** 2).sqrt() <= sensor_range)
             .sort("id", "step")
             .with_columns(((pl.col("step").diff().over("id").fill_null(1) != 1).cum_sum().over("id"))
                           .alias("stretch")))
@@ -222,11 +221,9 @@ def recorded_trajectories(paths: Iterable[Path]) -> tuple[list[np.ndarray], Sens
     trajectories: list[np.ndarray] = []
     sensor, period = SensorConfig(), math.nan
     for path in paths:
-        recording = read_episode(path, topics=("/truth",))
-        config = recording.config
-        episode_config = from_dict(config)
-        sensor, period = episode_config.sensor, episode_config.decision_period()
-        trajectories += car_trajectories(recording.frame("/truth"), sensor.range)
+        history = read_history(path, topics=("/truth",))
+        sensor, period = history.config.sensor, history.config.decision_period()
+        trajectories += car_trajectories(history.tracks[1], sensor.range)
     if not trajectories:
         raise PredictionDataError("the recordings hold no other car in the sensor's range: nothing to fit on")
     return trajectories, sensor, period

@@ -12,11 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from intersect.config import EpisodeConfig, from_dict, with_overrides
-from intersect.geometry import EgoPath
+from intersect.config import EpisodeConfig, with_overrides
 from intersect.state import Belief
-from recordings.mcap_reader import EpisodeRecording, read_episode
-from recordings.rebuild import ego_state, track
+from recordings.codec import RecordedDecision
+from recordings.history import EpisodeHistory, read_history
 
 REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
 
@@ -44,31 +43,27 @@ class Replan:
     overrides: dict[str, Any]
 
 
-def decision_at(recording: EpisodeRecording, at: float) -> dict[str, Any]:
-    """The last /decision at or before `at` seconds (the one in force at that moment)."""
-    end = float(recording.summary["t_end"])
+def decision_at(history: EpisodeHistory, at: float) -> RecordedDecision:
+    """The last decision at or before `at` seconds (the one in force at that moment)."""
+    end = float(history.result.t_end)
     if at > end + 1e-9:
-        raise ReplanError(f"{recording.path}: --at {at} is past the episode's end (t={end:g} s): give 0 to {end:g}")
-    decisions = [d for d in recording.records("/decision") if d["t"] <= at + 1e-9]
+        raise ReplanError(f"{history.path}: --at {at} is past the episode's end (t={end:g} s): give 0 to {end:g}")
+    decisions = [d for d in history.decisions if d.t <= at + 1e-9]
     if not decisions:
-        raise ReplanError(f"{recording.path}: no decision at or before t={at} s")
+        raise ReplanError(f"{history.path}: no decision at or before t={at} s")
     d = decisions[-1]
-    if "planner_seed" not in d["info"]:
-        raise ReplanError(f"{recording.path}: the decision at t={d['t']} s is from policy {d['policy']!r}, "
+    if "planner_seed" not in d.info:
+        raise ReplanError(f"{history.path}: the decision at t={d.t} s is from policy {d.policy!r}, "
                           "not POMCP (no planner_seed): only POMCP decisions can be re-planned")
     return d
 
 
-def belief_at(recording: EpisodeRecording, step: int) -> Belief:
+def belief_at(history: EpisodeHistory, step: int) -> Belief:
     """The belief the planner saw at `step`: its tracks and the ego's state, both from /belief at full
     precision (recordings made before /belief carried `ego`: the ego from /truth, rounded to 0.1 mm)."""
-    belief = next((b for b in recording.records("/belief") if b["step"] == step), None)
-    if belief is not None and "ego" in belief:
-        return Belief(belief["t"], ego_state(belief["ego"]), tuple(track(k) for k in belief["tracks"]))
-    truth = next((r for r in recording.records("/truth") if r["step"] == step), None)
-    if belief is None or truth is None:
-        raise ReplanError(f"{recording.path}: no /belief or /truth at step {step}")
-    return Belief(belief["t"], ego_state(truth["ego"]), tuple(track(k) for k in belief["tracks"]))
+    if step not in history.beliefs:
+        raise ReplanError(f"{history.path}: no /belief or /truth at step {step}")
+    return history.beliefs[step]
 
 
 def plan_of(decision: Any, seed: int) -> Plan:
@@ -76,9 +71,9 @@ def plan_of(decision: Any, seed: int) -> Plan:
     return Plan(seed, int(info["action_index"]), float(decision.accel), list(info["q"]), list(info["n"]))
 
 
-def recorded_plan(d: dict[str, Any]) -> Plan:
-    info = d["info"]
-    return Plan(int(info["planner_seed"]), int(info["action_index"]), float(d["accel"]), list(info["q"]),
+def recorded_plan(d: RecordedDecision) -> Plan:
+    info = d.info
+    return Plan(int(info["planner_seed"]), int(info["action_index"]), float(d.accel), list(info["q"]),
                 list(info["n"]))
 
 
@@ -91,17 +86,16 @@ def replan(path: Path, at: float, overrides: dict[str, Any] | None = None, repea
     """Re-plan the decision in force at `at` s: once with the recorded seed, then `repeats - 1` others."""
     from intersect.policies.pomcp import plan
 
-    recording = read_episode(path, topics=REPLAN_TOPICS)
-    d = decision_at(recording, at)
-    config: EpisodeConfig = from_dict(recording.header["config"])
+    history = read_history(path, topics=REPLAN_TOPICS)
+    d = decision_at(history, at)
+    config: EpisodeConfig = history.config
     if overrides:
         config = with_overrides(config, overrides)
-    belief = belief_at(recording, d["step"])
-    ego_path = EgoPath.from_dict(recording.header["path"])
+    belief = belief_at(history, d.step)
     recorded = recorded_plan(d)
     seeds = [recorded.seed, *other_seeds(recorded.seed, max(0, repeats - 1))]
-    plans = [plan_of(plan(belief, ego_path, config, s), s) for s in seeds]
-    return Replan(d["t"], d["decision"], recorded, plans, tuple(config.actions), dict(overrides or {}))
+    plans = [plan_of(plan(belief, history.ego_path, config, s), s) for s in seeds]
+    return Replan(d.t, d.index, recorded, plans, tuple(config.actions), dict(overrides or {}))
 
 
 def action_summary(result: Replan) -> list[dict[str, Any]]:

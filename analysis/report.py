@@ -16,8 +16,8 @@ from typing import Any
 import polars as pl
 
 from analysis import figures
+from analysis.aggregate import group_metrics
 from analysis.cache import episodes
-from analysis.metrics import group_metrics
 from recordings.run import RunDirectory
 
 PAPER_DENSITY = 0.2

@@ -13,10 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from intersect.config import from_dict, with_overrides
+from intersect.config import with_overrides
 from intersect.episode import Recorder, StepRecord, run_episode, software_versions
 from intersect.seeds import EpisodeSeeds
-from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
+from intersect.state import WorldState
+from recordings.codec import RecordedDecision
+from recordings.history import EpisodeHistory, read_history
+from recordings.mcap_reader import RecordingError
 from recordings.mcap_writer import McapRecorder
 from recordings.memory import MemoryRecorder
 from recordings.rerun_writer import RerunRecorder
@@ -55,9 +58,9 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
               rrd: bool = False) -> Reproduction:
     """Re-run the episode recorded at `path` (with `overrides`), comparing it with the recording;
     with `out`, the re-run is recorded there too (`<episode id>.mcap`, and `.rrd` with `rrd`)."""
-    recording = read_episode(path, topics=TOPICS)
-    header = recording.header
-    config = from_dict(header["config"])
+    history = read_history(path, topics=TOPICS)
+    header = history.recording.header
+    config = history.config
     if overrides:
         config = with_overrides(config, overrides)
     seeds = header["seeds"]
@@ -72,57 +75,56 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
         recorders += [McapRecorder(written[0]), *([RerunRecorder(written[1])] if rrd else [])]
     result = run_episode(config, seeds["episode"], recorders, episode_id=header["episode_id"])
     now = {k: getattr(result, k) for k in SUMMARY_KEYS}
-    recorded = {k: recording.summary[k] for k in SUMMARY_KEYS}
-    divergence = first_divergence(recording, capture.records)
+    recorded = {k: getattr(history.result, k) for k in SUMMARY_KEYS}
+    divergence = first_divergence(history, capture.records)
     current = software_versions()
     versions = {name: [was, current.get(name, "")] for name, was in header["versions"].items()
                 if current.get(name) != was}
-    steps = min(len(capture.records), len(recording.messages.get("/truth", [])))
+    steps = min(len(capture.records), len(history.truth))
     decisions = sum(r.decision is not None for r in capture.records[:steps])
     return Reproduction(str(path), header["episode_id"], dict(overrides or {}), recorded, now, steps, decisions,
                         divergence, versions, [str(p) for p in written])
 
 
-def first_divergence(recording: EpisodeRecording, records: list[StepRecord]) -> Divergence | None:
+def first_divergence(history: EpisodeHistory, records: list[StepRecord]) -> Divergence | None:
     """The first step where the re-run's truth or decision differs from the recording's."""
-    decisions = {d["step"]: d for d in recording.records("/decision")}
-    truths = recording.records("/truth")
-    for row, record in zip(truths, records, strict=False):
-        what = _truth_difference(row, record) or _decision_difference(decisions.get(row["step"]), record)
+    decisions = {d.step: d for d in history.decisions}
+    truths = history.truth
+    for was, record in zip(truths, records, strict=False):
+        what = _truth_difference(was, record) or _decision_difference(decisions.get(was.step), record)
         if what:
             return Divergence(record.truth.t, record.truth.step, what)
     if len(truths) != len(records):
         step = min(len(truths), len(records))
         ended = "the re-run" if len(records) < len(truths) else "the recording"
-        return Divergence(step * float(recording.config["world"]["step_length"]), step, f"{ended} ended first")
+        return Divergence(step * history.config.world.step_length, step, f"{ended} ended first")
     return None
 
 
-def _truth_difference(row: dict[str, Any], record: StepRecord) -> str:
+def _truth_difference(was: WorldState, record: StepRecord) -> str:
     ego = record.truth.ego
-    gap = max(abs(row["ego"]["s"] - ego.s), abs(row["ego"]["x"] - ego.x), abs(row["ego"]["y"] - ego.y))
+    gap = max(abs(was.ego.s - ego.s), abs(was.ego.x - ego.x), abs(was.ego.y - ego.y))
     if gap > POSITION_TOL:
         return f"the ego is {gap:.3f} m from where it was recorded"
-    recorded = {c["id"]: c for c in row["cars"]}
+    recorded = {c.id: c for c in was.cars}
     now = {c.id: c for c in record.truth.cars}
     if recorded.keys() != now.keys():
         extra, missing = sorted(now.keys() - recorded.keys()), sorted(recorded.keys() - now.keys())
         return f"other cars differ (now also {extra or 'none'}, no longer {missing or 'none'})"
     for car_id, car in now.items():
-        was = recorded[car_id]
-        gap = max(abs(was["x"] - car.x), abs(was["y"] - car.y))
+        gap = max(abs(recorded[car_id].x - car.x), abs(recorded[car_id].y - car.y))
         if gap > POSITION_TOL:
             return f"{car_id} is {gap:.3f} m from where it was recorded"
     return ""
 
 
-def _decision_difference(recorded: dict[str, Any] | None, record: StepRecord) -> str:
+def _decision_difference(recorded: RecordedDecision | None, record: StepRecord) -> str:
     if (recorded is None) != (record.decision is None):
         return "a decision is made at a different step"
     if record.decision is None or recorded is None:
         return ""
-    if recorded["accel"] != record.decision.accel:
-        return (f"decision {recorded['decision']}: recorded {recorded['accel']:+.2f} m/s^2, now "
+    if recorded.accel != record.decision.accel:
+        return (f"decision {recorded.index}: recorded {recorded.accel:+.2f} m/s^2, now "
                 f"{record.decision.accel:+.2f} m/s^2")
     return ""
 

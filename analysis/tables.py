@@ -13,8 +13,8 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
+from analysis.aggregate import group_metrics
 from analysis.cache import episodes, run_recordings, unique_dirs
-from analysis.metrics import group_metrics
 
 RATE_COLUMNS = ("collision_rate", "success_rate", "timeout_rate")
 MEAN_COLUMNS = ("time_to_cross_mean", "braking_time_mean", "waiting_time_mean", "duration_mean")

@@ -14,21 +14,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import orjson
 
+from recordings.codec import loads
 from recordings.schema import META_HEADER, META_RESULT, TOPICS
 
 if TYPE_CHECKING:
     import polars as pl
-
-
-def loads(data: bytes | str) -> Any:
-    """JSON -> Python with orjson (several times faster than json); what orjson refuses but json reads
-    (NaN or Infinity tokens, integers beyond 64 bits) goes through json, so the result is the same."""
-    try:
-        return orjson.loads(data)
-    except orjson.JSONDecodeError:
-        return json.loads(data)
 
 
 class RecordingError(Exception):

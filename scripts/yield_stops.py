@@ -18,23 +18,24 @@ import numpy as np
 warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
 from analysis.tables import recording_paths  # noqa: E402
-from recordings.mcap_reader import read_episode  # noqa: E402
+from intersect.state import CarState  # noqa: E402
+from recordings.history import read_history  # noqa: E402
 
 
-def nose_past_edge(car: dict, lane_width: float) -> float:
+def nose_past_edge(car: CarState, lane_width: float) -> float:
     """Metres the car's front reaches past the junction square's edge on its side (negative: short)."""
-    eastbound = abs(car["heading"]) < 1.0
-    nose = car["x"] + car["length"] / 2 if eastbound else car["x"] - car["length"] / 2
+    eastbound = abs(car.heading) < 1.0
+    nose = car.x + car.length / 2 if eastbound else car.x - car.length / 2
     return nose + lane_width if eastbound else lane_width - nose
 
 
 def stops(path: Path) -> dict[str, float]:
     """Per car that stood for the ego in this episode, the furthest its nose reached past the edge."""
-    recording = read_episode(path, topics=("/truth", "/interaction", "/episode"))
-    lane = recording.config["world"]["lane_width"]
-    truth = {row["step"]: {c["id"]: c for c in row["cars"]} for row in recording.records("/truth")}
+    history = read_history(path, topics=("/truth", "/interaction", "/episode"))
+    lane = history.config.world.lane_width
+    truth = {world.step: {c.id: c for c in world.cars} for world in history.truth}
     out: dict[str, float] = {}
-    for row in recording.records("/interaction"):
+    for row in history.interactions():
         for c in row["cars"]:
             if c["kind"] == "stopped":
                 out[c["id"]] = max(out.get(c["id"], -np.inf), nose_past_edge(truth[row["step"]][c["id"]], lane))

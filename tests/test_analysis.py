@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from analysis import cache
-from analysis.metrics import collision_type, episode_row, group_metrics, rows_frame, wilson
+from analysis.aggregate import group_metrics, rows_frame
+from analysis.metrics import collision_type, episode_row
+from analysis.statistics import wilson
 from analysis.tables import render
 from intersect.config import EpisodeConfig, to_dict
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
@@ -88,8 +90,8 @@ def test_duration_counts_every_outcome(tmp_path: Path) -> None:
     assert row["duration"] == pytest.approx(1.0) and row["time_to_cross"] is None
 
 
-def _box(x: float, y: float, heading: float, speed: float) -> dict[str, float]:
-    return {"x": x, "y": y, "heading": heading, "speed": speed, "length": 5.0, "width": 1.8}
+def _box(x: float, y: float, heading: float, speed: float) -> CarState:
+    return CarState("a", x, y, heading, speed, 0.0, 5.0, 1.8)
 
 
 def test_collision_fault() -> None:

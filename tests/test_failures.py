@@ -11,7 +11,7 @@ from analysis.failures import KINDS, STOP_LINE_TOL, classify, explain_text
 from analysis.replan import replan
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
-from recordings.mcap_reader import read_episode
+from recordings.history import read_history
 from recordings.mcap_writer import McapRecorder
 
 # episode seeds of the always-go policy on the left turn that collide (found in a 20-episode run, seed 23)
@@ -33,7 +33,7 @@ def go_collisions(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
 
 def test_collision_classes_on_real_crashes(go_collisions: dict[int, Path]) -> None:
     for seed, path in go_collisions.items():
-        failure = classify(read_episode(path))
+        failure = classify(read_history(path))
         assert failure is not None and failure.kind == "collision"
         assert failure.failure_class == GO_COLLISIONS[seed], failure.detail
         assert failure.car is not None and failure.ego_speed > 0
@@ -41,13 +41,13 @@ def test_collision_classes_on_real_crashes(go_collisions: dict[int, Path]) -> No
 
 def test_explain_ends_with_the_viewer_command(go_collisions: dict[int, Path]) -> None:
     path = next(iter(go_collisions.values()))
-    text = explain_text(read_episode(path), seconds=1.0)
+    text = explain_text(read_history(path), seconds=1.0)
     assert "planner_chose_go" in text and "belief x,y" in text
     assert text.splitlines()[-1].startswith("open the viewer at that moment: intersect view ")
     assert text.splitlines()[-1].split()[-3] == str(path)  # no .rrd beside it: the .mcap, rebuilt by view
     path.with_suffix(".rrd").write_bytes(b"")  # with one, the .rrd itself
     try:
-        assert explain_text(read_episode(path), seconds=1.0).splitlines()[-1].split()[-3] == str(
+        assert explain_text(read_history(path), seconds=1.0).splitlines()[-1].split()[-3] == str(
             path.with_suffix(".rrd"))
     finally:
         path.with_suffix(".rrd").unlink()
@@ -56,10 +56,10 @@ def test_explain_ends_with_the_viewer_command(go_collisions: dict[int, Path]) ->
 def test_random_policy_times_out_waiting_or_blocked(tmp_path: Path) -> None:
     config = with_overrides(EpisodeConfig(), {"policy": "random", "scenario": "left", "world.timeout": 8.0})
     path = _record(tmp_path, config, 5, "random")
-    recording = read_episode(path)
-    failure = classify(recording)
+    history = read_history(path)
+    failure = classify(history)
     assert failure is not None and failure.kind in KINDS and failure.kind == "timeout"
-    waiting = failure.ego_s <= recording.header["path"]["s_entry"] + STOP_LINE_TOL
+    waiting = failure.ego_s <= history.ego_path.s_entry + STOP_LINE_TOL
     assert failure.failure_class == ("timeout_waiting" if waiting else "timeout_blocked")
 
 
@@ -67,9 +67,9 @@ def test_replan_with_the_recorded_seed_reproduces_the_recorded_action(tmp_path: 
     pytest.importorskip("intersect.policies.pomcp")
     config = with_overrides(EpisodeConfig(), {"policy": "pomcp", "world.timeout": 2.0})
     path = _record(tmp_path, config, 11, "pomcp")
-    decisions = read_episode(path).records("/decision")
+    decisions = read_history(path).decisions
     for d in decisions[:: max(1, len(decisions) // 3)]:
-        result = replan(path, d["t"], repeats=2)
+        result = replan(path, d.t, repeats=2)
         assert result.plans[0].action_index == result.recorded.action_index
         assert result.plans[0].q == pytest.approx(result.recorded.q, rel=1e-9)
         assert len(result.plans) == 2

@@ -9,13 +9,15 @@ import numpy as np
 import polars as pl
 import pytest
 
-from analysis.metrics import braking_time, episodes_frame, group_metrics, mean_ci, waiting_time, wilson
+from analysis.aggregate import episodes_frame, group_metrics
+from analysis.metrics import braking_time, waiting_time
+from analysis.statistics import mean_ci, wilson
 from intersect.config import EpisodeConfig, to_dict
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.seeds import EpisodeSeeds
 from intersect.state import CarState, EgoState, WorldState
-from recordings.mcap_reader import read_episode
+from recordings.history import read_history
 from recordings.mcap_writer import McapRecorder
 
 DT = 0.05
@@ -44,9 +46,9 @@ def test_braking_and_waiting_time_count_steps(tmp_path: Path) -> None:
     accels = [0.0] * 10 + [-3.0] * 7 + [-0.5] * 5 + [0.0] * 8  # 7 steps braking harder than 1 m/s^2
     speeds = [10.0] * 20 + [0.0] * 4 + [1.0] * 6  # 4 steps stopped
     _write(tmp_path / "e.mcap", accels, speeds)
-    truth = read_episode(tmp_path / "e.mcap").frame("/truth")
-    assert braking_time(truth, DT) == pytest.approx(7 * DT)
-    assert waiting_time(truth, DT) == pytest.approx(4 * DT)
+    _, cars = read_history(tmp_path / "e.mcap").tracks
+    assert braking_time(cars, DT) == pytest.approx(7 * DT)
+    assert waiting_time(cars, DT) == pytest.approx(4 * DT)
 
 
 def test_episode_rows_and_group_rates(tmp_path: Path) -> None:
@@ -84,7 +86,7 @@ def test_intervals() -> None:
 
 
 def test_grouping_by_a_field_older_recordings_lack_counts_them_as_its_default() -> None:
-    from analysis.metrics import with_defaults
+    from analysis.aggregate import with_defaults
 
     frame = pl.DataFrame({
         "policy": ["pomcp"] * 4, "scenario": ["left"] * 4, "density": [0.2] * 4,

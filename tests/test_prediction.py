@@ -27,6 +27,7 @@ from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, CarState, EgoState, Track, WorldState
+from recordings.history import read_history
 from recordings.mcap_reader import read_episode
 from recordings.mcap_writer import McapRecorder
 from recordings.run import RunDirectory
@@ -106,7 +107,7 @@ def test_no_errors_is_a_clear_error(tmp_path: Path) -> None:
 
 def test_trajectories_are_cut_to_the_sensor_range(tmp_path: Path) -> None:
     _write(tmp_path / "e.mcap", horizons=4)  # car "a" from x = 30 m at 13 m/s for 1 s
-    truth = read_episode(tmp_path / "e.mcap").frame("/truth")
+    truth = read_history(tmp_path / "e.mcap").tracks[1]
     (whole,) = car_trajectories(truth, sensor_range=100.0)
     assert whole.shape == (21, 5) and whole[:, 1] == pytest.approx(30.0 + 13.0 * whole[:, 0])
     (part,) = car_trajectories(truth, sensor_range=36.6)  # in range until x = 36.6 m: t <= 0.5 s
