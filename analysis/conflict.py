@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from intersect.geometry import EgoPath
+from intersect.geometry import EgoPath, box_corners
 from intersect.measures import STOPPED_SPEED
 from recordings.codec import CarTracks, EgoTrack
 
@@ -35,14 +35,8 @@ class ConflictArea:
 
 def footprints(path: EgoPath, length: float, width: float) -> np.ndarray:
     """(n, 4, 2) corners of the ego's rectangle with its front at every path sample."""
-    fx, fy = path.x, path.y
-    bx = np.interp(path.s - length, path.s, path.x)
-    by = np.interp(path.s - length, path.s, path.y)
-    cx, cy, h = (fx + bx) / 2, (fy + by) / 2, np.arctan2(fy - by, fx - bx)
-    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
-    lon = np.array([1, 1, -1, -1]) * length / 2
-    lat = np.array([1, -1, -1, 1]) * width / 2
-    return np.stack([cx[:, None] + lon * c - lat * s, cy[:, None] + lon * s + lat * c], axis=-1)
+    x, y, heading = path.body(path.s, length)
+    return box_corners(x, y, heading, length, width)
 
 
 def junction(path: EgoPath) -> np.ndarray:

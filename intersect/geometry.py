@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 @dataclass(frozen=True)
@@ -30,14 +32,16 @@ class EgoPath:
         heading = float(np.interp(s, self.s, np.unwrap(self.heading)))
         return x, y, heading
 
-    def body(self, s: float, length: float) -> tuple[float, float, float]:
-        """(x, y, heading) of the ego's rectangle when its front is at arc length s.
+    def body(self, s: ArrayLike, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, heading) of the ego's rectangle when its front is at arc length s (a number or an
+        array of them).
 
         SUMO orients a car along the chord from its front to its back (both on the path), so the
         rectangle's centre is the chord's midpoint, not the path point at s - length/2."""
-        fx, fy, _ = self.pose(s)
-        bx, by, _ = self.pose(s - length)
-        return (fx + bx) / 2, (fy + by) / 2, float(np.arctan2(fy - by, fx - bx))
+        s = np.asarray(s, float)
+        fx, fy = np.interp(s, self.s, self.x), np.interp(s, self.s, self.y)
+        bx, by = np.interp(s - length, self.s, self.x), np.interp(s - length, self.s, self.y)
+        return (fx + bx) / 2, (fy + by) / 2, np.arctan2(fy - by, fx - bx)
 
     def to_dict(self) -> dict[str, object]:
         return {"s": self.s.tolist(), "x": self.x.tolist(), "y": self.y.tolist(),
@@ -66,11 +70,29 @@ def resample_polyline(points: np.ndarray, spacing: float = 0.5) -> tuple[np.ndar
     return s, x, y, heading
 
 
+CORNER_SIGNS = ((1, 1), (1, -1), (-1, -1), (-1, 1))  # (along, across) the heading: front-left first
+
+
+def corners(x: float, y: float, heading: float, length: float, width: float) -> list[tuple[float, float]]:
+    """The four corners of an oriented rectangle centred at (x, y), in CORNER_SIGNS order, as plain
+    floats (for one box at a time numpy's call overhead costs more than the arithmetic)."""
+    c, s = math.cos(heading), math.sin(heading)
+    hl, hw = length / 2, width / 2
+    return [(x + a * hl * c - b * hw * s, y + a * hl * s + b * hw * c) for a, b in CORNER_SIGNS]
+
+
+def box_corners(x: ArrayLike, y: ArrayLike, heading: ArrayLike, length: ArrayLike, width: ArrayLike) -> np.ndarray:
+    """`corners` of many rectangles at once: (..., 4, 2) for arrays of centres, headings and sizes."""
+    x, y, heading, length, width = (np.asarray(v, float)[..., None] for v in (x, y, heading, length, width))
+    a, b = np.array(CORNER_SIGNS, float).T
+    c, s = np.cos(heading), np.sin(heading)
+    along, across = a * length / 2, b * width / 2
+    return np.stack([x + along * c - across * s, y + along * s + across * c], axis=-1)
+
+
 def rectangle_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
     """The four corners (4, 2) of a rectangle centred at (x, y)."""
-    c, s = np.cos(heading), np.sin(heading)
-    half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
-    return np.array([x, y]) + half @ np.array([[c, s], [-s, c]])
+    return box_corners(x, y, heading, length, width)
 
 
 def rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:

@@ -12,10 +12,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from intersect.geometry import corners
+from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
 from intersect.state import CarState, EgoState, WorldState
 
-BRAKING_THRESHOLD = 1.0  # m/s^2: deceleration that counts as braking (as in analysis.metrics)
-STOPPED_SPEED = 0.1  # m/s: slower than this counts as stopped (as in analysis.metrics)
 LOOKAHEAD = 50.0  # m ahead of a car's front bumper in which the ego counts as its obstacle
 
 
@@ -47,10 +47,7 @@ def _ahead(car: CarState, corners: Corners, half_lane: float) -> float | None:
 
 
 def _corners(box: CarState | EgoState) -> Corners:
-    c, s = math.cos(box.heading), math.sin(box.heading)
-    hl, hw = box.length / 2, box.width / 2
-    return [(box.x + a * hl * c - b * hw * s, box.y + a * hl * s + b * hw * c)
-            for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+    return corners(box.x, box.y, box.heading, box.length, box.width)
 
 
 def _kind(car: CarState) -> str | None:

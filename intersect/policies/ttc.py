@@ -15,10 +15,9 @@ import numpy as np
 
 from intersect.config import EpisodeConfig, TTCConfig
 from intersect.geometry import EgoPath
+from intersect.measures import CLOSING_EPS
 from intersect.policies.base import Decision
 from intersect.state import Belief, EgoState, Measurement, Observation
-
-CLOSING_EPS = 0.1  # m/s: slower closing than this counts as not approaching
 
 
 def time_to_line(ego: EgoState, car: Measurement) -> float:
