@@ -6,7 +6,10 @@
   (reward.maintain) vary (right turn);
 - fig6_density: success rate, time to cross, braking and waiting time against density, per policy
   (right turn);
-- prediction_error: mean prediction error against horizon, with the paper's 2.15 m at 2.5 s.
+- prediction_error: mean prediction error against horizon, with the paper's 2.15 m at 2.5 s;
+- beyond_tradeoff (beyond the paper): time to cross against braking imposed, per turn at densities
+  0.2 and 0.5, the TTC family against pomcpow over its politeness and braking weights, with
+  beyond_dominance.csv saying which pomcpow setting, if any, dominates each collision-free threshold.
 Bands and bars are the 95% intervals of analysis.metrics (Wilson for rates, Student t cut at 0 for means).
 """
 
@@ -162,6 +165,87 @@ def fig6(frame: pl.DataFrame, out: Path) -> list[Path]:
     return save(fig, table, out, "fig6_density")
 
 
+BEYOND_DENSITIES = (0.2, 0.5)
+POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.braking_cost")
+
+
+def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
+    """Per turn, density and setting (a TTC threshold, or a pomcpow politeness and braking weight):
+    the metrics with their intervals, and a `label` naming the setting."""
+    tables = []
+    ttc = subset(frame, policy="ttc")
+    if ttc.height:
+        t = metric_rows(ttc, ["policy", "scenario", "density", "config.ttc.threshold"])
+        tables.append(t.with_columns(pl.format("TTC {}", pl.col("ttc.threshold")).alias("label")))
+    ours = subset(frame, policy="pomcpow")
+    if ours.height:
+        t = metric_rows(ours, ["policy", "scenario", "density", *(f"config.{k}" for k in POMCPOW_WEIGHTS)])
+        tables.append(t.with_columns(pl.format("pomcpow p={} b={}", *(pl.col(k) for k in POMCPOW_WEIGHTS))
+                                     .alias("label")))
+    return pl.concat(tables, how="diagonal_relaxed") if tables else pl.DataFrame()
+
+
+def dominance(table: pl.DataFrame) -> pl.DataFrame:
+    """For every collision-free TTC setting of each turn and density: the collision-free pomcpow
+    settings at least as fast (mean time to cross) that impose no more braking (mean braking time),
+    the fastest of them named (`dominated_by`, null when none does)."""
+    rows = []
+    for (scenario, density), cell in table.group_by(["scenario", "density"], maintain_order=True):
+        safe = cell.filter(pl.col("collision_rate") == 0.0)
+        ours = safe.filter(pl.col("policy") == "pomcpow")
+        for ttc in safe.filter(pl.col("policy") == "ttc").sort("ttc.threshold").iter_rows(named=True):
+            better = ours.filter((pl.col("time_to_cross_mean") <= ttc["time_to_cross_mean"])
+                                 & (pl.col("braking_time_mean") <= ttc["braking_time_mean"])
+                                 & (pl.col("success_rate") >= ttc["success_rate"]))
+            best = better.sort("time_to_cross_mean").head(1)
+            rows.append({"scenario": scenario, "density": density, "ttc_threshold": ttc["ttc.threshold"],
+                         "ttc_time_to_cross": ttc["time_to_cross_mean"], "ttc_braking": ttc["braking_time_mean"],
+                         "ttc_success": ttc["success_rate"], "dominating_settings": better.height,
+                         "dominated_by": best["label"][0] if best.height else None,
+                         "by_time_to_cross": best["time_to_cross_mean"][0] if best.height else None,
+                         "by_braking": best["braking_time_mean"][0] if best.height else None})
+    return pl.DataFrame(rows, infer_schema_length=None)
+
+
+def beyond_tradeoff(frame: pl.DataFrame, out: Path) -> list[Path]:
+    """Time to cross against braking imposed, per turn and density: the TTC family (a line through its
+    thresholds) and pomcpow over its politeness and braking weights; a hollow marker is a setting
+    that collided. Also the dominance table (beyond_dominance.csv)."""
+    frame = frame.filter(pl.col("density").is_in(BEYOND_DENSITIES))
+    table = tradeoff_table(frame)
+    if table.is_empty() or "pomcpow.politeness" not in table.columns or subset(table, policy="ttc").height < 2:
+        return []
+    cells = sorted({(r["scenario"], r["density"]) for r in table.select("scenario", "density").iter_rows(named=True)})
+    fig, axes = plt.subplots(1, len(cells), figsize=(5.5 * len(cells), 5), squeeze=False)
+    for ax, (scenario, density) in zip(axes.flat, cells, strict=True):
+        cell = subset(table, scenario=scenario, density=density)
+        for policy, style in (("ttc", "-o"), ("pomcpow", "s")):
+            part = subset(cell, policy=policy).filter(pl.col("time_to_cross_mean").is_not_null())
+            part = part.sort("ttc.threshold") if policy == "ttc" else part
+            if part.is_empty():
+                continue
+            line = ax.plot(part["braking_time_mean"], part["time_to_cross_mean"], style, label=policy)[0]
+            for r in part.iter_rows(named=True):
+                hollow = r["collision_rate"] > 0
+                ax.plot([r["braking_time_mean"]], [r["time_to_cross_mean"]], style[-1], color=line.get_color(),
+                        markerfacecolor="white" if hollow else line.get_color())
+                note = r["label"].removeprefix("TTC ").removeprefix("pomcpow ")
+                if hollow:
+                    note += f" ({100 * r['collision_rate']:.1f}% coll.)"
+                ax.annotate(note, (r["braking_time_mean"], r["time_to_cross_mean"]), textcoords="offset points",
+                            xytext=(4, 3), fontsize=7)
+        ax.set_xlabel("braking imposed on traffic (s, mean)")
+        ax.set_ylabel("time to cross (s, mean)")
+        ax.set_title(f"{scenario} turn, density {density:g}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("TTC thresholds against pomcpow's weights (hollow: collided)")
+    written = save(fig, table, out, "beyond_tradeoff")
+    check = dominance(table)
+    check.write_csv(out / "beyond_dominance.csv")
+    return [*written, out / "beyond_dominance.csv"]
+
+
 def error_curve(paths: Sequence[Path]) -> pl.DataFrame:
     """Mean prediction error and its 95% interval per horizon, over the recordings."""
     from analysis.prediction import load_errors
@@ -203,7 +287,7 @@ def write_figures(dirs: Sequence[Path], out: Path) -> list[Path]:
     """Every figure the runs can support; returns the files written."""
     frame = episodes([Path(d) for d in dirs])
     written: list[Path] = []
-    for make in (fig4, fig5, fig6):
+    for make in (fig4, fig5, fig6, beyond_tradeoff):
         written += make(frame, out)
     written += prediction_figure(dirs, frame, out)
     return written
