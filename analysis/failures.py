@@ -11,7 +11,9 @@ Collision classes, checked in this order:
 - planner_chose_go: the belief was right at every decision of the window and the ego still went.
 Timeout classes:
 - timeout_waiting: at the timeout the ego's front is at or behind the stop line (+ STOP_LINE_TOL).
-- timeout_blocked: the ego had entered the junction but was stuck short of its goal.
+- timeout_crossing: the ego left the stop line only in the last LATE_START seconds and was still
+  crossing at the timeout (a late start, not a deadlock).
+- timeout_blocked: the ego had entered the junction earlier but was stuck short of its goal.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from recordings.history import EpisodeHistory, read_history
 WINDOW = 2.0  # s before a collision in which the belief is checked
 CHI2_2D_95 = 5.991  # 95% quantile of chi-squared with 2 degrees of freedom: the 2-sigma-like ellipse
 STOP_LINE_TOL = 0.5  # m past the stop line that still counts as waiting at it
+LATE_START = 5.0  # s before the timeout: an ego that first left the stop line since then is still crossing
 CLASSIFY_TOPICS = ("/truth", "/belief", "/event", "/episode")
 EXPLAIN_TOPICS = ("/truth", "/belief", "/prediction", "/decision", "/event", "/episode")
 KINDS = ("collision", "timeout")
@@ -134,11 +137,22 @@ def nearest_car(world: WorldState) -> str | None:
     return min(world.cars, key=lambda c: math.hypot(c.x - ego.x, c.y - ego.y)).id
 
 
-def timeout_class(ego: EgoState, path: EgoPath) -> tuple[str, str]:
+def timeout_class(ego: EgoState, path: EgoPath, left_stop_line: float | None, t_end: float) -> tuple[str, str]:
+    """`left_stop_line`: when the ego's front first passed the stop line (+ STOP_LINE_TOL), if it did."""
     if ego.s <= path.s_entry + STOP_LINE_TOL:
         return "timeout_waiting", f"ego front {ego.s:.1f} m past the stop line at the timeout"
-    return "timeout_blocked", (f"ego inside at s={ego.s:.1f} m (junction exit {path.s_exit:.1f} m, "
-                               f"goal {path.s_goal:.1f} m), speed {ego.speed:.2f} m/s")
+    where = (f"ego inside at s={ego.s:.1f} m (junction exit {path.s_exit:.1f} m, goal {path.s_goal:.1f} m), "
+             f"speed {ego.speed:.2f} m/s")
+    if left_stop_line is not None and left_stop_line >= t_end - LATE_START:
+        return "timeout_crossing", f"{where}: it left the stop line at t={left_stop_line:.2f} s"
+    return "timeout_blocked", where
+
+
+def left_stop_line(history: EpisodeHistory) -> float | None:
+    """When the ego's front first passed the stop line (+ STOP_LINE_TOL), or None."""
+    ego, _ = history.tracks
+    past = np.nonzero(ego.s > history.ego_path.s_entry + STOP_LINE_TOL)[0]
+    return float(ego.t[past[0]]) if past.size else None
 
 
 def classify(history: EpisodeHistory) -> Failure | None:
@@ -155,7 +169,7 @@ def classify(history: EpisodeHistory) -> Failure | None:
         cls, detail = collision_class(ego, find(final.cars, car_id), checks)
     else:
         car_id = nearest_car(final)
-        cls, detail = timeout_class(ego, history.ego_path)
+        cls, detail = timeout_class(ego, history.ego_path, left_stop_line(history), event.t)
     return Failure(history.episode_id, str(history.path), outcome, event.t, car_id, ego.s, ego.speed, ego.accel,
                    cls, detail)
 

@@ -3,14 +3,18 @@ decision with its recorded seed."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from analysis.failures import KINDS, STOP_LINE_TOL, classify, explain_text
+from analysis.failures import KINDS, STOP_LINE_TOL, classify, explain_text, timeout_class
 from analysis.replan import replan
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
+from intersect.geometry import EgoPath
+from intersect.state import EgoState
 from recordings.history import read_history
 from recordings.mcap_writer import McapRecorder
 
@@ -60,7 +64,18 @@ def test_random_policy_times_out_waiting_or_blocked(tmp_path: Path) -> None:
     failure = classify(history)
     assert failure is not None and failure.kind in KINDS and failure.kind == "timeout"
     waiting = failure.ego_s <= history.ego_path.s_entry + STOP_LINE_TOL
-    assert failure.failure_class == ("timeout_waiting" if waiting else "timeout_blocked")
+    assert failure.failure_class == "timeout_waiting" if waiting else failure.failure_class in (
+        "timeout_blocked", "timeout_crossing")
+
+
+def test_a_late_start_cut_off_by_the_timeout_is_not_a_deadlock() -> None:
+    path = EgoPath(np.linspace(0, 30, 61), np.zeros(61), np.linspace(0, 30, 61), np.full(61, math.pi / 2),
+                   0.0, 14.2, 23.7)
+    inside = EgoState(5.1, 0.0, 5.1, math.pi / 2, 4.5, 2.0, 4.0, 1.8)
+    assert timeout_class(inside, path, left_stop_line=58.0, t_end=60.0)[0] == "timeout_crossing"
+    assert timeout_class(inside, path, left_stop_line=40.0, t_end=60.0)[0] == "timeout_blocked"
+    waiting = EgoState(0.2, 0.0, 0.2, math.pi / 2, 0.0, 0.0, 4.0, 1.8)
+    assert timeout_class(waiting, path, left_stop_line=None, t_end=60.0)[0] == "timeout_waiting"
 
 
 def test_replan_with_the_recorded_seed_reproduces_the_recorded_action(tmp_path: Path) -> None:
