@@ -166,7 +166,7 @@ def fig6(frame: pl.DataFrame, out: Path) -> list[Path]:
 
 
 BEYOND_DENSITIES = (0.2, 0.5)
-POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.braking_cost")
+POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.braking_cost", "pomcpow.drivers.max_decel")
 
 
 def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
@@ -180,7 +180,7 @@ def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
     ours = subset(frame, policy="pomcpow")
     if ours.height:
         t = metric_rows(ours, ["policy", "scenario", "density", *(f"config.{k}" for k in POMCPOW_WEIGHTS)])
-        tables.append(t.with_columns(pl.format("pomcpow p={} b={}", *(pl.col(k) for k in POMCPOW_WEIGHTS))
+        tables.append(t.with_columns(pl.format("pomcpow p={} b={} d={}", *(pl.col(k) for k in POMCPOW_WEIGHTS))
                                      .alias("label")))
     return pl.concat(tables, how="diagonal_relaxed") if tables else pl.DataFrame()
 
@@ -188,7 +188,8 @@ def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
 def dominance(table: pl.DataFrame) -> pl.DataFrame:
     """For every collision-free TTC setting of each turn and density: the collision-free pomcpow
     settings at least as fast (mean time to cross) that impose no more braking (mean braking time),
-    the fastest of them named (`dominated_by`, null when none does)."""
+    the fastest of them named (`dominated_by`, null when none does; a setting is labelled by its
+    politeness p, braking cost b and counted-on braking d)."""
     rows = []
     for (scenario, density), cell in table.group_by(["scenario", "density"], maintain_order=True):
         safe = cell.filter(pl.col("collision_rate") == 0.0)

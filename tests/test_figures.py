@@ -22,9 +22,12 @@ def frame() -> pl.DataFrame:
     data = (rows("ttc", 30, 4.8, 0.8, collisions=1, ttc__threshold=1.5)  # fast but collides: not counted
             + rows("ttc", 30, 6.0, 0.5, ttc__threshold=3.0)
             + rows("ttc", 30, 8.3, 0.2, ttc__threshold=4.5)
-            + rows("pomcpow", 30, 5.0, 0.45, pomcpow__politeness=2.0, pomcpow__braking_cost=0.0)
-            + rows("pomcpow", 30, 4.5, 0.3, collisions=2, pomcpow__politeness=0.0, pomcpow__braking_cost=0.0)
-            + rows("pomcpow", 30, 7.9, 0.19, pomcpow__politeness=20.0, pomcpow__braking_cost=100.0))
+            + rows("pomcpow", 30, 5.0, 0.45, pomcpow__politeness=2.0, pomcpow__braking_cost=0.0,
+                   pomcpow__drivers__max_decel=4.5)
+            + rows("pomcpow", 30, 4.5, 0.3, collisions=2, pomcpow__politeness=0.0, pomcpow__braking_cost=0.0,
+                   pomcpow__drivers__max_decel=4.5)
+            + rows("pomcpow", 30, 7.9, 0.19, pomcpow__politeness=2.0, pomcpow__braking_cost=0.0,
+                   pomcpow__drivers__max_decel=1.5))
     return pl.DataFrame(data, infer_schema_length=None)
 
 
@@ -33,13 +36,13 @@ def test_each_collision_free_threshold_is_checked_against_collision_free_setting
     assert check["ttc_threshold"].to_list() == [3.0, 4.5]  # 1.5 s collided: no claim about it
     by = dict(zip(check["ttc_threshold"], check["dominated_by"], strict=True))
     # 3.0 s: the fastest collision-free setting that brakes no more (not the colliding faster one)
-    assert by[3.0] == "pomcpow p=2.0 b=0.0"
-    assert by[4.5] == "pomcpow p=20.0 b=100.0"
-    assert check["dominating_settings"].to_list() == [1, 1]  # 20/100 is slower than 3.0 s
+    assert by[3.0] == "pomcpow p=2.0 b=0.0 d=4.5"
+    assert by[4.5] == "pomcpow p=2.0 b=0.0 d=1.5"
+    assert check["dominating_settings"].to_list() == [1, 1]  # d=1.5 is slower than 3.0 s
 
 
 def test_an_undominated_threshold_is_reported_as_such() -> None:
-    data = frame().filter(~((pl.col("policy") == "pomcpow") & (pl.col("config.pomcpow.politeness") == 20.0)))
+    data = frame().filter(~((pl.col("policy") == "pomcpow") & (pl.col("config.pomcpow.drivers.max_decel") == 1.5)))
     check = dominance(tradeoff_table(data))
     assert check.filter(pl.col("ttc_threshold") == 4.5)["dominated_by"].to_list() == [None]
 
@@ -49,5 +52,5 @@ def test_the_figure_and_its_tables_are_written(tmp_path: Path) -> None:
     assert [p.name for p in written] == ["beyond_tradeoff.png", "beyond_tradeoff.csv", "beyond_dominance.csv"]
     assert all(p.stat().st_size > 0 for p in written)
     table = pl.read_csv(tmp_path / "beyond_tradeoff.csv")
-    assert set(table["label"]) >= {"TTC 3.0", "pomcpow p=20.0 b=100.0"}
+    assert set(table["label"]) >= {"TTC 3.0", "pomcpow p=2.0 b=0.0 d=1.5"}
     assert beyond_tradeoff(frame().filter(pl.col("policy") == "ttc"), tmp_path / "none") == []
