@@ -14,12 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from intersect.config import from_dict, with_overrides
-from intersect.episode import Recorder, StepRecord, run_episode, software_versions
+from intersect.episode import StepRecord, software_versions
 from intersect.seeds import EpisodeSeeds
 from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
-from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder
-from recordings.rerun_writer import RerunRecorder
+from recordings.runner.rerun import rerun_episode
 
 TOPICS = ("/truth", "/decision", "/episode")
 POSITION_TOL = 2e-4  # m: the .mcap's truth is rounded to 0.1 mm
@@ -64,21 +62,15 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     if EpisodeSeeds.derive(seeds["episode"]).to_dict() != seeds:
         raise RecordingError(f"{path}: its seeds do not derive from its episode seed {seeds['episode']} as this "
                              "version derives them; it cannot be re-run here")
-    capture = MemoryRecorder()
-    recorders: list[Recorder] = [capture]
-    written: list[Path] = []
-    if out is not None:
-        written = [out / f"{header['episode_id']}.mcap", *([out / f"{header['episode_id']}.rrd"] if rrd else [])]
-        recorders += [McapRecorder(written[0]), *([RerunRecorder(written[1])] if rrd else [])]
-    result = run_episode(config, seeds["episode"], recorders, episode_id=header["episode_id"])
+    result, records, written = rerun_episode(config, seeds["episode"], header["episode_id"], out, rrd)
     now = {k: getattr(result, k) for k in SUMMARY_KEYS}
     recorded = {k: recording.summary[k] for k in SUMMARY_KEYS}
-    divergence = first_divergence(recording, capture.records)
+    divergence = first_divergence(recording, records)
     current = software_versions()
     versions = {name: [was, current.get(name, "")] for name, was in header["versions"].items()
                 if current.get(name) != was}
-    steps = min(len(capture.records), len(recording.messages.get("/truth", [])))
-    decisions = sum(r.decision is not None for r in capture.records[:steps])
+    steps = min(len(records), len(recording.messages.get("/truth", [])))
+    decisions = sum(r.decision is not None for r in records[:steps])
     return Reproduction(str(path), header["episode_id"], dict(overrides or {}), recorded, now, steps, decisions,
                         divergence, versions, [str(p) for p in written])
 

@@ -22,8 +22,8 @@ from intersect.config import (  # noqa: E402
     to_dict,
     with_overrides,
 )
-from recordings.lock import in_use  # noqa: E402
 from recordings.run import RunDirectory  # noqa: E402
+from recordings.runner.rundir import check_run_dir, open_run  # noqa: E402
 
 MAX_WORKERS = 256
 
@@ -55,25 +55,6 @@ def check_run_options(episodes: int, workers: int, seed: int) -> None:
         fail(f"--seed {seed}: give an integer from 0 to {MAX_SEED} (2^63 - 1)")
 
 
-def check_run_dir(run_dir: RunDirectory, cfg: EpisodeConfig, seed: int, episodes: int, resume: bool,
-                  locked: bool = False) -> bool:
-    """Whether the directory holds a run to resume (False: a new run goes there); refuses a run in
-    another writer's hands (unless `locked`: this process holds it), a run over a run, a --resume of
-    nothing, and a --resume with other settings. Reads only."""
-    if not locked:
-        in_use(run_dir.root)
-    if not run_dir.exists():
-        if resume:
-            fail(f"--resume: {run_dir.root} holds no run to finish (no manifest.json): run without --resume")
-        return False
-    if not resume:
-        fail(f"{run_dir.root} already holds a run: pass --resume to finish it, or choose another --out")
-    manifest = run_dir.manifest()
-    if manifest["config"] != to_dict(cfg) or manifest["run_seed"] != seed or len(manifest["episodes"]) != episodes:
-        fail(f"{run_dir.root} was run with other settings: --resume needs the same command")
-    return True
-
-
 @app.command()
 @guarded
 def run(
@@ -103,11 +84,8 @@ def run(
     check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
     with sigterm_as_interrupt(), exclusive(out):
         run_dir = RunDirectory(out)
-        if check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True):  # again: no one else writes now
-            planned, rrd = run_dir.missing(), run_dir.rrd
-            run_dir.remove_partials()
-        else:
-            planned = run_dir.create(cfg, seed, episodes, rrd=rrd)
+        check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True)  # again: no one else writes now
+        planned, rrd = open_run(run_dir, cfg, seed, episodes, rrd)
         try:
             _run_with_progress(cfg, out, planned, workers, quiet, rrd)
         except KeyboardInterrupt:
@@ -122,7 +100,7 @@ def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: in
                        rrd: bool = True) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from recordings.batch import run_batch
+    from recordings.runner.local import run_batch
 
     failures = {"collision": 0, "timeout": 0}
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),

@@ -66,7 +66,7 @@ def bench_recording(
     """Recording overhead (same episodes with and without recorders, and the writers replayed) and
     file sizes."""
     from intersect.config import EpisodeConfig
-    from recordings.bench import measure_overhead
+    from recordings.runner.bench import measure_overhead
 
     if format not in ("table", "json"):
         fail(f"--format {format}: use table or json")

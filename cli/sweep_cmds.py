@@ -67,8 +67,10 @@ def sweep(
 ) -> None:
     """Run an experiment: every point of its grid becomes a run directory DIR/<point>/. One process
     at a time writes a sweep directory and each of its points."""
-    from recordings import sweep as sw
     from recordings.lock import exclusive, missing_parents
+    from recordings.runner import sweep as sw
+    from recordings.runner.experiment import load_experiment
+    from recordings.runner.ray_backend import import_ray
 
     if backend not in ("local", "ray"):
         fail(f"--backend {backend}: use local or ray")
@@ -78,7 +80,7 @@ def sweep(
         fail("--address is for --backend ray")
     if allow_remote and (backend != "ray" or address):
         fail("--allow-remote is for --backend ray without --address (the local Ray cluster it starts)")
-    exp = sw.load_experiment(experiment, episodes)
+    exp = load_experiment(experiment, episodes)
     if rrd is not None:
         exp = dataclasses.replace(exp, rrd=rrd)
     chosen = exp.select([p.strip() for p in points.split(",") if p.strip()] if points else [])
@@ -88,7 +90,7 @@ def sweep(
             print(f"{p.index:3d} {p.name}  seed {p.seed}  {exp.episodes} episodes  {p.settings}")
         return
     if backend == "ray":
-        sw.import_ray()  # before anything is written: Ray missing is one line, exit 2
+        import_ray()  # before anything is written: Ray missing is one line, exit 2
     missing_parents(root)
     if resume and not (root / sw.SWEEP_FILE).exists():
         fail(f"--resume: {root} holds no sweep to finish (no {sw.SWEEP_FILE}): run without --resume")
@@ -202,7 +204,7 @@ def report(
 ) -> None:
     """The paper's Tables IV and V and Figs. 4-6 from recordings, beside the paper's numbers."""
     from analysis.report import write_report
-    from recordings.sweep import expand_run_dirs
+    from recordings.runner.sweep import expand_run_dirs
 
     if out.exists() and out.is_dir():
         fail(f"--out {out} is a directory: give a .md file path")

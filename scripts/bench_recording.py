@@ -17,7 +17,7 @@ from pathlib import Path
 warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
 from intersect.config import EpisodeConfig  # noqa: E402
-from recordings.bench import measure_rss  # noqa: E402
+from recordings.runner.bench import measure_rss  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -38,8 +38,8 @@ from intersect.config import EpisodeConfig, with_overrides  # noqa: E402
 from intersect.episode import Recorder, run_episode  # noqa: E402
 from intersect.seeds import episode_seed  # noqa: E402
 from recordings import mcap_writer, rerun_writer  # noqa: E402
-from recordings.bench import replay  # noqa: E402
 from recordings.memory import MemoryRecorder  # noqa: E402
+from recordings.runner.bench import replay  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PHASES: dict[str, list[float]] = defaultdict(list)

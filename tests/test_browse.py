@@ -15,12 +15,12 @@ from typer.testing import CliRunner
 from analysis.browse import BrowseError, episode_table, select
 from cli.main import app
 from intersect.config import EpisodeConfig
-from recordings.batch import run_batch
 from recordings.catalog import CatalogEpisode, metric_column, serve
 from recordings.mcap_reader import read_episode
 from recordings.rerun_writer import decision_markdown, recording_id
 from recordings.rrd_reader import read_rrd
 from recordings.run import RunDirectory
+from recordings.runner.local import run_batch
 from recordings.viewer import rrd_for, vulkan_missing
 
 needs_viewer = pytest.mark.skipif(vulkan_missing() is not None, reason=f"headless viewer: {vulkan_missing()}")

@@ -15,8 +15,8 @@ from analysis.cache import episodes
 from analysis.compare import compare_frames, mcnemar_exact, paired_diff
 from cli.main import app
 from intersect.config import EpisodeConfig
-from recordings.batch import run_batch
 from recordings.run import RunDirectory
+from recordings.runner.local import run_batch
 
 JSON_KEYS = ("pairs", "time_to_cross_diff_mean", "time_to_cross_diff_ci", "braking_time_diff_mean",
              "braking_time_diff_ci", "waiting_time_diff_mean", "waiting_time_diff_ci", "collision_mcnemar_p",

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 from analysis.drivers import imm_error, load_cases, mean_error
 from cli.main import app
 from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, with_overrides
-from recordings.batch import run_batch
 from recordings.run import RunDirectory
+from recordings.runner.local import run_batch
 
 
 def pomcp_run(root: Path, seed: int, episodes: int) -> Path:

@@ -199,7 +199,7 @@ def test_stopping_a_pool_leaves_no_thread_for_the_exit_hook_to_wake() -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from recordings.batch import stop_pool
+    from recordings.runner.local import stop_pool
 
     pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
     futures = [pool.submit(sleep_then_return, 30.0) for _ in range(4)]

@@ -15,8 +15,9 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from intersect.seeds import episode_seed
-from recordings import sweep as sw
 from recordings.run import RunDirectory
+from recordings.runner import sweep as sw
+from recordings.runner.experiment import load_experiment, point_seed
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,18 +65,18 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str
 
 def test_points_seeds_and_run_directories(reference: tuple[Path, Path, str]) -> None:
     experiment, out, _ = reference
-    exp = sw.load_experiment(experiment)
+    exp = load_experiment(experiment)
     assert [p.name for p in exp.points] == ["ttc.threshold=3.5", "ttc.threshold=4.5"]
     for point in exp.points:
         run = RunDirectory(out / point.name)
         manifest = run.manifest()
-        assert manifest["run_seed"] == sw.point_seed(17, point.index) and not manifest["rrd"]
+        assert manifest["run_seed"] == point_seed(17, point.index) and not manifest["rrd"]
         assert [e["seed"] for e in manifest["episodes"]] == [episode_seed(point.seed, j) for j in range(3)]
         assert len(run.completed()) == 3 and manifest["config"]["ttc"]["threshold"] == point.config.ttc.threshold
         assert not list((out / point.name / "episodes").glob("*.rrd"))
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == [p.name for p in exp.points]
     # --episodes is a prefix of the same grid: the first episodes keep their seeds
-    quick = sw.load_experiment(experiment, episodes=1)
+    quick = load_experiment(experiment, episodes=1)
     assert [p.seed for p in quick.points] == [p.seed for p in exp.points]
 
 
@@ -83,7 +84,7 @@ def test_ray_backend_gives_the_same_metrics_with_long_lived_workers(reference: t
                                                                      tmp_path: Path) -> None:
     pytest.importorskip("ray")
     experiment, _, expected = reference
-    exp = sw.load_experiment(experiment)
+    exp = load_experiment(experiment)
     out = tmp_path / "ray"
     tasks = sw.tasks_for(exp, out, sw.prepare(exp, out, exp.points, resume=False))
     workers = set()
@@ -180,9 +181,9 @@ def test_shipped_experiment_files_parse() -> None:
     expected = {"table4_right": 3, "table5_left": 3, "fig4_ttc_threshold": 11, "fig5_tradeoff": 17,
                 "fig6_density": 18}
     for name, count in expected.items():
-        exp = sw.load_experiment(ROOT / "experiments" / f"{name}.toml")
+        exp = load_experiment(ROOT / "experiments" / f"{name}.toml")
         assert exp.episodes == 1000 and len(exp.points) == count and exp.name == name
-    fig5 = sw.load_experiment(ROOT / "experiments" / "fig5_tradeoff.toml")
+    fig5 = load_experiment(ROOT / "experiments" / "fig5_tradeoff.toml")
     paper = [p for p in fig5.points if p.name == "policy=pomcp,reward=cost=4.99"][0]
     assert paper.config.reward == type(paper.config.reward)()  # Table III itself
 
@@ -190,8 +191,8 @@ def test_shipped_experiment_files_parse() -> None:
 def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path: Path) -> None:
     from analysis.report import PLACEHOLDER, build_report
     from intersect.config import EpisodeConfig
-    from recordings.batch import run_batch
     from recordings.run import RunDirectory
+    from recordings.runner.local import run_batch
 
     root = tmp_path / "ttc"
     config = EpisodeConfig(scenario="right", policy="ttc").validate()
@@ -205,7 +206,7 @@ def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path
 
 @pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.toml")), ids=lambda p: p.stem)
 def test_every_shipped_experiment_loads_and_its_points_validate(path: Path) -> None:
-    experiment = sw.load_experiment(path)
+    experiment = load_experiment(path)
     assert experiment.points and experiment.episodes >= (30 if path.stem.startswith("tune_") else 100)
     names = [p.name for p in experiment.points]
     seeds = {p.seed for p in experiment.points}
