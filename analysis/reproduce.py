@@ -19,7 +19,7 @@ from intersect.seeds import EpisodeSeeds
 from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
 from recordings.mcap_writer import McapRecorder
 from recordings.memory import MemoryRecorder
-from recordings.rerun_writer import RerunRecorder
+from recordings.rerun.recorder import RerunRecorder
 
 TOPICS = ("/truth", "/decision", "/episode")
 POSITION_TOL = 2e-4  # m: the .mcap's truth is rounded to 0.1 mm

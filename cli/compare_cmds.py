@@ -49,7 +49,7 @@ def browse(
     every episode's metrics and failure class, each row a link to the episode."""
     from analysis.browse import COLUMNS, BrowseError, dataset_names, episode_table, label, metrics_of, select
     from recordings.catalog import RANK, CatalogEpisode, serve, wait_forever
-    from recordings.rerun_writer import recording_id
+    from recordings.rerun.properties import recording_id
     from recordings.viewer import ViewerError, open_url, rrd_for, screenshot_url
 
     runs: dict[str, list[CatalogEpisode]] = {}

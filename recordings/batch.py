@@ -21,7 +21,7 @@ from typing import Any
 from intersect.config import EpisodeConfig, from_dict, to_dict
 from intersect.episode import run_episode
 from recordings.mcap_writer import McapRecorder
-from recordings.rerun_writer import RerunRecorder
+from recordings.rerun.recorder import RerunRecorder
 from recordings.run import PlannedEpisode, rrd_file
 
 

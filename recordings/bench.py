@@ -18,7 +18,7 @@ from intersect.episode import Recorder, run_episode
 from intersect.seeds import episode_seed
 from recordings.mcap_writer import McapRecorder
 from recordings.memory import MemoryRecorder
-from recordings.rerun_writer import RerunRecorder
+from recordings.rerun.recorder import RerunRecorder
 
 RecorderFactory = Callable[[Path, str], list[Recorder]]
 TARGET = 0.10  # issue 5: recording costs under 10% of a POMCP episode's wall time

@@ -23,7 +23,8 @@ from typing import Any
 import rerun as rr
 
 from recordings.blueprint import WORLD
-from recordings.rerun_writer import APP_ID, cleanup_recordings
+from recordings.rerun import private_api
+from recordings.rerun.properties import APP_ID
 
 METRICS_LAYER = "metrics"
 RANK = "rank"  # the row order asked for (--sort), kept as a property the table sorts by
@@ -66,7 +67,7 @@ def write_metrics_layer(episode: CatalogEpisode, folder: Path) -> Path:
         rec.disconnect()
     finally:
         del rec
-        cleanup_recordings()
+        private_api.cleanup_recordings()
     return path
 
 

@@ -18,15 +18,11 @@ import rerun as rr
 from intersect.network import cache_dir
 from recordings.blueprint import PLOTS, WORLD
 from recordings.mcap_reader import RecordingError, read_episode
-from recordings.rerun_writer import (
-    APP_ID,
-    box_filled,
-    box_strips,
-    cleanup_recordings,
-    save_with_blueprint,
-    send_property,
-    time_columns,
-)
+from recordings.rerun import private_api
+from recordings.rerun.buffer import time_columns
+from recordings.rerun.properties import APP_ID, send_property
+from recordings.rerun.recorder import save_with_blueprint
+from recordings.rerun.shapes import box_filled, box_strips
 
 GHOST_COLOUR = (255, 150, 30)
 GHOST = f"{WORLD}/ghost"
@@ -84,7 +80,7 @@ def write_ghost(rrd_a: Path, truth_b: list[dict[str, Any]], decisions_b: list[di
         rec.disconnect()
     finally:
         del rec
-        cleanup_recordings()
+        private_api.cleanup_recordings()
 
 
 def send_ghost(rec: rr.RecordingStream, truth: list[dict[str, Any]], decisions: list[dict[str, Any]],

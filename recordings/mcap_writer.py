@@ -8,7 +8,6 @@ import json
 import math
 import operator
 import os
-import subprocess
 import time
 from pathlib import Path
 from typing import IO, Any
@@ -18,36 +17,9 @@ import orjson
 from mcap.writer import CompressionType, Writer
 
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
-from intersect.geometry import EgoPath
 from recordings.interactions import Interaction, InteractionTracker
+from recordings.provenance import git_commit, path_json
 from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS, part_path
-
-
-@functools.cache
-def git_commit() -> str:
-    """The source's commit, asked of git once per process."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).resolve().parent, check=False)
-        return out.stdout.strip() or "unknown"
-    except OSError:
-        return "unknown"
-
-
-def path_json(path: EgoPath) -> str:
-    """`json.dumps(path.to_dict())` (~15 KB), built once per path: the episodes of a run share it."""
-    key = (path.s.tobytes(), path.x.tobytes(), path.y.tobytes(), path.heading.tobytes(), path.s_entry,
-           path.s_exit, path.s_goal)
-    text = _PATH_JSON.get(key)
-    if text is None:
-        if len(_PATH_JSON) >= 8:
-            _PATH_JSON.clear()
-        text = _PATH_JSON[key] = json.dumps(path.to_dict())
-    return text
-
-
-_PATH_JSON: dict[tuple[Any, ...], str] = {}
-
 
 BOX_FIELDS = ("x", "y", "heading", "speed", "accel", "length", "width")
 _EGO_KEYS = ("s", *BOX_FIELDS)

@@ -23,7 +23,7 @@ from intersect.policies.base import Decision
 from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, CarState, EgoState, Measurement, Observation, Track, WorldState
 from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
-from recordings.rerun_writer import RerunRecorder
+from recordings.rerun.recorder import RerunRecorder
 from recordings.schema import META_RESULT
 
 LOOP_EVENTS = ("collision", "success", "timeout")  # the loop's; "<kind>_for_ego" events are the writers'

@@ -54,9 +54,9 @@ def rrd_for(episode: str | Path) -> Path:
 
 def viewer_binary() -> Path:
     """The real viewer executable shipped in rerun-sdk's `rerun_cli` package."""
-    import rerun_cli
+    from recordings.rerun.private_api import viewer_binary_path
 
-    binary = Path(rerun_cli.__file__).parent / "rerun"
+    binary = viewer_binary_path()
     if not binary.is_file():
         raise ViewerError(f"the rerun viewer binary is missing ({binary}): reinstall rerun-sdk")
     return binary

@@ -18,10 +18,12 @@ machine's speed moves by 10-30% between runs).
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
+import io
 import statistics
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 import warnings
@@ -37,14 +39,16 @@ warnings.filterwarnings("ignore", message=".*pyarrow.*")
 from intersect.config import EpisodeConfig, with_overrides  # noqa: E402
 from intersect.episode import Recorder, run_episode  # noqa: E402
 from intersect.seeds import episode_seed  # noqa: E402
-from recordings import mcap_writer, rerun_writer  # noqa: E402
+from recordings import mcap_writer  # noqa: E402
 from recordings.bench import replay  # noqa: E402
 from recordings.memory import MemoryRecorder  # noqa: E402
+from recordings.rerun import buffer, private_api, recorder  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PHASES: dict[str, list[float]] = defaultdict(list)
-RRD_PHASES = ("build_buffer", "save_with_blueprint", "log_static_map", "send_buffer", "send_shapes",
-              "send_scalars", "send_metadata", "cleanup_recordings", "_fsync")
+RRD_PHASES = {recorder: ("build_buffer", "save_with_blueprint", "log_static_map", "send_buffer", "send_metadata",
+                         "_fsync"),
+              buffer: ("send_shapes", "send_scalars"), private_api: ("cleanup_recordings",)}  # where each is called
 
 
 @contextmanager
@@ -56,57 +60,68 @@ def phase(name: str) -> Iterator[None]:
 
 def instrument() -> None:
     """Wrap the .rrd writer's end() phases so that each one's time is kept."""
-    for name in RRD_PHASES:
-        original = getattr(rerun_writer, name)
+    for module, names in RRD_PHASES.items():
+        for name in names:
+            original = getattr(module, name)
 
-        def timed(*args: Any, _original: Any = original, _name: str = name, **kwargs: Any) -> Any:
-            with phase(f"rrd.{_name}"):
-                return _original(*args, **kwargs)
+            def timed(*args: Any, _original: Any = original, _name: str = name, **kwargs: Any) -> Any:
+                with phase(f"rrd.{_name}"):
+                    return _original(*args, **kwargs)
 
-        setattr(rerun_writer, name, timed)
+            setattr(module, name, timed)
 
 
-def replay_phases(recorder: Any, capture: MemoryRecorder, label: str) -> None:
+def replay_phases(writer: Any, capture: MemoryRecorder, label: str) -> None:
     assert capture.header is not None and capture.result is not None
     with phase(f"{label}.begin"):
-        recorder.begin(capture.header)
+        writer.begin(capture.header)
     with phase(f"{label}.on_step"):
         for record in capture.records:
-            recorder.on_step(record)
+            writer.on_step(record)
     with phase(f"{label}.end"):
-        recorder.end(capture.result)
+        writer.end(capture.result)
 
 
 def by_phase(captures: list[MemoryRecorder], repeats: int, root: Path) -> None:
     instrument()
-    replay_phases(rerun_writer.RerunRecorder(root / "warm.rrd"), captures[0], "warm")
+    replay_phases(recorder.RerunRecorder(root / "warm.rrd"), captures[0], "warm")
     PHASES.clear()
     for repeat in range(repeats):
         for index, capture in enumerate(captures):
             replay_phases(mcap_writer.McapRecorder(root / f"{repeat}-{index}.mcap"), capture, "mcap")
-            replay_phases(rerun_writer.RerunRecorder(root / f"{repeat}-{index}.rrd"), capture, "rrd")
+            replay_phases(recorder.RerunRecorder(root / f"{repeat}-{index}.rrd"), capture, "rrd")
 
 
-def module_at(revision: str, module: str) -> ModuleType:
-    """`recordings.<module>` as it was at `revision`, imported under another name."""
-    source = subprocess.run(["git", "show", f"{revision}:recordings/{module}.py"], cwd=ROOT, check=True,
-                            capture_output=True, text=True).stdout
+def writers_at(revision: str) -> tuple[ModuleType, ModuleType]:
+    """The .rrd and .mcap writer modules of `revision`: its `recordings` package, extracted and
+    imported beside the worktree's (whose modules are put back in sys.modules afterwards)."""
     folder = Path(tempfile.mkdtemp(prefix="intersect-ab-"))
-    path = folder / f"{module}_at_revision.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    assert spec is not None and spec.loader is not None
-    loaded = importlib.util.module_from_spec(spec)
-    sys.modules[path.stem] = loaded
-    spec.loader.exec_module(loaded)
-    return loaded
+    archive = subprocess.run(["git", "archive", revision, "recordings"], cwd=ROOT, check=True,
+                             capture_output=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(folder, filter="data")
+    rrd_module = "recordings.rerun.recorder" if (folder / "recordings/rerun/recorder.py").is_file() \
+        else "recordings.rerun_writer"  # the single-module writer before the split
+    saved = _pop_recordings()
+    sys.path.insert(0, str(folder))
+    try:
+        return importlib.import_module(rrd_module), importlib.import_module("recordings.mcap_writer")
+    finally:
+        sys.path.remove(str(folder))
+        _pop_recordings()
+        sys.modules.update(saved)
+
+
+def _pop_recordings() -> dict[str, ModuleType]:
+    names = [name for name in sys.modules if name == "recordings" or name.startswith("recordings.")]
+    return {name: sys.modules.pop(name) for name in names}
 
 
 def against(captures: list[MemoryRecorder], repeats: int, root: Path, revision: str) -> None:
-    old_rrd, old_mcap = module_at(revision, "rerun_writer"), module_at(revision, "mcap_writer")
+    old_rrd, old_mcap = writers_at(revision)
     writers: dict[str, Callable[[Path], Recorder]] = {
         f"rrd@{revision}": lambda p: old_rrd.RerunRecorder(p.with_suffix(".rrd")),
-        "rrd@worktree": lambda p: rerun_writer.RerunRecorder(p.with_suffix(".rrd")),
+        "rrd@worktree": lambda p: recorder.RerunRecorder(p.with_suffix(".rrd")),
         f"mcap@{revision}": lambda p: old_mcap.McapRecorder(p.with_suffix(".mcap")),
         "mcap@worktree": lambda p: mcap_writer.McapRecorder(p.with_suffix(".mcap")),
     }

@@ -18,7 +18,8 @@ from intersect.config import EpisodeConfig
 from recordings.batch import run_batch
 from recordings.catalog import CatalogEpisode, metric_column, serve
 from recordings.mcap_reader import read_episode
-from recordings.rerun_writer import decision_markdown, recording_id
+from recordings.rerun.entities import decision_markdown
+from recordings.rerun.properties import recording_id
 from recordings.rrd_reader import read_rrd
 from recordings.run import RunDirectory
 from recordings.viewer import rrd_for, vulkan_missing

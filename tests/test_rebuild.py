@@ -13,7 +13,7 @@ from intersect.episode import run_episode
 from recordings.mcap_reader import RecordingError
 from recordings.mcap_writer import McapRecorder
 from recordings.rebuild import rebuild_rrd, rebuilt_rrd
-from recordings.rerun_writer import RerunRecorder
+from recordings.rerun.recorder import RerunRecorder
 from recordings.rrd_reader import read_rrd, verify_rrd
 from recordings.viewer import rrd_for
 

@@ -22,7 +22,8 @@ from recordings.interactions import InteractionTracker
 from recordings.mcap_reader import RecordingError, iter_episodes, read_episode
 from recordings.mcap_writer import McapRecorder
 from recordings.memory import MemoryRecorder as KeptEpisode
-from recordings.rerun_writer import RerunRecorder, recording_id
+from recordings.rerun.properties import recording_id
+from recordings.rerun.recorder import RerunRecorder
 from recordings.rrd_reader import RrdRecording, read_rrd, verify_rrd
 
 REPO = Path(__file__).resolve().parents[1]
