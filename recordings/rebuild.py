@@ -15,7 +15,7 @@ from intersect.network import cache_dir
 from recordings.codec import decode_episode
 from recordings.history import read_history
 from recordings.mcap_reader import RecordingError
-from recordings.rerun_writer import RerunRecorder
+from recordings.rerun.recorder import RerunRecorder
 
 
 def rebuilt_rrd(mcap: str | Path) -> Path:

@@ -9,7 +9,7 @@ from intersect.config import EpisodeConfig
 from intersect.episode import EpisodeResult, Recorder, StepRecord, run_episode
 from recordings.mcap_writer import McapRecorder
 from recordings.memory import MemoryRecorder
-from recordings.rerun_writer import RerunRecorder
+from recordings.rerun.recorder import RerunRecorder
 
 
 def rerun_episode(config: EpisodeConfig, episode_seed: int, episode_id: str, out: Path | None = None,
