@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import tomllib
 import types
 import typing
@@ -16,10 +17,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 Scenario = Literal["right", "left"]
-PolicyName = Literal["ttc", "random", "pomcp", "go", "pomcpow"]
 
 SCENARIOS: tuple[str, ...] = ("right", "left")
-POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go", "pomcpow")
+POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go", "pomcpow")  # built in, configured by their sections
+# Any other policy is named `package.module:Name` or by an installed `intersect.policies` entry point
+# (intersect.policies.registry), and is configured by `policy_config`.
+POLICY_NAME = re.compile(r"^[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?$")
 
 
 class ConfigError(ValueError):
@@ -227,7 +230,7 @@ class EpisodeConfig:
     """Everything that determines an episode, given its seed."""
 
     scenario: Scenario = "right"
-    policy: PolicyName = "ttc"
+    policy: str = "ttc"  # one of POLICIES, an installed policy's name, or package.module:Name
     actions: tuple[float, ...] = (-4.0, -2.0, 0.0, 2.0)  # m/s^2
     world: WorldConfig = field(default_factory=WorldConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
@@ -237,17 +240,34 @@ class EpisodeConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     pomcpow: PomcpowConfig = field(default_factory=PomcpowConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    # An external policy's settings (docs/policies.md), `period` among them; empty for the built-in
+    # policies, and then left out of `to_dict`, so their recordings are as before.
+    policy_config: dict[str, Any] = field(default_factory=dict)
 
     def decision_period(self) -> float:
         """Seconds between the active policy's decisions (and sensor measurements)."""
-        return {"ttc": self.ttc.period, "go": self.ttc.period, "random": self.random.period,
-                "pomcp": self.planner.period, "pomcpow": self.planner.period}[self.policy]
+        builtin = {"ttc": self.ttc.period, "go": self.ttc.period, "random": self.random.period,
+                   "pomcp": self.planner.period, "pomcpow": self.planner.period}
+        if self.policy in builtin:
+            return builtin[self.policy]
+        if "period" not in self.policy_config:
+            raise ConfigError(f"policy {self.policy!r} has no policy_config.period: settle the config first "
+                              "(intersect.policies.registry.settle)")
+        return float(self.policy_config["period"])
 
     def validate(self) -> EpisodeConfig:
+        """Check every field, without importing an external policy (recordings are read where their
+        policy is not installed): `intersect.policies.registry.settle` checks the policy itself."""
         if self.scenario not in SCENARIOS:
             raise ConfigError(f"unknown scenario {self.scenario!r}: use one of {', '.join(SCENARIOS)}")
-        if self.policy not in POLICIES:
-            raise ConfigError(f"unknown policy {self.policy!r}: use one of {', '.join(POLICIES)}")
+        if not isinstance(self.policy, str) or not POLICY_NAME.match(self.policy):
+            raise ConfigError(f"unknown policy {self.policy!r}: use one of {', '.join(POLICIES)}, an installed "
+                              "policy's name (`intersect policies`), or package.module:Name")
+        if not isinstance(self.policy_config, dict):
+            raise ConfigError(f"policy_config must be a table of fields, got {self.policy_config!r}")
+        if self.policy in POLICIES and self.policy_config:
+            raise ConfigError(f"policy_config.{sorted(self.policy_config)[0]} is set, but policy {self.policy} takes "
+                              f"no policy_config: its settings are `intersect config`'s {self.policy} keys")
         from intersect.limits import problems
 
         problem = next(problems(self), None)
@@ -257,8 +277,11 @@ class EpisodeConfig:
 
 
 def to_dict(config: Any) -> dict[str, Any]:
-    """The config as plain JSON-able data (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(config)))
+    """The config as plain JSON-able data (tuples become lists); an empty policy_config left out."""
+    data = json.loads(json.dumps(dataclasses.asdict(config)))
+    if isinstance(config, EpisodeConfig) and not config.policy_config:
+        del data["policy_config"]
+    return data
 
 
 def _coerce(value: Any, hint: Any, key: str) -> Any:
@@ -266,7 +289,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     if dataclasses.is_dataclass(hint):
         if not isinstance(value, dict):
             raise ConfigError(f"{key} must be a table of fields, got {value!r}")
-        return _from_mapping(hint, value, key)
+        return from_mapping(hint, value, key)
     if origin is Literal:
         if value not in typing.get_args(hint):
             allowed = ", ".join(map(str, typing.get_args(hint)))
@@ -291,12 +314,16 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         return value
     if hint is str:
         return str(value)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a table of fields, got {value!r}")
+        return value
     if isinstance(hint, types.UnionType):
         return value
     return value
 
 
-def _from_mapping(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
+def from_mapping(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
     hints = typing.get_type_hints(cls)
     names = {f.name for f in fields(cls)}
     unknown = set(data) - names
@@ -309,7 +336,7 @@ def _from_mapping(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
 
 def from_dict(data: dict[str, Any]) -> EpisodeConfig:
     """Rebuild a config from `to_dict` output (for example, from a recording)."""
-    return _from_mapping(EpisodeConfig, data).validate()
+    return from_mapping(EpisodeConfig, data).validate()
 
 
 def parse_value(text: str) -> Any:
@@ -321,9 +348,18 @@ def parse_value(text: str) -> Any:
 
 
 def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeConfig:
-    """Apply dotted-key overrides (`{"planner.queries": 500}`), checking keys and types."""
+    """Apply dotted-key overrides (`{"planner.queries": 500}`), checking keys and types; an external
+    policy is imported and its policy_config checked and completed with its defaults."""
+    from intersect.policies.registry import settle
+
     data = to_dict(config)
+    data.setdefault("policy_config", {})
+    if "policy" in overrides and overrides["policy"] != data["policy"]:
+        data["policy_config"] = {}  # another policy: the previous one's settings do not carry over
     for key, value in overrides.items():
+        if key.startswith("policy_config."):
+            _policy_config_table(data["policy_config"], key)[key.split(".")[-1]] = value
+            continue
         node = data
         parts = key.split(".")
         for part in parts[:-1]:
@@ -333,7 +369,18 @@ def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeC
         if parts[-1] not in node or isinstance(node[parts[-1]], dict):
             raise ConfigError(f"unknown config key {key!r}: see `intersect config` for all keys")
         node[parts[-1]] = value
-    return from_dict(data)
+    return settle(from_dict(data))
+
+
+def _policy_config_table(table: dict[str, Any], key: str) -> dict[str, Any]:
+    """The (nested) table of policy_config a dotted key's value goes in, made if missing (the
+    policy checks the keys themselves)."""
+    node = table
+    for part in key.split(".")[1:-1]:
+        if not isinstance(node.setdefault(part, {}), dict):
+            raise ConfigError(f"config key {key!r}: {part} is a value, not a table")
+        node = node[part]
+    return node
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:

@@ -18,7 +18,8 @@ import numpy as np
 from intersect.belief import BeliefTracker, PredictionError, PredictionLedger, predict_tracks
 from intersect.config import EpisodeConfig, to_dict
 from intersect.geometry import EgoPath
-from intersect.policies import Decision, make_policy
+from intersect.policies import Decision, Policy, make_policy
+from intersect.policies.registry import settle
 from intersect.seeds import EpisodeSeeds
 from intersect.sensor import Sensor
 from intersect.state import Belief, Observation, WorldState
@@ -125,67 +126,149 @@ def _on_grid(t: float, period: float) -> bool:
     return abs(t / period - round(t / period)) < 1e-6
 
 
-def run_episode(config: EpisodeConfig, seed: int, recorders: list[Recorder] | tuple[Recorder, ...] = (),
-                episode_id: str = "episode") -> EpisodeResult:
-    """Run one episode to success, collision or timeout, handing every step to the recorders."""
-    config.validate()
-    wall0 = time.perf_counter()
-    seeds = EpisodeSeeds.derive(seed)
-    world = SumoWorld(config, seeds.sumo)
-    try:
-        sensor = Sensor(config.sensor, np.random.default_rng(seeds.sensor))
-        tracker = BeliefTracker(config.belief, config.sensor)
-        ledger = PredictionLedger(config.belief.prediction_dt)
-        policy = make_policy(config)
-        policy.reset(world.path, np.random.default_rng(seeds.policy))
-        header = EpisodeHeader(episode_id, to_dict(config), seeds, world.path, software_versions(),
+@dataclass(frozen=True)
+class DecisionPoint:
+    """A step at which the sensor has measured and the belief updated: a decision is due. `final`:
+    the episode ends at this step (the decision is recorded, and has no effect)."""
+
+    truth: WorldState
+    observation: Observation
+    belief: Belief
+    events: tuple[Event, ...]
+
+    @property
+    def final(self) -> bool:
+        return bool(self.events)
+
+
+class EpisodeStepper:
+    """THE episode loop, advanced one decision at a time: `run_episode` drives it with a policy,
+    `intersect.env.IntersectionEnv` with an agent's actions. Per SUMO step: the sensor and belief
+    (on decision steps), prediction scoring, the outcome check, one StepRecord to every recorder.
+
+    `start()` returns the first DecisionPoint; `act(decision)` records the pending step with it,
+    drives the world under it to the next decision point (returned) or to the episode's end (None;
+    then `result` holds the outcome and every recorder has ended). Leaving the `with` block before
+    the end aborts the recorders (no partial file stays) and closes the world.
+    """
+
+    def __init__(self, config: EpisodeConfig, seed: int, recorders: list[Recorder] | tuple[Recorder, ...] = (),
+                 episode_id: str = "episode") -> None:
+        self.config = config.validate()
+        self.wall0 = time.perf_counter()
+        self.episode_id = episode_id
+        self.recorders = tuple(recorders)
+        self.seeds = EpisodeSeeds.derive(seed)
+        self.period = config.decision_period()
+        self.every = int(round(self.period / config.world.step_length))
+        self.world = SumoWorld(config, self.seeds.sumo)
+        self.path = self.world.path
+        self.sensor = Sensor(config.sensor, np.random.default_rng(self.seeds.sensor))
+        self.tracker = BeliefTracker(config.belief, config.sensor)
+        self.ledger = PredictionLedger(config.belief.prediction_dt)
+        self.n_decisions = 0
+        self.result: EpisodeResult | None = None
+        self._pending: tuple[DecisionPoint, dict[str, np.ndarray] | None, tuple[PredictionError, ...]] | None = None
+        self._open = True
+
+    def __enter__(self) -> EpisodeStepper:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, *_: object) -> None:
+        if self._open:
+            self.abort()
+
+    def start(self) -> DecisionPoint | None:
+        """Hand the header to the recorders and run to the first decision point."""
+        header = EpisodeHeader(self.episode_id, to_dict(self.config), self.seeds, self.path, software_versions(),
                                time.time())
-        for r in recorders:
+        for r in self.recorders:
             r.begin(header)
-        period = config.decision_period()
-        every = int(round(period / config.world.step_length))
-        truth = world.state()
-        decision = Decision(0.0)
-        n_decisions = 0
+        return self._advance(self.world.state())
+
+    def act(self, decision: Decision) -> DecisionPoint | None:
+        """Record the pending decision point with `decision`; run under it to the next one (or the end)."""
+        if self._pending is None:
+            raise RuntimeError("act() without a pending decision point: the episode has ended or not started")
+        point, predictions, errors = self._pending
+        self._pending = None
+        index = self.n_decisions
+        self.n_decisions += 1
+        self._record(StepRecord(point.truth, point.observation, point.belief, predictions, decision, index, errors,
+                                point.events))
+        if point.final:
+            return self._end(point.truth, point.events)
+        return self._advance(self.world.step(decision.accel), decision.accel)
+
+    def _advance(self, truth: WorldState, accel: float = 0.0) -> DecisionPoint | None:
+        """From `truth`, SUMO step by SUMO step under `accel`, to the next decision point or the end."""
         while True:
-            observation = belief = predictions = None
-            index = None
-            if truth.step % every == 0:
-                observation = sensor.measure(truth)
-                belief = tracker.update(observation, period)
-                if _on_grid(truth.t, config.belief.prediction_dt):
-                    predictions = predict_tracks(belief, config.belief)
-                    ledger.add(truth.t, predictions)
-                decision = policy.decide(belief, observation)
-                index = n_decisions
-                n_decisions += 1
-            errors = tuple(ledger.observe(truth.t, {c.id: (c.x, c.y) for c in truth.cars}))
-            events = _outcome_events(config, world.path, truth)
-            record = StepRecord(truth, observation, belief, predictions,
-                                decision if index is not None else None, index, errors, events)
-            for r in recorders:
-                r.on_step(record)
+            if truth.step % self.every == 0:
+                observation = self.sensor.measure(truth)
+                belief = self.tracker.update(observation, self.period)
+                predictions = None
+                if _on_grid(truth.t, self.config.belief.prediction_dt):
+                    predictions = predict_tracks(belief, self.config.belief)
+                    self.ledger.add(truth.t, predictions)
+                errors = self._errors(truth)
+                point = DecisionPoint(truth, observation, belief, _outcome_events(self.config, self.path, truth))
+                self._pending = (point, predictions, errors)
+                return point
+            events = _outcome_events(self.config, self.path, truth)
+            self._record(StepRecord(truth, prediction_errors=self._errors(truth), events=events))
             if events:
-                break
-            truth = world.step(decision.accel)
+                return self._end(truth, events)
+            truth = self.world.step(accel)
+
+    def _errors(self, truth: WorldState) -> tuple[PredictionError, ...]:
+        return tuple(self.ledger.observe(truth.t, {c.id: (c.x, c.y) for c in truth.cars}))
+
+    def _record(self, record: StepRecord) -> None:
+        for r in self.recorders:
+            r.on_step(record)
+
+    def _end(self, truth: WorldState, events: tuple[Event, ...]) -> DecisionPoint | None:
         final = events[0]
         result = EpisodeResult(
-            episode_id=episode_id, outcome=final.kind,  # type: ignore[arg-type]
+            episode_id=self.episode_id, outcome=final.kind,  # type: ignore[arg-type]
             t_end=truth.t, time_to_cross=truth.t if final.kind == "success" else None,
             collision_with=final.other_id if final.kind == "collision" else None,
-            steps=truth.step, decisions=n_decisions, wall_time=time.perf_counter() - wall0,
+            steps=truth.step, decisions=self.n_decisions, wall_time=time.perf_counter() - self.wall0,
             events=events)
-    except BaseException:
-        for r in recorders:
-            r.abort()
-        raise
-    finally:
-        world.close()
-    try:
-        for r in recorders:
-            r.end(result)
-    except BaseException:  # a full disk, say: no recorder leaves a partial file behind
-        for r in recorders:
-            r.abort()
-        raise
-    return result
+        self._open = False
+        self.world.close()
+        try:
+            for r in self.recorders:
+                r.end(result)
+        except BaseException:  # a full disk, say: no recorder leaves a partial file behind
+            for r in self.recorders:
+                r.abort()
+            raise
+        self.result = result
+        return None
+
+    def abort(self) -> None:
+        """Stop the episode before its end: the recorders abort, the world closes."""
+        self._open = False
+        self._pending = None
+        try:
+            for r in self.recorders:
+                r.abort()
+        finally:
+            self.world.close()
+
+
+def run_episode(config: EpisodeConfig, seed: int, recorders: list[Recorder] | tuple[Recorder, ...] = (),
+                episode_id: str = "episode", policy: Policy | None = None) -> EpisodeResult:
+    """Run one episode to success, collision or timeout, handing every step to the recorders. The
+    policy is the config's (built here, in this process), unless one is given."""
+    config = settle(config)
+    with EpisodeStepper(config, seed, recorders, episode_id) as stepper:
+        if policy is None:
+            policy = make_policy(config)
+        policy.reset(stepper.path, np.random.default_rng(stepper.seeds.policy))
+        point = stepper.start()
+        while point is not None:
+            point = stepper.act(policy.decide(point.belief, point.observation))
+    assert stepper.result is not None
+    return stepper.result

@@ -190,6 +190,20 @@ def _periods(config: Any) -> Iterator[str]:
             yield f"{key}={value} must be a positive multiple of world.step_length={step}"
 
 
+POLICY_PERIOD = positive(10.0, "s")
+
+
+def _policy_period(config: Any) -> Iterator[str]:
+    """An external policy's period (policy_config.period), when given: in range, on the SUMO step."""
+    period = config.policy_config.get("period")
+    if period is None:
+        return
+    if not is_number(period) or not POLICY_PERIOD.allows(period):
+        yield f"policy_config.period={period!r} is outside the allowed range {POLICY_PERIOD}"
+    elif not _multiple(period, step := config.world.step_length):
+        yield f"policy_config.period={period} must be a positive multiple of world.step_length={step}"
+
+
 def _actions(config: Any) -> Iterator[str]:
     if len(set(config.actions)) != len(config.actions):
         yield f"actions={list(config.actions)} repeats a value: give each acceleration once"
@@ -202,7 +216,7 @@ def _decelerations(config: Any) -> Iterator[str]:
                "the emergency deceleration must be at least the comfortable one")
 
 
-RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _actions, _decelerations]
+RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _policy_period, _actions, _decelerations]
 
 
 def problems(config: Any) -> Iterator[str]:

@@ -1,14 +1,19 @@
-"""Policies: TTC threshold, random, always-go, POMCP and POMCPOW, all behind one interface."""
+"""Policies: TTC threshold, random, always-go, POMCP and POMCPOW, all behind one interface; any
+other by `package.module:Name` or an installed entry point (intersect.policies.registry)."""
 
 from __future__ import annotations
 
-from intersect.config import EpisodeConfig
+from intersect.config import POLICIES, EpisodeConfig
 from intersect.policies.base import Decision, Policy
 
 __all__ = ["Decision", "Policy", "make_policy"]
 
 
 def make_policy(config: EpisodeConfig) -> Policy:
+    if config.policy not in POLICIES:
+        from intersect.policies.registry import build_external
+
+        return build_external(config)
     if config.policy == "ttc":
         from intersect.policies.ttc import TTCPolicy
 
