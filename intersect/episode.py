@@ -186,17 +186,20 @@ class EpisodeStepper:
             r.begin(header)
         return self._advance(self.world.state())
 
-    def act(self, decision: Decision) -> DecisionPoint | None:
-        """Record the pending decision point with `decision`; run under it to the next one (or the end)."""
+    def act(self, decision: Decision | None) -> DecisionPoint | None:
+        """Record the pending decision point with `decision`; run under it to the next one (or the
+        end). None: no decision at a final point (an agent is not asked once its episode ended)."""
         if self._pending is None:
             raise RuntimeError("act() without a pending decision point: the episode has ended or not started")
         point, predictions, errors = self._pending
+        if decision is None and not point.final:
+            raise RuntimeError("act(None) is only for the final step: the world needs an acceleration")
         self._pending = None
-        index = self.n_decisions
-        self.n_decisions += 1
+        index = None if decision is None else self.n_decisions
+        self.n_decisions += decision is not None
         self._record(StepRecord(point.truth, point.observation, point.belief, predictions, decision, index, errors,
                                 point.events))
-        if point.final:
+        if point.final or decision is None:
             return self._end(point.truth, point.events)
         return self._advance(self.world.step(decision.accel), decision.accel)
 

@@ -120,10 +120,15 @@ class RunDirectory:
 
         planned = plan_episodes(run_seed, episodes)
         (self.root / "episodes").mkdir(parents=True, exist_ok=True)
-        manifest = {"format": RUN_FORMAT, "run_seed": run_seed, "config": to_dict(config),
-                    "versions": software_versions(), "created_at": time.time(), "rrd": rrd}
-        atomic_write_text(self.manifest_path, manifest_text(manifest, planned))
+        self.write_manifest(config, run_seed, planned, rrd, software_versions(), time.time())
         return planned
+
+    def write_manifest(self, config: EpisodeConfig, run_seed: int, planned: Iterable[PlannedEpisode], rrd: bool,
+                       versions: dict[str, str], created_at: float) -> None:
+        """The manifest, whole or not at all (a run whose episodes arrive one by one rewrites it)."""
+        manifest = {"format": RUN_FORMAT, "run_seed": run_seed, "config": to_dict(config),
+                    "versions": versions, "created_at": created_at, "rrd": rrd}
+        atomic_write_text(self.manifest_path, manifest_text(manifest, planned))
 
     def manifest(self) -> dict[str, Any]:
         try:
