@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from intersect.config import EpisodeConfig, from_dict, with_overrides
+from intersect.config import POLICIES, EpisodeConfig, from_dict, with_overrides
 from intersect.geometry import EgoPath
 from intersect.state import Belief
 from recordings.mcap_reader import EpisodeRecording, read_episode
@@ -53,6 +53,10 @@ def decision_at(recording: EpisodeRecording, at: float) -> dict[str, Any]:
     if not decisions:
         raise ReplanError(f"{recording.path}: no decision at or before t={at} s")
     d = decisions[-1]
+    if d["policy"] not in POLICIES:
+        raise ReplanError(f"{recording.path}: the decision at t={d['t']} s is from policy {d['policy']!r}, not "
+                          "POMCP: replan re-plans POMCP decisions only; `intersect reproduce` re-runs the episode "
+                          "(with the policy importable here)")
     if "planner_seed" not in d["info"]:
         raise ReplanError(f"{recording.path}: the decision at t={d['t']} s is from policy {d['policy']!r}, "
                           "not POMCP (no planner_seed): only POMCP decisions can be re-planned")

@@ -13,8 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from intersect.config import from_dict, with_overrides
-from intersect.episode import Recorder, StepRecord, run_episode, software_versions
+from intersect.config import EpisodeConfig, from_dict, with_overrides
+from intersect.episode import EpisodeResult, EpisodeStepper, Recorder, StepRecord, run_episode, software_versions
+from intersect.policies import Decision
+from intersect.policies.registry import PolicyError
 from intersect.seeds import EpisodeSeeds
 from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
 from recordings.mcap_writer import McapRecorder
@@ -58,8 +60,10 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     recording = read_episode(path, topics=TOPICS)
     header = recording.header
     config = from_dict(header["config"])
-    if overrides:
-        config = with_overrides(config, overrides)
+    try:
+        config = with_overrides(config, overrides or {})
+    except PolicyError as err:
+        raise RecordingError(f"{path} cannot be re-run here: {err}") from None
     seeds = header["seeds"]
     if EpisodeSeeds.derive(seeds["episode"]).to_dict() != seeds:
         raise RecordingError(f"{path}: its seeds do not derive from its episode seed {seeds['episode']} as this "
@@ -70,7 +74,13 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     if out is not None:
         written = [out / f"{header['episode_id']}.mcap", *([out / f"{header['episode_id']}.rrd"] if rrd else [])]
         recorders += [McapRecorder(written[0]), *([RerunRecorder(written[1])] if rrd else [])]
-    result = run_episode(config, seeds["episode"], recorders, episode_id=header["episode_id"])
+    if config.policy == "agent":
+        result = replay_episode(config, seeds["episode"], recorders, header["episode_id"], recording)
+    else:
+        try:
+            result = run_episode(config, seeds["episode"], recorders, episode_id=header["episode_id"])
+        except PolicyError as err:
+            raise RecordingError(f"{path} cannot be re-run here: {err}") from None
     now = {k: getattr(result, k) for k in SUMMARY_KEYS}
     recorded = {k: recording.summary[k] for k in SUMMARY_KEYS}
     divergence = first_divergence(recording, capture.records)
@@ -81,6 +91,26 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     decisions = sum(r.decision is not None for r in capture.records[:steps])
     return Reproduction(str(path), header["episode_id"], dict(overrides or {}), recorded, now, steps, decisions,
                         divergence, versions, [str(p) for p in written])
+
+
+def replay_episode(config: EpisodeConfig, seed: int, recorders: list[Recorder], episode_id: str,
+                   recording: EpisodeRecording) -> EpisodeResult:
+    """An agent's episode (policy `agent`, recorded through intersect.env) with its recorded
+    decisions in place of the agent, which the recording does not hold: open loop, so with
+    overrides that move the world this is the same actions in other traffic, not the agent's
+    answer to it (past the recorded decisions, the last acceleration is held)."""
+    recorded = {d["step"]: Decision(float(d["accel"]), d["info"]) for d in recording.records("/decision")}
+    last = Decision(0.0, {})
+    with EpisodeStepper(config, seed, recorders, episode_id) as stepper:
+        point = stepper.start()
+        while point is not None:
+            decision = recorded.get(point.truth.step)
+            if decision is None and not point.final:
+                decision = Decision(last.accel, {"replayed": False})
+            last = decision or last
+            point = stepper.act(decision)
+    assert stepper.result is not None
+    return stepper.result
 
 
 def first_divergence(recording: EpisodeRecording, records: list[StepRecord]) -> Divergence | None:

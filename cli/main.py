@@ -79,8 +79,9 @@ def check_run_dir(run_dir: RunDirectory, cfg: EpisodeConfig, seed: int, episodes
 def run(
     scenario: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENARIOS)} (default: the --config "
                                                  "file's, else right)")] = None,
-    policy: Annotated[str | None, typer.Option(help=f"One of: {', '.join(POLICIES)} (default: the --config "
-                                               "file's, else ttc)")] = None,
+    policy: Annotated[str | None, typer.Option(help=f"One of: {', '.join(POLICIES)}; an installed policy's name "
+                                               "(`intersect policies`); or package.module:Name (docs/policies.md). "
+                                               "Default: the --config file's, else ttc")] = None,
     episodes: Annotated[int, typer.Option(help="Number of episodes")] = 10,
     seed: Annotated[int, typer.Option(help="Run seed: determines every episode's seeds")] = 0,
     density: Annotated[float | None, typer.Option(help="Vehicles entering per second, per direction")] = None,
@@ -98,6 +99,10 @@ def run(
     from recordings.lock import exclusive, missing_parents
 
     cfg = build_config(scenario, policy, density, config, set_ or [])
+    if cfg.policy == "agent":
+        from intersect.policies.agent import NOT_RUNNABLE
+
+        fail(NOT_RUNNABLE)
     check_run_options(episodes, workers, seed)
     missing_parents(out)
     check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
@@ -170,6 +175,23 @@ def metrics(
 def show_config() -> None:
     """Print the default configuration (every key `--set` accepts), as JSON."""
     print(json.dumps(to_dict(EpisodeConfig()), indent=2))
+
+
+@app.command("policies")
+@guarded
+def show_policies() -> None:
+    """List the policies `--policy` takes by name: built in, and installed (entry points of the group
+    `intersect.policies`); any other as package.module:Name (docs/policies.md)."""
+    from intersect.policies.registry import BUNDLED, ENTRY_POINT_GROUP, installed
+
+    for name in POLICIES:
+        print(f"{name:<12} built in")
+    for name, target in BUNDLED.items():
+        print(f"{name:<12} built in ({target}: a Gymnasium agent's decisions, through intersect.env)")
+    for name, target in sorted(installed().items()):
+        print(f"{name:<12} installed ({target})")
+    if not installed():
+        print(f"(no installed policy: a package adds one with an entry point in the group {ENTRY_POINT_GROUP})")
 
 
 from cli import prediction_cmds  # noqa: E402
