@@ -4,8 +4,8 @@ with `intersect run` like any policy.
 Method: the cross-entropy method (Rubinstein 1999) over the 6 weights of examples.linear_agent's
 linear go/wait rule: each generation samples `population` weight vectors from a
 Gaussian, scores each by its mean return (Table III's rewards) over the same `episodes` training
-episodes (common random numbers: reset(seed=S) then reset()), and refits the Gaussian to the best
-`elite`. No gradient, no GPU, no dependency beyond numpy and gymnasium.
+episodes (common random numbers: reset(seed=S) then reset(); new episodes every generation), and
+refits the Gaussian to the best `elite`. No gradient, no GPU, no dependency beyond numpy and gymnasium.
 
     python -m examples.train_agent --out runs/agent                # ~3-5 min on one core
     intersect run --config runs/agent/agent.toml --episodes 200 --seed 2026 --out runs/agent-eval
@@ -57,7 +57,8 @@ def train(config: EpisodeConfig, generations: int, population: int, elite: int, 
         for generation in range(generations):
             start = time.perf_counter()
             candidates = mean + sd * rng.standard_normal((population, *shape))
-            scores = np.array([score(env, w, seed, episodes) for w in candidates])
+            episodes_seed = seed * 1000 + generation  # new traffic every generation, the same for its candidates
+            scores = np.array([score(env, w, episodes_seed, episodes) for w in candidates])
             best = candidates[np.argsort(scores)[-elite:]]
             mean, sd = best.mean(axis=0), best.std(axis=0) + 0.05
             if log:
