@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from intersect.config import EpisodeConfig, with_overrides
+from intersect.config import POLICIES, EpisodeConfig, with_overrides
 from intersect.state import Belief
 from recordings.codec import RecordedDecision
 from recordings.history import EpisodeHistory, read_history
@@ -52,6 +52,10 @@ def decision_at(history: EpisodeHistory, at: float) -> RecordedDecision:
     if not decisions:
         raise ReplanError(f"{history.path}: no decision at or before t={at} s")
     d = decisions[-1]
+    if d.policy not in POLICIES:
+        raise ReplanError(f"{history.path}: the decision at t={d.t} s is from policy {d.policy!r}, not "
+                          "POMCP: replan re-plans POMCP decisions only; `intersect reproduce` re-runs the episode "
+                          "(with the policy importable here)")
     if "planner_seed" not in d.info:
         raise ReplanError(f"{history.path}: the decision at t={d.t} s is from policy {d.policy!r}, "
                           "not POMCP (no planner_seed): only POMCP decisions can be re-planned")

@@ -15,6 +15,7 @@ from typing import Any
 
 from intersect.config import with_overrides
 from intersect.episode import StepRecord, software_versions
+from intersect.policies.registry import PolicyError
 from intersect.seeds import EpisodeSeeds
 from intersect.state import WorldState
 from recordings.codec import RecordedDecision
@@ -58,14 +59,19 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     with `out`, the re-run is recorded there too (`<episode id>.mcap`, and `.rrd` with `rrd`)."""
     history = read_history(path, topics=TOPICS)
     header = history.recording.header
-    config = history.config
-    if overrides:
-        config = with_overrides(config, overrides)
+    try:
+        config = with_overrides(history.config, overrides or {})
+    except PolicyError as err:
+        raise RecordingError(f"{path} cannot be re-run here: {err}") from None
     seeds = header["seeds"]
     if EpisodeSeeds.derive(seeds["episode"]).to_dict() != seeds:
         raise RecordingError(f"{path}: its seeds do not derive from its episode seed {seeds['episode']} as this "
                              "version derives them; it cannot be re-run here")
-    result, records, written = rerun_episode(config, seeds["episode"], header["episode_id"], out, rrd)
+    replayed = {d.step: d.decision for d in history.decisions} if config.policy == "agent" else None
+    try:
+        result, records, written = rerun_episode(config, seeds["episode"], header["episode_id"], out, rrd, replayed)
+    except PolicyError as err:
+        raise RecordingError(f"{path} cannot be re-run here: {err}") from None
     now = {k: getattr(result, k) for k in SUMMARY_KEYS}
     recorded = {k: getattr(history.result, k) for k in SUMMARY_KEYS}
     divergence = first_divergence(history, records)

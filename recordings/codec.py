@@ -232,7 +232,7 @@ class RecordedDecision:
 
     @property
     def decision(self) -> Decision:
-        return Decision(self.accel, self.info)
+        return Decision(float(self.accel), self.info)
 
 
 def decode_decision(d: dict[str, Any]) -> RecordedDecision:

@@ -12,7 +12,8 @@ runner in `simulation/runner/`:
 - `sweep`: sweep directories (one run directory per point) and the choice of backend;
 - `rundir`: opening a run directory to run or resume it, with the one resume check;
 - `rerun`: running a recorded episode again (`intersect reproduce`);
-- `bench`: the episode driver of `intersect bench recording`.
+- `bench`: the episode driver of `intersect bench recording`;
+- `stream`: episodes driven from outside (the Gymnasium env's) written as a run directory.
 
 Why a sub-package of `recordings` and not a top-level package: the design card fixes the top level
 (pyproject.toml, intersect, cli, recordings, analysis, tests), and the runner's product is the run
