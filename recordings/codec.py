@@ -19,10 +19,12 @@ import numpy as np
 import orjson
 
 from intersect.belief import PredictionError
-from intersect.episode import EpisodeResult, Event, StepRecord
+from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.policies.base import Decision
 from intersect.state import Belief, CarState, EgoState, Measurement, Observation, Track, WorldState
-from recordings.interactions import Interaction
+from recordings.interactions import Interaction, InteractionTracker
+from recordings.provenance import git_commit, path_json
+from recordings.schema import FORMAT
 
 BOX_FIELDS = ("x", "y", "heading", "speed", "accel", "length", "width")
 _EGO_KEYS = ("s", *BOX_FIELDS)
@@ -109,6 +111,36 @@ def episode_message(result: EpisodeResult) -> dict[str, Any]:
     return {"episode_id": result.episode_id, "outcome": result.outcome, "t_end": result.t_end,
             "time_to_cross": result.time_to_cross, "collision_with": result.collision_with,
             "steps": result.steps, "decisions": result.decisions, "wall_time": result.wall_time}
+
+
+class EpisodeEncoder:
+    """One episode as the .mcap holds it: the header metadata, each step's messages (with the
+    writers' derived /interaction topic and its onset events), the summary. McapRecorder writes
+    what this encodes; `recordings.history.history_of` keeps it in memory instead."""
+
+    def __init__(self, header: EpisodeHeader) -> None:
+        self.header = header
+        self.policy = header.config["policy"]
+        self.prediction_dt = header.config["belief"]["prediction_dt"]
+        self.interactions = InteractionTracker(header.config["world"]["lane_width"])
+
+    def header_metadata(self) -> dict[str, str]:
+        h = self.header
+        return {"format": FORMAT, "episode_id": h.episode_id, "config": json.dumps(h.config),
+                "seeds": json.dumps(h.seeds.to_dict()), "path": path_json(h.path),
+                "versions": json.dumps(h.versions), "git_commit": git_commit(), "started_at": repr(h.started_at)}
+
+    def step(self, record: StepRecord) -> list[tuple[str, dict[str, Any]]]:
+        current, onsets = self.interactions.update(record.truth)
+        messages = step_messages(record, self.policy) + interaction_messages(record, current, onsets)
+        for topic, message in messages:
+            if topic == "/prediction":
+                message["dt"] = self.prediction_dt
+        return messages
+
+    @staticmethod
+    def result_metadata(result: EpisodeResult, ended_at: float) -> dict[str, str]:
+        return {"outcome": result.outcome, "ended_at": repr(ended_at)}
 
 
 # Decimal places kept per topic: 0.1 mm and 0.1 mm/s are far below the sensor's noise. The belief

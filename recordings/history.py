@@ -24,6 +24,7 @@ from intersect.state import Belief, Observation, WorldState
 from recordings.codec import (
     CarTracks,
     EgoTrack,
+    EpisodeEncoder,
     Prediction,
     RecordedDecision,
     decode_belief,
@@ -35,6 +36,8 @@ from recordings.codec import (
     decode_prediction_errors,
     decode_truth,
     decode_truth_tracks,
+    encode,
+    episode_message,
     loads,
 )
 from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
@@ -209,6 +212,20 @@ class EpisodeHistory:
                                       decision.decision if decision else None, decision.index if decision else None,
                                       errors.get(step, ()), tuple(events.get(step, ()))))
         return records
+
+
+def history_of(header: EpisodeHeader, records: Iterable[StepRecord], result: EpisodeResult,
+               ended_at: float = 0.0) -> EpisodeHistory:
+    """The history of an episode held in memory (a MemoryRecorder's capture), encoded exactly as
+    the .mcap writer encodes it: what the metrics and failure classes see without writing a file."""
+    encoder = EpisodeEncoder(header)
+    messages: dict[str, list[bytes]] = {}
+    for record in records:
+        for topic, message in encoder.step(record):
+            messages.setdefault(topic, []).append(encode(message))
+    messages["/episode"] = [encode(episode_message(result))]
+    metadata = {META_HEADER: encoder.header_metadata(), META_RESULT: encoder.result_metadata(result, ended_at)}
+    return EpisodeHistory(EpisodeRecording(Path(f"<memory:{header.episode_id}>"), metadata, messages))
 
 
 def read_history(path: str | Path, topics: tuple[str, ...] = TOPICS) -> EpisodeHistory:

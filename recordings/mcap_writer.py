@@ -13,10 +13,8 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
-from recordings.codec import encode, episode_message, interaction_messages, step_messages
-from recordings.interactions import InteractionTracker
-from recordings.provenance import git_commit, path_json
-from recordings.schema import FORMAT, META_HEADER, META_RESULT, SCHEMAS, part_path
+from recordings.codec import EpisodeEncoder, encode, episode_message
+from recordings.schema import META_HEADER, META_RESULT, SCHEMAS, part_path
 
 
 class McapRecorder:
@@ -29,9 +27,7 @@ class McapRecorder:
         self._file: IO[bytes] | None = None
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
-        self._policy = ""
-        self._prediction_dt = 0.0
-        self._interactions = InteractionTracker(3.2)
+        self._encoder: EpisodeEncoder | None = None
 
     def begin(self, header: EpisodeHeader) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -42,14 +38,8 @@ class McapRecorder:
             sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
             self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
                                                                   schema_id=sid)
-        self._policy = header.config["policy"]
-        self._prediction_dt = header.config["belief"]["prediction_dt"]
-        self._interactions = InteractionTracker(header.config["world"]["lane_width"])
-        self._writer.add_metadata(META_HEADER, {
-            "format": FORMAT, "episode_id": header.episode_id, "config": json.dumps(header.config),
-            "seeds": json.dumps(header.seeds.to_dict()), "path": path_json(header.path),
-            "versions": json.dumps(header.versions), "git_commit": git_commit(),
-            "started_at": repr(header.started_at)})
+        self._encoder = EpisodeEncoder(header)
+        self._writer.add_metadata(META_HEADER, self._encoder.header_metadata())
 
     def _write(self, topic: str, t: float, message: dict[str, Any]) -> None:
         assert self._writer is not None
@@ -57,16 +47,14 @@ class McapRecorder:
         self._writer.add_message(self._channels[topic], log_time=stamp, data=encode(message), publish_time=stamp)
 
     def on_step(self, record: StepRecord) -> None:
-        current, onsets = self._interactions.update(record.truth)
-        for topic, message in step_messages(record, self._policy) + interaction_messages(record, current, onsets):
-            if topic == "/prediction":
-                message["dt"] = self._prediction_dt
+        assert self._encoder is not None
+        for topic, message in self._encoder.step(record):
             self._write(topic, record.truth.t, message)
 
     def end(self, result: EpisodeResult) -> None:
         assert self._writer is not None and self._file is not None
         self._write("/episode", result.t_end, episode_message(result))
-        self._writer.add_metadata(META_RESULT, {"outcome": result.outcome, "ended_at": repr(time.time())})
+        self._writer.add_metadata(META_RESULT, EpisodeEncoder.result_metadata(result, time.time()))
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())

@@ -96,3 +96,21 @@ def test_grouping_by_a_field_older_recordings_lack_counts_them_as_its_default() 
     rows = group_metrics(frame, by=["belief.no_reversing"])
     assert {r["belief.no_reversing"]: r["episodes"] for r in rows} == {False: 3, True: 1}
     assert with_defaults(frame, ["policy"]) is frame  # not a config field: left alone
+
+
+def test_metrics_of_an_episode_in_memory_equal_those_of_its_file(tmp_path: Path) -> None:
+    """history_of encodes as the writer does: a captured episode's metrics need no file."""
+    from analysis.metrics import episode_metrics
+    from intersect.config import with_overrides
+    from intersect.episode import run_episode
+    from recordings.history import history_of
+    from recordings.memory import MemoryRecorder
+
+    config = with_overrides(EpisodeConfig(), {"policy": "ttc", "world.density": 0.4, "world.timeout": 12.0})
+    capture = MemoryRecorder()
+    run_episode(config, 4, [capture, McapRecorder(tmp_path / "ep.mcap")], episode_id="ep")
+    assert capture.header is not None and capture.result is not None
+    in_memory = episode_metrics(history_of(capture.header, capture.records, capture.result))
+    on_disk = episode_metrics(read_history(tmp_path / "ep.mcap"))
+    assert in_memory.pop("file") == "<memory:ep>" and on_disk.pop("file") == str(tmp_path / "ep.mcap")
+    assert in_memory == on_disk and in_memory["duration"] > 0
