@@ -1,5 +1,5 @@
 """numba's on-disk cache never runs an old model: after an edit to model.py, the planner's compiled
-search (pomcp.py, which inlines the model) is recompiled, wherever numba keeps its cache."""
+search (pomcp_search.py, which inlines the model) is recompiled, wherever numba keeps its cache."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ path = turn_path("right")
 decision = plan(six_track_belief(path, config), path, config, seed=1)
 print(json.dumps({"package": intersect.__file__, "q": decision.info["q"]}))
 """
-STEP_REWARD = "    reward = action_cost[action]\n"
+STEP_REWARD = "    reward = model.action_cost[action]\n"
 
 
 def root_q(src: Path, cache: Path) -> tuple[str, list[float]]:
@@ -39,11 +39,11 @@ def test_an_edit_to_the_model_takes_effect_with_numba_cache_dir_set(tmp_path: Pa
     shutil.copytree(Path(intersect.__file__).parent, src / "intersect", ignore=shutil.ignore_patterns("__pycache__"))
     package, before = root_q(src, cache)
     assert Path(package).is_relative_to(src)  # the copy ran, not the installed package
-    compiled = list(cache.glob("planner_*/pomcp.*.nbi"))
+    compiled = list(cache.glob("planner_*/pomcp_search.*.nbi"))
     assert compiled, "numba cached the search under NUMBA_CACHE_DIR"
     model = src / "intersect" / "planner" / "model.py"
     text = model.read_text()
     assert text.count(STEP_REWARD) == 1  # the model's reward of every simulated step
-    model.write_text(text.replace(STEP_REWARD, "    reward = action_cost[action] + 10000.0\n"))
+    model.write_text(text.replace(STEP_REWARD, "    reward = model.action_cost[action] + 10000.0\n"))
     _, after = root_q(src, cache)
     assert max(after) > max(before) + 1000.0, (before, after)  # the old compiled model would give `before`

@@ -1,4 +1,4 @@
-"""The POMCP planner: behaviour, progressive widening, convergence, determinism, compiled geometry."""
+"""The POMCP planner: behaviour, progressive widening, convergence, determinism, the imagined cars."""
 
 from __future__ import annotations
 
@@ -43,11 +43,10 @@ def nominal_collides(path: EgoPath, belief: Belief, accels: list[float], config:
     track = belief.tracks[0]
     s, v = belief.ego.s, belief.ego.speed
     dt = config.planner.period
-    arrays = pm.model_arrays(belief, path, config)
+    model = pm.model_of(belief, path, config)
     for k, a in enumerate(accels):
         s, v = pm.step_ego(s, v, a, dt, config.world.ego_max_speed)
-        ex, ey, eh = pm.ego_box(arrays.path_s, arrays.path_x, arrays.path_y, arrays.path_heading, s,
-                                belief.ego.length)
+        ex, ey, eh = pm.ego_box(model, s)
         t = (k + 1) * dt
         cx, cy = track.mean[0] + track.mean[1] * t, track.mean[3] + track.mean[4] * t
         ego_box = rectangle_corners(ex, ey, eh, belief.ego.length, belief.ego.width)
@@ -150,30 +149,6 @@ def test_plan_reproduces_a_policy_decision(config: EpisodeConfig, right: EgoPath
                                       "action_index"}
 
 
-def test_compiled_collision_test_agrees_with_geometry() -> None:
-    rng = np.random.default_rng(0)
-    outcomes = []
-    for _ in range(3000):
-        x, y = rng.uniform(-4, 4, 2)
-        h1, h2 = rng.uniform(-math.pi, math.pi, 2)
-        l1, l2 = rng.uniform(1, 6, 2)
-        w1, w2 = rng.uniform(0.5, 2.5, 2)
-        a, b = np.empty((4, 2)), np.empty((4, 2))
-        pm.rectangle_corners(0.0, 0.0, h1, l1, w1, a)
-        pm.rectangle_corners(x, y, h2, l2, w2, b)
-        assert np.allclose(a, rectangle_corners(0.0, 0.0, h1, l1, w1))
-        expected = rectangles_overlap(rectangle_corners(0.0, 0.0, h1, l1, w1),
-                                      rectangle_corners(x, y, h2, l2, w2))
-        assert pm.quads_overlap(a, b) == expected
-        # the whole ego-vs-cars test, bounding-circle shortcut included
-        cars = np.array([[x, 0.0, 0.0, y, 0.0, 0.0]])
-        got = pm.ego_collides(0.0, 0.0, h1, l1, w1, cars, np.array([h2]), np.array([l2]), np.array([w2]),
-                              np.empty((2, 4, 2)))
-        assert got == expected
-        outcomes.append(expected)
-    assert 0.2 < np.mean(outcomes) < 0.8
-
-
 def test_ego_kinematics_clamp_speed(config: EpisodeConfig) -> None:
     v_max = config.world.ego_max_speed
     assert pm.step_ego(0.0, 1.0, -4.0, 0.25, v_max) == pytest.approx((0.125, 0.0))  # stops at 0.25 s
@@ -221,29 +196,26 @@ def test_junction_commit_forbids_braking_inside_the_junction_only(config: Episod
     assert allowed_actions(inside, left, left_config) is None
 
 
-def braking_car_world(no_reversing: bool) -> tuple[pm.ModelArrays, Belief, EgoPath]:
+def braking_car_world(no_reversing: bool) -> tuple[pm.Model, Belief, EgoPath]:
     """An eastbound car at 10 m/s braking at 4 m/s^2 (CA), far from a stopped ego on the right turn."""
     right = turn_path("right")
     config = EpisodeConfig(policy="pomcp")
     config = replace(config, belief=replace(config.belief, no_reversing=no_reversing, p_stay=1.0))
     car = car_track("b", -40.0, "east", 10.0, mu_cv=0.0, accel=-4.0, accel_sigma=0.1, speed_sigma=0.1)
     belief = Belief(0.0, ego_at(right, 0.0, 0.0, 4.5, 1.8), (car,))
-    return pm.model_arrays(belief, right, config), belief, right
+    return pm.model_of(belief, right, config), belief, right
 
 
-def imagined_car_paths(arrays: pm.ModelArrays, samples: int, steps: int = 15) -> np.ndarray:
+def imagined_car_paths(model: pm.Model, samples: int, steps: int = 15) -> np.ndarray:
     """(samples, steps + 1, 6) states of the one imagined car, the ego holding at the stop line."""
-    hold = int(np.flatnonzero(arrays.actions == 0.0)[0])
+    hold = int(np.flatnonzero(model.actions == 0.0)[0])
     out = np.empty((samples, steps + 1, 6))
     for k in range(samples):
-        cars, models = arrays.track_mean.copy(), np.array([pm.CA])
+        cars, models = model.track_mean.copy(), np.array([pm.CA])
         scratch, corners = pm.work_space(1), np.empty((2, 4, 2))
         out[k, 0] = cars[0]
         for step in range(steps):
-            pm.step_world(arrays.ego_s, arrays.ego_v, hold, cars, models, arrays.path_s, arrays.path_x,
-                          arrays.path_y, arrays.path_heading, arrays.scalars, arrays.actions, arrays.action_cost,
-                          arrays.transition, arrays.noise_factor, arrays.switching, arrays.car_heading,
-                          arrays.car_length, arrays.car_width, scratch, corners)
+            pm.step_world(model, cars, models, model.ego_s, model.ego_v, hold, scratch, corners)
             out[k, step + 1] = cars[0]
     return out
 

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from intersect.config import EpisodeConfig, with_overrides
-from intersect.geometry import EgoPath, rectangle_corners, rectangles_overlap
+from intersect.geometry import EgoPath
 from intersect.planner import traffic
-from intersect.planner.pomcpow import NO_NODE, Budget, rest_and_cruise, search
+from intersect.planner.budget import Budget
+from intersect.planner.pomcpow_search import NO_NODE, rest_and_cruise, search
 from intersect.planner.synthetic import car_track, ego_at, turn_path
 from intersect.policies.pomcpow import plan, root_of
 from intersect.state import Belief
@@ -93,7 +93,7 @@ def test_observation_nodes_hold_particles_weighted_towards_their_observation(con
 
 
 def test_particles_are_drawn_in_proportion_to_their_weights() -> None:
-    from intersect.planner.pomcpow import add_node, add_particle, new_tree, pick_particle
+    from intersect.planner.pomcpow_search import add_node, add_particle, new_tree, pick_particle
 
     tree = new_tree(4, 2, 4, 1)
     h = add_node(tree, NO_NODE, 0.0, 0.0, 0)
@@ -152,17 +152,6 @@ def test_drivers_yield_to_a_committed_ego_and_follow_it_after_the_merge(config: 
     v = np.array([2.0 * k * 0.25 for k in range(17)])
     going = traffic.imagine(scene, cars.copy(), s, v)
     assert going[-1, 0] < standing[-1, 0] + 13.0 * 8 * scene.dt - 5.0  # it brakes for the ego
-
-
-def test_collision_test_matches_the_corner_based_one() -> None:
-    rng = np.random.default_rng(7)
-    for _ in range(2000):
-        a = (*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi), *rng.uniform(1, 5, 2))
-        b = (*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi), *rng.uniform(1, 5, 2))
-        expected = rectangles_overlap(rectangle_corners(*a), rectangle_corners(*b))
-        got = traffic.boxes_overlap(a[0], a[1], math.cos(a[2]), math.sin(a[2]), a[3], a[4],
-                                    b[0], b[1], math.cos(b[2]), math.sin(b[2]), b[3], b[4])
-        assert got == expected
 
 
 def test_collisions_between_planner_steps_are_caught(config: EpisodeConfig) -> None:

@@ -1,13 +1,18 @@
-"""The planner: a compiled generative model (model.py) and a compiled POMCP-DPW tree search (pomcp.py).
+"""The planners, compiled by numba: POMCP-DPW (pomcp_search.py) over the paper's CV/CA model
+(model.py), and POMCPOW (pomcpow_search.py) over reactive IDM drivers (traffic.py); budget.py holds
+the settings both searches take.
 
-`intersect.policies.pomcp` wraps it as a policy; `bench_planner` measures it.
+`intersect.policies.pomcp` and `intersect.policies.pomcpow` wrap them as policies; `bench_planner`
+measures them.
 
 numba's on-disk cache (`cache=True`) is keyed on each function's OWN source file only: the
-compiled `search` in pomcp.py inlines model.py's functions, and would silently keep an old copy of
-them after model.py changes. So on import the package fingerprints both sources and drops the
-cached machine code of both files when the fingerprint changed, in the directory numba itself
-would use for them (asked of numba's own cache locators, so NUMBA_CACHE_DIR, a read-only tree and
-the user-wide fallback are all covered).
+compiled `search` in pomcp_search.py inlines model.py's functions, and would silently keep an old
+copy of them after model.py changes. So on import the package fingerprints the compiled sources
+and drops the cached machine code of all of them when the fingerprint changed, in the directory
+numba itself would use for them (asked of numba's own cache locators, so NUMBA_CACHE_DIR, a
+read-only tree and the user-wide fallback are all covered). budget.py compiles nothing but defines
+a struct the searches take: numba keys its cache on a struct's field types, not their names, so
+reordering two of its fields would load code reading the old order.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from typing import Any
 
 __all__ = ["bench_planner"]
 
-_COMPILED_SOURCES = ("model.py", "pomcp.py", "traffic.py", "pomcpow.py")
+_COMPILED_SOURCES = ("model.py", "pomcp_search.py", "traffic.py", "pomcpow_search.py", "budget.py")
 
 
 def _probe() -> None:

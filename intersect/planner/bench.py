@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 
 from intersect.config import EpisodeConfig
-from intersect.planner.model import model_arrays, run_bare_rollouts
-from intersect.planner.pomcp import run_search
+from intersect.planner.budget import Budget
+from intersect.planner.model import bare_rollouts, model_of
+from intersect.planner.pomcp_search import run_search
 from intersect.planner.synthetic import six_track_belief, turn_path
 
 _COLD_SNIPPET = """
@@ -57,15 +58,15 @@ def bench_planner(queries: int = 2000, repeats: int = 30, scenario: str = "right
     p = config.planner
     path = turn_path(scenario)
     belief = six_track_belief(path, config)
-    model = model_arrays(belief, path, config)
-    run_search(model, 10, p.depth, p.exploration, p.pw_k, p.pw_alpha, 0)  # compile or load
-    run_bare_rollouts(model, 10, p.depth, 0)
+    model = model_of(belief, path, config)
+    run_search(model, Budget(10, p.depth, p.exploration, p.pw_k, p.pw_alpha, 0))  # compile or load
+    bare_rollouts(model, 10, p.depth, 0)
     plan_ms, bare_ms, nodes, depths = [], [], [], []
     for i in range(repeats):
         t0 = time.perf_counter()
-        tree = run_search(model, queries, p.depth, p.exploration, p.pw_k, p.pw_alpha, i)
+        tree = run_search(model, Budget(queries, p.depth, p.exploration, p.pw_k, p.pw_alpha, i))
         t1 = time.perf_counter()
-        run_bare_rollouts(model, queries, p.depth, i)
+        bare_rollouts(model, queries, p.depth, i)
         t2 = time.perf_counter()
         plan_ms.append((t1 - t0) * 1e3)
         bare_ms.append((t2 - t1) * 1e3)
@@ -102,7 +103,7 @@ def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right
                   measure_cold: bool = True) -> dict[str, Any]:
     """bench_planner for `--policy pomcpow`: the same keys, the same 6-track belief, its own bare
     rollouts (the reactive driver model, `queries` rollouts of the full depth, no tree)."""
-    from intersect.planner.pomcpow import Budget, rest_and_cruise, search
+    from intersect.planner.pomcpow_search import rest_and_cruise, search
     from intersect.planner.traffic import bare_rollouts, belief_lane_states, scene_of
     from intersect.policies.pomcpow import root_of
 

@@ -1,7 +1,8 @@
 """The planner's generative model of the intersection POMDP (Sections II-B and III), compiled by numba.
 
-Everything here runs inside `@njit(cache=True)` code on plain arrays; the Python helpers at the
-bottom turn a `Belief`, an `EgoPath` and an `EpisodeConfig` into those arrays (`ModelArrays`).
+Everything the kernels read is one `Model`, a namedtuple numba compiles as a struct (numba caches
+it, as it does not a jitclass): the POMDP's parameters and the belief the search samples its
+particles from. `model_of` builds it from a `Belief`, an `EgoPath` and an `EpisodeConfig`.
 
 State of one sampled world (a "particle"):
 * ego: arc length `s` of the front bumper along its path and speed `v` (its x, y and heading come
@@ -21,7 +22,7 @@ One step of dt seconds under action `a`:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -34,13 +35,53 @@ CV, CA = 0, 1
 STATE_SIZE = 6
 X, VX, AX, Y, VY, AY = range(6)
 
-# Which of the configured actions the TTC rollout uses, as indices into the actions array.
-ROLLOUT_ACCELERATE, ROLLOUT_HOLD, ROLLOUT_BRAKE, ROLLOUT_STRONG_BRAKE = range(4)
-
 # TTC rollout rule constants (see ttc_rollout_action).
 CLOSING_EPS = 0.1  # m/s: a slower closing speed counts as not approaching (as the TTC policy)
 YIELD_LOOKAHEAD = 10.0  # m beyond its stopping distance at which a driver starts to yield to the ego
 YIELD_CREEP = 1e-3  # m/s^2: a yielding driver that need not brake yet holds its speed, without noise
+
+
+class Model(NamedTuple):
+    """One decision's POMDP as the compiled kernels read it, with the belief its particles come from."""
+
+    path_s: np.ndarray  # (points,) arc length of the ego's path
+    path_x: np.ndarray
+    path_y: np.ndarray
+    path_heading: np.ndarray  # unwrapped
+    actions: np.ndarray  # (n_actions,) m/s^2
+    action_cost: np.ndarray  # (n_actions,)
+    transition: np.ndarray  # (2, 6, 6) F_cv, F_ca
+    noise_factor: np.ndarray  # (n, 2, 6, 6) per car and model: L L^T = the car's process noise
+    switching: np.ndarray  # (2, 2) p[i, j] = Pr(j next | i now)
+    car_heading: np.ndarray  # (n,)
+    car_length: np.ndarray  # (n,)
+    car_width: np.ndarray  # (n,)
+    track_mean: np.ndarray  # (n, 6): the belief, per track
+    track_cov_factor: np.ndarray  # (n, 6, 6)
+    track_mu: np.ndarray  # (n, 2)
+    ego_s: float  # the belief's ego (known exactly)
+    ego_v: float
+    rollout_accelerate: int  # the actions the TTC rollout uses (indices into actions)
+    rollout_hold: int
+    rollout_brake: int
+    rollout_strong_brake: int
+    dt: float
+    v_max: float
+    ego_length: float
+    ego_width: float
+    s_entry: float
+    s_exit: float
+    s_goal: float  # where the crossing reward is paid
+    collision: float
+    crossing: float
+    discount: float
+    ttc_threshold: float
+    sigma_p: float
+    sigma_v: float
+    yielding: bool  # imagined drivers brake for the ego in their lane (yield_decel)
+    yield_gap: float
+    yield_decel: float
+    no_reversing: bool  # imagined cars stop at rest instead of reversing (stop_at_rest)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -49,9 +90,9 @@ YIELD_CREEP = 1e-3  # m/s^2: a yielding driver that need not brake yet holds its
 
 
 @njit(cache=True, inline="always")
-def path_point(path_s: np.ndarray, path_x: np.ndarray, path_y: np.ndarray, path_heading: np.ndarray,
-               s: float) -> tuple[float, float, float]:
+def path_point(model: Model, s: float) -> tuple[float, float, float]:
     """(x, y, heading) at arc length s; beyond either end the path continues straight."""
+    path_s, path_x, path_y, path_heading = model.path_s, model.path_x, model.path_y, model.path_heading
     last = path_s.shape[0] - 1
     if s <= path_s[0]:
         d = s - path_s[0]
@@ -69,15 +110,15 @@ def path_point(path_s: np.ndarray, path_x: np.ndarray, path_y: np.ndarray, path_
 
 
 @njit(cache=True, inline="always")
-def ego_box(path_s: np.ndarray, path_x: np.ndarray, path_y: np.ndarray, path_heading: np.ndarray,
-            s: float, length: float) -> tuple[float, float, float]:
+def ego_box(model: Model, s: float) -> tuple[float, float, float]:
     """(centre x, centre y, heading) of the ego's rectangle when its front bumper is at s.
 
     As SUMO (and intersect.world) do: the heading is the chord from the back bumper's path point
     to the front's, and the centre lies half a length behind the front along that heading.
     """
-    fx, fy, fh = path_point(path_s, path_x, path_y, path_heading, s)
-    bx, by, _ = path_point(path_s, path_x, path_y, path_heading, s - length)
+    length = model.ego_length
+    fx, fy, fh = path_point(model, s)
+    bx, by, _ = path_point(model, s - length)
     dx, dy = fx - bx, fy - by
     heading = math.atan2(dy, dx) if dx * dx + dy * dy > 1e-12 else fh
     return fx - 0.5 * length * math.cos(heading), fy - 0.5 * length * math.sin(heading), heading
@@ -156,16 +197,17 @@ def work_space(n_cars: int) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def yield_decel(car: np.ndarray, heading: float, length: float, width: float, ego_x: float, ego_y: float,
-                ego_heading: float, ego_length: float, ego_width: float, min_gap: float,
-                max_decel: float) -> float:
-    """Deceleration (>= 0) a driver applies for the ego standing in its lane ahead, or 0.
+def yield_decel(model: Model, car: np.ndarray, i: int, ego_x: float, ego_y: float, ego_heading: float) -> float:
+    """Deceleration (>= 0) the driver of car i (state `car`) applies for the ego's rectangle at
+    (ego_x, ego_y, ego_heading) standing in its lane ahead, or 0.
 
-    The interaction the paper's independent CV/CA cars lack (scalar P_YIELD enables it): a car whose
-    forward corridor holds the ego's rectangle brakes to stop `min_gap` short of it, as SUMO's
-    drivers do for a car on the junction, but never harder than `max_decel`, so a car too close to
-    stop still collides.
+    The interaction the paper's independent CV/CA cars lack (`model.yielding` enables it): a car
+    whose forward corridor holds the ego's rectangle brakes to stop `yield_gap` short of it, as
+    SUMO's drivers do for a car on the junction, but never harder than `yield_decel`, so a car too
+    close to stop still collides.
     """
+    heading, length, width = model.car_heading[i], model.car_length[i], model.car_width[i]
+    ego_length, ego_width, max_decel = model.ego_length, model.ego_width, model.yield_decel
     c, s = math.cos(heading), math.sin(heading)
     dx, dy = ego_x - car[X], ego_y - car[Y]
     along = c * dx + s * dy
@@ -175,7 +217,7 @@ def yield_decel(car: np.ndarray, heading: float, length: float, width: float, eg
     half_across = 0.5 * ego_length * abs(math.sin(rel)) + 0.5 * ego_width * abs(math.cos(rel))
     if along <= 0.0 or abs(lateral) > half_across + 0.5 * width:
         return 0.0
-    gap = along - half_along - 0.5 * length - min_gap
+    gap = along - half_along - 0.5 * length - model.yield_gap
     v = max(c * car[VX] + s * car[VY], 0.0)
     if gap > YIELD_LOOKAHEAD + v * v / (2.0 * max_decel):
         return 0.0
@@ -219,12 +261,12 @@ def stop_at_rest(car: np.ndarray, before: np.ndarray, heading: float, dt: float)
 
 
 @njit(cache=True, inline="always")
-def step_cars(cars: np.ndarray, models: np.ndarray, transition: np.ndarray, noise_factor: np.ndarray,
-              switching: np.ndarray, scratch: np.ndarray) -> None:
+def step_cars(model: Model, cars: np.ndarray, models: np.ndarray, scratch: np.ndarray) -> None:
     """Switch each car's model by p, then x' = F_m x + L_im w in place.
 
-    noise_factor: (n, 2, 6, 6), per car and model (see car_noise_factors). scratch: (2, 6).
+    model.noise_factor: (n, 2, 6, 6), per car and model (see car_noise_factors). scratch: (2, 6).
     """
+    transition, noise_factor, switching = model.transition, model.noise_factor, model.switching
     for i in range(cars.shape[0]):
         m = models[i]
         if np.random.random() >= switching[m, m]:
@@ -242,10 +284,11 @@ def step_cars(cars: np.ndarray, models: np.ndarray, transition: np.ndarray, nois
 
 
 @njit(cache=True, inline="always")
-def ego_collides(ego_x: float, ego_y: float, ego_heading: float, ego_length: float, ego_width: float,
-                 cars: np.ndarray, car_heading: np.ndarray, car_length: np.ndarray, car_width: np.ndarray,
+def ego_collides(model: Model, ego_x: float, ego_y: float, ego_heading: float, cars: np.ndarray,
                  corners: np.ndarray) -> bool:
     """Does the ego's rectangle overlap any car's? corners: (2, 4, 2) work space."""
+    ego_length, ego_width = model.ego_length, model.ego_width
+    car_heading, car_length, car_width = model.car_heading, model.car_length, model.car_width
     ego_reach = 0.5 * math.hypot(ego_length, ego_width)
     filled = False
     for i in range(cars.shape[0]):
@@ -263,9 +306,10 @@ def ego_collides(ego_x: float, ego_y: float, ego_heading: float, ego_length: flo
 
 
 @njit(cache=True, inline="always")
-def sample_initial_state(mean: np.ndarray, cov_factor: np.ndarray, mu: np.ndarray,
-                         cars: np.ndarray, models: np.ndarray) -> None:
-    """Per track a Gaussian sample N(mean, L L^T) and a model drawn from (mu_cv, mu_ca)."""
+def sample_initial_state(model: Model, cars: np.ndarray, models: np.ndarray) -> None:
+    """A particle from the belief: per track a Gaussian sample N(mean, L L^T) and a model drawn
+    from (mu_cv, mu_ca)."""
+    mean, cov_factor, mu = model.track_mean, model.track_cov_factor, model.track_mu
     for i in range(mean.shape[0]):
         models[i] = CV if np.random.random() < mu[i, CV] else CA
         for r in range(STATE_SIZE):
@@ -277,8 +321,9 @@ def sample_initial_state(mean: np.ndarray, cov_factor: np.ndarray, mu: np.ndarra
 
 
 @njit(cache=True, inline="always")
-def observe(cars: np.ndarray, sigma_p: float, sigma_v: float, out: np.ndarray) -> None:
+def observe(model: Model, cars: np.ndarray, out: np.ndarray) -> None:
     """Gaussian measurement of each car's position and speed into out (n, 3): [x, y, speed]."""
+    sigma_p, sigma_v = model.sigma_p, model.sigma_v
     for i in range(cars.shape[0]):
         out[i, 0] = cars[i, X] + sigma_p * np.random.standard_normal()
         out[i, 1] = cars[i, Y] + sigma_p * np.random.standard_normal()
@@ -286,14 +331,14 @@ def observe(cars: np.ndarray, sigma_p: float, sigma_v: float, out: np.ndarray) -
 
 
 @njit(cache=True, inline="always")
-def min_time_to_line(ego_x: float, ego_y: float, ego_heading: float, ego_width: float, cars: np.ndarray,
-                     car_length: np.ndarray) -> float:
+def min_time_to_line(model: Model, ego_x: float, ego_y: float, ego_heading: float, cars: np.ndarray) -> float:
     """Smallest time for a car to reach the line through the ego's front along its heading.
 
     For each car: its signed distance d to the line, less a clearance margin (half the car's length
     plus half the ego's width), over its closing speed. A car already within the margin has TTC 0;
     a car not approaching (closing speed below CLOSING_EPS) has TTC inf.
     """
+    ego_width, car_length = model.ego_width, model.car_length
     ux, uy = math.cos(ego_heading), math.sin(ego_heading)
     best = math.inf
     for i in range(cars.shape[0]):
@@ -309,11 +354,7 @@ def min_time_to_line(ego_x: float, ego_y: float, ego_heading: float, ego_width: 
 
 
 @njit(cache=True, inline="always")
-def ttc_rollout_action(s: float, v: float, path_s: np.ndarray, path_x: np.ndarray, path_y: np.ndarray,
-                       path_heading: np.ndarray, s_entry: float, s_exit: float, ego_width: float,
-                       cars: np.ndarray,
-                       car_length: np.ndarray, threshold: float, actions: np.ndarray,
-                       rollout_actions: np.ndarray) -> int:
+def ttc_rollout_action(model: Model, cars: np.ndarray, s: float, v: float) -> int:
     """The rollout policy: index of the action to take in this sampled state.
 
     * committed (front past the middle of the junction, (s_entry + s_exit) / 2): accelerate, as
@@ -323,53 +364,23 @@ def ttc_rollout_action(s: float, v: float, path_s: np.ndarray, path_x: np.ndarra
     * else if stopped: hold;
     * else brake: the moderate brake if it stops the ego before s_entry, the strong one otherwise.
     """
-    if s > 0.5 * (s_entry + s_exit):
-        return rollout_actions[ROLLOUT_ACCELERATE]
-    fx, fy, fh = path_point(path_s, path_x, path_y, path_heading, s)
-    if min_time_to_line(fx, fy, fh, ego_width, cars, car_length) > threshold:
-        return rollout_actions[ROLLOUT_ACCELERATE]
+    s_entry = model.s_entry
+    if s > 0.5 * (s_entry + model.s_exit):
+        return model.rollout_accelerate
+    fx, fy, fh = path_point(model, s)
+    if min_time_to_line(model, fx, fy, fh, cars) > model.ttc_threshold:
+        return model.rollout_accelerate
     if v <= 1e-9:
-        return rollout_actions[ROLLOUT_HOLD]
+        return model.rollout_hold
     needed = v * v / (2.0 * max(s_entry - s, 0.1))
-    if needed <= -actions[rollout_actions[ROLLOUT_BRAKE]]:
-        return rollout_actions[ROLLOUT_BRAKE]
-    return rollout_actions[ROLLOUT_STRONG_BRAKE]
+    if needed <= -model.actions[model.rollout_brake]:
+        return model.rollout_brake
+    return model.rollout_strong_brake
 
 
 # ----------------------------------------------------------------------------------------------
-# The model's parameters as arrays (built in Python, read in compiled code)
+# The model of one decision (built in Python, read in compiled code)
 # ----------------------------------------------------------------------------------------------
-
-# Indices into the `scalars` array handed to compiled code.
-(P_DT, P_V_MAX, P_EGO_LENGTH, P_EGO_WIDTH, P_S_ENTRY, P_S_GOAL, P_COLLISION, P_CROSSING,
- P_DISCOUNT, P_TTC_THRESHOLD, P_SIGMA_P, P_SIGMA_V, P_S_EXIT, P_YIELD, P_YIELD_GAP,
- P_YIELD_DECEL, P_NO_REVERSING) = range(17)
-N_SCALARS = 17
-
-
-@dataclass(frozen=True)
-class ModelArrays:
-    """The generative model as arrays, ready for the compiled kernels."""
-
-    path_s: np.ndarray
-    path_x: np.ndarray
-    path_y: np.ndarray
-    path_heading: np.ndarray  # unwrapped
-    scalars: np.ndarray  # (N_SCALARS,), see the P_* indices
-    actions: np.ndarray  # (n_actions,) m/s^2
-    action_cost: np.ndarray  # (n_actions,)
-    rollout_actions: np.ndarray  # (4,) int64: accelerate, hold, brake, strong brake indices
-    transition: np.ndarray  # (2, 6, 6) F_cv, F_ca
-    noise_factor: np.ndarray  # (n, 2, 6, 6) per car and model: L L^T = the car's process noise
-    switching: np.ndarray  # (2, 2) p[i, j] = Pr(j next | i now)
-    ego_s: float
-    ego_v: float
-    track_mean: np.ndarray  # (n, 6)
-    track_cov_factor: np.ndarray  # (n, 6, 6)
-    track_mu: np.ndarray  # (n, 2)
-    car_heading: np.ndarray  # (n,)
-    car_length: np.ndarray  # (n,)
-    car_width: np.ndarray  # (n,)
 
 
 def psd_factor(matrix: np.ndarray) -> np.ndarray:
@@ -439,57 +450,56 @@ def car_noise_factors(noise: np.ndarray, headings: np.ndarray, lateral_noise: fl
     return np.ascontiguousarray(out)
 
 
-def model_arrays(belief: Belief, path: EgoPath, config: EpisodeConfig) -> ModelArrays:
+def model_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Model:
     """The planner's model of this decision: the belief's tracks, the ego's path, the config."""
     world, reward, planner = config.world, config.reward, config.planner
-    scalars = np.zeros(N_SCALARS)
-    scalars[P_DT] = planner.period
-    scalars[P_V_MAX] = world.ego_max_speed
-    scalars[P_EGO_LENGTH] = belief.ego.length
-    scalars[P_EGO_WIDTH] = belief.ego.width
-    scalars[P_S_ENTRY] = path.s_entry
-    scalars[P_S_GOAL] = path.s_goal if planner.crossing_at == "goal" else path.s_exit
-    scalars[P_S_EXIT] = path.s_exit
-    scalars[P_COLLISION] = reward.collision
-    scalars[P_CROSSING] = reward.crossing
-    scalars[P_DISCOUNT] = planner.discount
-    scalars[P_TTC_THRESHOLD] = config.ttc.threshold
-    scalars[P_SIGMA_P] = config.sensor.sigma_p
-    scalars[P_SIGMA_V] = config.sensor.sigma_v
-    scalars[P_YIELD] = 1.0 if planner.yielding else 0.0
-    scalars[P_YIELD_GAP] = planner.yield_min_gap
-    scalars[P_YIELD_DECEL] = planner.yield_max_decel
-    scalars[P_NO_REVERSING] = 1.0 if config.belief.no_reversing else 0.0
     transition, noise, switching = dynamics_arrays(config)
     tracks = belief.tracks
     n = len(tracks)
     car_heading = np.array([t.heading for t in tracks], dtype=np.float64).reshape(n)
+    accelerate, hold, brake, strong_brake = (int(i) for i in rollout_action_indices(config.actions))
 
     def stacked(values: list[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
         if not values:
             return np.zeros((0, *shape))
         return np.ascontiguousarray(np.stack(values), dtype=np.float64)
 
-    return ModelArrays(
+    return Model(
         path_s=np.ascontiguousarray(path.s, dtype=np.float64),
         path_x=np.ascontiguousarray(path.x, dtype=np.float64),
         path_y=np.ascontiguousarray(path.y, dtype=np.float64),
         path_heading=np.ascontiguousarray(np.unwrap(path.heading), dtype=np.float64),
-        scalars=scalars,
         actions=np.asarray(config.actions, dtype=np.float64),
         action_cost=action_costs(config),
-        rollout_actions=rollout_action_indices(config.actions),
         transition=transition,
         noise_factor=car_noise_factors(noise, car_heading, planner.lateral_noise),
         switching=switching,
-        ego_s=float(belief.ego.s),
-        ego_v=float(belief.ego.speed),
-        track_mean=stacked([np.asarray(t.mean, float).reshape(6) for t in tracks], (6,)),
-        track_cov_factor=stacked([psd_factor(np.asarray(t.cov, float)) for t in tracks], (6, 6)),
-        track_mu=stacked([np.asarray(t.mu, float).reshape(2) for t in tracks], (2,)),
         car_heading=car_heading,
         car_length=np.array([t.length for t in tracks], dtype=np.float64).reshape(n),
         car_width=np.array([t.width for t in tracks], dtype=np.float64).reshape(n),
+        track_mean=stacked([np.asarray(t.mean, float).reshape(6) for t in tracks], (6,)),
+        track_cov_factor=stacked([psd_factor(np.asarray(t.cov, float)) for t in tracks], (6, 6)),
+        track_mu=stacked([np.asarray(t.mu, float).reshape(2) for t in tracks], (2,)),
+        ego_s=float(belief.ego.s),
+        ego_v=float(belief.ego.speed),
+        rollout_accelerate=accelerate, rollout_hold=hold, rollout_brake=brake, rollout_strong_brake=strong_brake,
+        dt=float(planner.period),
+        v_max=float(world.ego_max_speed),
+        ego_length=float(belief.ego.length),
+        ego_width=float(belief.ego.width),
+        s_entry=float(path.s_entry),
+        s_exit=float(path.s_exit),
+        s_goal=float(path.s_goal if planner.crossing_at == "goal" else path.s_exit),
+        collision=float(reward.collision),
+        crossing=float(reward.crossing),
+        discount=float(planner.discount),
+        ttc_threshold=float(config.ttc.threshold),
+        sigma_p=float(config.sensor.sigma_p),
+        sigma_v=float(config.sensor.sigma_v),
+        yielding=bool(planner.yielding),
+        yield_gap=float(planner.yield_min_gap),
+        yield_decel=float(planner.yield_max_decel),
+        no_reversing=bool(config.belief.no_reversing),
     )
 
 
@@ -499,109 +509,77 @@ def model_arrays(belief: Belief, path: EgoPath, config: EpisodeConfig) -> ModelA
 
 
 @njit(cache=True, inline="always")
-def step_world(ego_s: float, ego_v: float, action: int, cars: np.ndarray, models: np.ndarray,
-               path_s: np.ndarray, path_x: np.ndarray, path_y: np.ndarray, path_heading: np.ndarray,
-               scalars: np.ndarray, actions: np.ndarray, action_cost: np.ndarray,
-               transition: np.ndarray, noise_factor: np.ndarray, switching: np.ndarray,
-               car_heading: np.ndarray, car_length: np.ndarray, car_width: np.ndarray,
+def step_world(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float, ego_v: float, action: int,
                scratch: np.ndarray, corners: np.ndarray) -> tuple[float, float, float, bool]:
-    """Advance the sampled world one step under `action` (cars in place).
+    """Advance the sampled world one step under `action` (cars and their models in place).
 
-    Returns (ego_s', ego_v', reward, terminal). Collision is tested before crossing: a step that
-    both collides and reaches the goal is a collision.
+    scratch: work_space(cars), corners: (2, 4, 2) work space. Returns (ego_s', ego_v', reward,
+    terminal). Collision is tested before crossing: a step that both collides and reaches the goal
+    is a collision.
     """
-    length, width = scalars[P_EGO_LENGTH], scalars[P_EGO_WIDTH]
+    car_heading, dt = model.car_heading, model.dt
     # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
-    if scalars[P_YIELD] > 0.0 or scalars[P_NO_REVERSING] > 0.0:
+    if model.yielding or model.no_reversing:
         for i in range(cars.shape[0]):
             scratch[2 + i, :STATE_SIZE] = cars[i]
             scratch[2 + i, STATE_SIZE] = 0.0
-    if scalars[P_YIELD] > 0.0:
+    if model.yielding:
         # Drivers react to where the ego is at the start of the step (a reaction time of one step).
-        px, py, ph = ego_box(path_s, path_x, path_y, path_heading, ego_s, length)
+        px, py, ph = ego_box(model, ego_s)
         for i in range(cars.shape[0]):
-            scratch[2 + i, STATE_SIZE] = yield_decel(
-                cars[i], car_heading[i], car_length[i], car_width[i], px, py, ph, length, width,
-                scalars[P_YIELD_GAP], scalars[P_YIELD_DECEL])
-    s, v = step_ego(ego_s, ego_v, actions[action], scalars[P_DT], scalars[P_V_MAX])
-    step_cars(cars, models, transition, noise_factor, switching, scratch)
-    if scalars[P_NO_REVERSING] > 0.0:
+            scratch[2 + i, STATE_SIZE] = yield_decel(model, cars[i], i, px, py, ph)
+    s, v = step_ego(ego_s, ego_v, model.actions[action], dt, model.v_max)
+    step_cars(model, cars, models, scratch)
+    if model.no_reversing:
         for i in range(cars.shape[0]):
-            stop_at_rest(cars[i], scratch[2 + i], car_heading[i], scalars[P_DT])
-    if scalars[P_YIELD] > 0.0:
+            stop_at_rest(cars[i], scratch[2 + i], car_heading[i], dt)
+    if model.yielding:
         for i in range(cars.shape[0]):
             if scratch[2 + i, STATE_SIZE] > 0.0:
                 cars[i] = scratch[2 + i, :STATE_SIZE]
-                brake_along_heading(cars[i], car_heading[i], scratch[2 + i, STATE_SIZE], scalars[P_DT])
-    reward = action_cost[action]
-    ex, ey, eh = ego_box(path_s, path_x, path_y, path_heading, s, length)
-    if ego_collides(ex, ey, eh, length, width, cars, car_heading, car_length, car_width, corners):
-        return s, v, reward + scalars[P_COLLISION], True
-    if s >= scalars[P_S_GOAL]:
-        return s, v, reward + scalars[P_CROSSING], True
+                brake_along_heading(cars[i], car_heading[i], scratch[2 + i, STATE_SIZE], dt)
+    reward = model.action_cost[action]
+    ex, ey, eh = ego_box(model, s)
+    if ego_collides(model, ex, ey, eh, cars, corners):
+        return s, v, reward + model.collision, True
+    if s >= model.s_goal:
+        return s, v, reward + model.crossing, True
     return s, v, reward, False
 
 
 @njit(cache=True)
-def rollout(ego_s: float, ego_v: float, cars: np.ndarray, models: np.ndarray, steps: int,
-            path_s: np.ndarray, path_x: np.ndarray, path_y: np.ndarray, path_heading: np.ndarray,
-            scalars: np.ndarray, actions: np.ndarray, action_cost: np.ndarray,
-            rollout_actions: np.ndarray, transition: np.ndarray, noise_factor: np.ndarray,
-            switching: np.ndarray, car_heading: np.ndarray, car_length: np.ndarray,
-            car_width: np.ndarray, scratch: np.ndarray, corners: np.ndarray) -> float:
+def rollout(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float, ego_v: float, steps: int,
+            scratch: np.ndarray, corners: np.ndarray) -> float:
     """Discounted return of `steps` steps of the TTC rule from this state (cars changed in place).
 
     The first step's reward is undiscounted; the caller discounts the whole rollout once.
     """
     total = 0.0
     weight = 1.0
-    discount = scalars[P_DISCOUNT]
     for _ in range(steps):
-        a = ttc_rollout_action(ego_s, ego_v, path_s, path_x, path_y, path_heading, scalars[P_S_ENTRY],
-                               scalars[P_S_EXIT], scalars[P_EGO_WIDTH], cars, car_length,
-                               scalars[P_TTC_THRESHOLD], actions, rollout_actions)
-        ego_s, ego_v, reward, terminal = step_world(
-            ego_s, ego_v, a, cars, models, path_s, path_x, path_y, path_heading, scalars, actions,
-            action_cost, transition, noise_factor, switching, car_heading, car_length, car_width,
-            scratch, corners)
+        a = ttc_rollout_action(model, cars, ego_s, ego_v)
+        ego_s, ego_v, reward, terminal = step_world(model, cars, models, ego_s, ego_v, a, scratch, corners)
         total += weight * reward
         if terminal:
             break
-        weight *= discount
+        weight *= model.discount
     return total
 
 
 @njit(cache=True)
-def bare_rollouts(count: int, steps: int, seed: int, ego_s: float, ego_v: float,
-                  track_mean: np.ndarray, track_cov_factor: np.ndarray, track_mu: np.ndarray,
-                  path_s: np.ndarray, path_x: np.ndarray, path_y: np.ndarray, path_heading: np.ndarray,
-                  scalars: np.ndarray, actions: np.ndarray, action_cost: np.ndarray,
-                  rollout_actions: np.ndarray, transition: np.ndarray, noise_factor: np.ndarray,
-                  switching: np.ndarray, car_heading: np.ndarray, car_length: np.ndarray,
-                  car_width: np.ndarray) -> float:
+def bare_rollouts(model: Model, count: int, steps: int, seed: int) -> float:
     """`count` rollouts of `steps` steps from fresh belief samples, no tree: the speed yardstick.
 
     Returns the mean return (so the work cannot be optimised away).
     """
     np.random.seed(seed)
-    n = track_mean.shape[0]
+    n = model.track_mean.shape[0]
     cars = np.empty((n, STATE_SIZE))
     models = np.empty(n, dtype=np.int64)
-    scratch = work_space(track_mean.shape[0])
+    scratch = work_space(n)
     corners = np.empty((2, 4, 2))
     total = 0.0
     for _ in range(count):
-        sample_initial_state(track_mean, track_cov_factor, track_mu, cars, models)
-        total += rollout(ego_s, ego_v, cars, models, steps, path_s, path_x, path_y, path_heading,
-                         scalars, actions, action_cost, rollout_actions, transition, noise_factor,
-                         switching, car_heading, car_length, car_width, scratch, corners)
+        sample_initial_state(model, cars, models)
+        total += rollout(model, cars, models, model.ego_s, model.ego_v, steps, scratch, corners)
     return total / max(count, 1)
-
-
-def run_bare_rollouts(model: ModelArrays, count: int, steps: int, seed: int) -> float:
-    """Python entry to `bare_rollouts` for a `ModelArrays`."""
-    m = model
-    return bare_rollouts(count, steps, seed, m.ego_s, m.ego_v, m.track_mean, m.track_cov_factor,
-                         m.track_mu, m.path_s, m.path_x, m.path_y, m.path_heading, m.scalars,
-                         m.actions, m.action_cost, m.rollout_actions, m.transition, m.noise_factor,
-                         m.switching, m.car_heading, m.car_length, m.car_width)

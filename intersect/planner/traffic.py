@@ -348,11 +348,14 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     return scene.politeness * imposed + scene.braking_cost * braking + scene.waiting_cost * waiting
 
 
+Box = tuple[float, float, float, float, float, float]  # an oriented rectangle: x, y, cos, sin, length, width
+
+
 @njit(cache=True)
-def _separated(ax: float, ay: float, ca: float, sa: float, al: float, aw: float, bx: float, by: float,
-               cb: float, sb: float, bl: float, bw: float) -> bool:
-    """Is one of a's two edge normals a separating axis of rectangles a and b (centre, heading's
-    cos and sin, length, width)?"""
+def _separated(a: Box, b: Box) -> bool:
+    """Is one of a's two edge normals a separating axis of rectangles a and b?"""
+    ax, ay, ca, sa, al, aw = a
+    bx, by, cb, sb, bl, bw = b
     dx, dy = bx - ax, by - ay
     for axis in range(2):
         nx, ny = (ca, sa) if axis == 0 else (-sa, ca)
@@ -364,12 +367,10 @@ def _separated(ax: float, ay: float, ca: float, sa: float, al: float, aw: float,
 
 
 @njit(cache=True)
-def boxes_overlap(ax: float, ay: float, ca: float, sa: float, al: float, aw: float, bx: float, by: float,
-                  cb: float, sb: float, bl: float, bw: float) -> bool:
+def boxes_overlap(a: Box, b: Box) -> bool:
     """Separating-axis test of two oriented rectangles: geometry.rectangles_overlap's answer on
     their corners, in closed form (four axes, no corners)."""
-    return not (_separated(ax, ay, ca, sa, al, aw, bx, by, cb, sb, bl, bw)
-                or _separated(bx, by, cb, sb, bl, bw, ax, ay, ca, sa, al, aw))
+    return not (_separated(a, b) or _separated(b, a))
 
 
 @njit(cache=True)
@@ -387,8 +388,8 @@ def hits(scene: Scene, cars: np.ndarray, ego_s: float) -> bool:
         x, y = car_position(scene, cars, i)
         r = scene.ego_radius + table[i, RADIUS]
         if (x - bx) ** 2 + (y - by) ** 2 <= r * r and boxes_overlap(
-                bx, by, bc, bs, scene.ego_length, scene.ego_width, x, y, table[i, COS], table[i, SIN],
-                table[i, LENGTH], table[i, WIDTH]):
+                (bx, by, bc, bs, scene.ego_length, scene.ego_width),
+                (x, y, table[i, COS], table[i, SIN], table[i, LENGTH], table[i, WIDTH])):
             return True
     return False
 

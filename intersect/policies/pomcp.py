@@ -9,8 +9,9 @@ import numpy as np
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.planner.model import model_arrays
-from intersect.planner.pomcp import SearchTree, run_search
+from intersect.planner.budget import Budget
+from intersect.planner.model import model_of
+from intersect.planner.pomcp_search import SearchTree, run_search
 from intersect.policies.base import Decision
 from intersect.state import Belief, Observation
 
@@ -21,9 +22,8 @@ def search_tree(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
                 queries: int | None = None) -> SearchTree:
     """The whole tree POMCP builds from this belief (for tests and analysis)."""
     p = config.planner
-    model = model_arrays(belief, path, config)
-    return run_search(model, p.queries if queries is None else queries, p.depth, p.exploration,
-                      p.pw_k, p.pw_alpha, seed)
+    budget = Budget(p.queries if queries is None else queries, p.depth, p.exploration, p.pw_k, p.pw_alpha, seed)
+    return run_search(model_of(belief, path, config), budget)
 
 
 def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Decision:

@@ -8,7 +8,8 @@ import numpy as np
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.planner.pomcpow import Budget, RootEstimate, rest_and_cruise, root_estimate, search
+from intersect.planner.budget import Budget
+from intersect.planner.pomcpow_search import RootEstimate, rest_and_cruise, root_estimate, search
 from intersect.planner.traffic import belief_lane_states, scene_of
 from intersect.policies.base import Decision
 from intersect.policies.pomcp import SEED_BOUND, TreeSearchPolicy

@@ -1,6 +1,6 @@
 """POMCPOW (Sunberg and Kochenderfer, ICAPS 2018) over the reactive driver model, compiled.
 
-Unlike POMCP with progressive widening (pomcp.py), an observation node holds a weighted particle
+Unlike POMCP with progressive widening (pomcp_search.py), an observation node holds a weighted particle
 belief: every simulation that passes through action node (h, a) steps its own state, and the
 successor joins the chosen child's particles weighted by the density of the child's observation
 given it, Z(o | s'); descending further, the state is resampled from the child's particles by
@@ -36,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from intersect.planner.budget import Budget
 from intersect.planner.traffic import (
     CAR_SIZE,
     Scene,
@@ -72,17 +73,6 @@ class Tree(NamedTuple):
     particle_terminal: np.ndarray
     particle_weight: np.ndarray  # Z(o_node | particle)
     particle_next: np.ndarray
-
-
-class Budget(NamedTuple):
-    """The search's settings, as the compiled search reads them."""
-
-    queries: int
-    depth: int
-    exploration: float
-    obs_k: float
-    obs_alpha: float
-    seed: int
 
 
 @njit(cache=True)
