@@ -52,8 +52,7 @@ def test_compiled_corners_and_overlap_agree_with_geometry(one_car_model: pm.Mode
         np.testing.assert_allclose(b, rectangle_corners(cx, cy, h2, l2, w2), atol=1e-12)
         expected = rectangles_overlap(rectangle_corners(x, y, h1, l1, w1), rectangle_corners(cx, cy, h2, l2, w2))
         assert pm.quads_overlap(a, b) == expected
-        model = one_car_model._replace(ego_length=l1, ego_width=w1, car_heading=np.array([h2]),
-                                       car_length=np.array([l2]), car_width=np.array([w2]))
+        model = one_car_model._replace(ego_length=l1, ego_width=w1, car_table=np.array([[h2, l2, w2]]))
         cars = np.array([[cx, 0.0, 0.0, cy, 0.0, 0.0]])
         assert pm.ego_collides(model, x, y, h1, cars, np.empty((2, 4, 2))) == expected
         outcomes.append(expected)
@@ -106,7 +105,7 @@ def test_time_to_line_agrees_with_the_ttc_policy(one_car_model: pm.Model) -> Non
         cars = np.zeros((n, 6))
         cars[:, pm.X], cars[:, pm.Y] = x, y
         cars[:, pm.VX], cars[:, pm.VY] = speed * np.cos(heading), speed * np.sin(heading)
-        model = one_car_model._replace(ego_width=0.0, car_length=np.zeros(n))
+        model = one_car_model._replace(ego_width=0.0, car_table=np.zeros((n, 3)))
         expected = min(time_to_line(ego, m) for m in measured)
         got = pm.min_time_to_line(model, ego.x, ego.y, ego.heading, cars)
         assert got == pytest.approx(expected, rel=1e-9)
@@ -118,7 +117,7 @@ def test_path_point_agrees_with_the_path(left: EgoPath, one_car_model: pm.Model)
     """model.path_point against EgoPath.pose along the path (beyond its ends the path clamps and
     the kernel continues straight)."""
     for s in np.random.default_rng(5).uniform(left.s[0], left.s[-1], 500):
-        np.testing.assert_allclose(pm.path_point(one_car_model, s), left.pose(s), atol=1e-9)
+        np.testing.assert_allclose(pm.path_point(one_car_model.path, s), left.pose(s), atol=1e-9)
 
 
 def test_body_table_agrees_with_the_path(left: EgoPath) -> None:

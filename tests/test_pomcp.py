@@ -46,7 +46,7 @@ def nominal_collides(path: EgoPath, belief: Belief, accels: list[float], config:
     model = pm.model_of(belief, path, config)
     for k, a in enumerate(accels):
         s, v = pm.step_ego(s, v, a, dt, config.world.ego_max_speed)
-        ex, ey, eh = pm.ego_box(model, s)
+        ex, ey, eh = pm.ego_box(model.path, s, model.ego_length)
         t = (k + 1) * dt
         cx, cy = track.mean[0] + track.mean[1] * t, track.mean[3] + track.mean[4] * t
         ego_box = rectangle_corners(ex, ey, eh, belief.ego.length, belief.ego.width)
@@ -196,26 +196,27 @@ def test_junction_commit_forbids_braking_inside_the_junction_only(config: Episod
     assert allowed_actions(inside, left, left_config) is None
 
 
-def braking_car_world(no_reversing: bool) -> tuple[pm.Model, Belief, EgoPath]:
+def braking_car_world(no_reversing: bool) -> tuple[pm.Model, pm.RootBelief]:
     """An eastbound car at 10 m/s braking at 4 m/s^2 (CA), far from a stopped ego on the right turn."""
     right = turn_path("right")
     config = EpisodeConfig(policy="pomcp")
     config = replace(config, belief=replace(config.belief, no_reversing=no_reversing, p_stay=1.0))
     car = car_track("b", -40.0, "east", 10.0, mu_cv=0.0, accel=-4.0, accel_sigma=0.1, speed_sigma=0.1)
     belief = Belief(0.0, ego_at(right, 0.0, 0.0, 4.5, 1.8), (car,))
-    return pm.model_of(belief, right, config), belief, right
+    return pm.model_of(belief, right, config), pm.root_belief_of(belief)
 
 
-def imagined_car_paths(model: pm.Model, samples: int, steps: int = 15) -> np.ndarray:
+def imagined_car_paths(world: tuple[pm.Model, pm.RootBelief], samples: int, steps: int = 15) -> np.ndarray:
     """(samples, steps + 1, 6) states of the one imagined car, the ego holding at the stop line."""
-    hold = int(np.flatnonzero(model.actions == 0.0)[0])
+    model, root = world
+    hold = int(np.flatnonzero(model.actions[:, pm.ACCEL] == 0.0)[0])
     out = np.empty((samples, steps + 1, 6))
     for k in range(samples):
-        cars, models = model.track_mean.copy(), np.array([pm.CA])
+        cars, models = root.track_mean.copy(), np.array([pm.CA])
         scratch, corners = pm.work_space(1), np.empty((2, 4, 2))
         out[k, 0] = cars[0]
         for step in range(steps):
-            pm.step_world(model, cars, models, model.ego_s, model.ego_v, hold, scratch, corners)
+            pm.step_world(model, cars, models, root.ego_s, root.ego_v, hold, scratch, corners)
             out[k, step + 1] = cars[0]
     return out
 
@@ -224,9 +225,9 @@ def test_no_reversing_stops_imagined_braking_cars_at_rest() -> None:
     """Beyond the paper (`belief.no_reversing`): the linear CA car brakes through zero speed and drives
     backwards; with the flag it comes to rest near where braking from 10 m/s at 4 m/s^2 ends (12.5 m)."""
     pm.seed(7)
-    linear = imagined_car_paths(braking_car_world(False)[0], 40)
+    linear = imagined_car_paths(braking_car_world(False), 40)
     assert (linear[:, -1, 1] < -1.0).mean() > 0.9  # premise: 3.75 s on, the paper's model reverses
-    stopping = imagined_car_paths(braking_car_world(True)[0], 40)
+    stopping = imagined_car_paths(braking_car_world(True), 40)
     assert (stopping[:, :, 1] >= -1e-12).all()  # never a negative speed along +x
     assert np.diff(stopping[:, :, 0], axis=1).min() > -0.02  # no step backwards beyond the process noise
     rest = stopping[:, -1, 0]  # spread by the sampled initial state and the CA model's jerk noise

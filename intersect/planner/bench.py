@@ -15,7 +15,7 @@ import numpy as np
 
 from intersect.config import EpisodeConfig
 from intersect.planner.budget import Budget
-from intersect.planner.model import bare_rollouts, model_of
+from intersect.planner.model import bare_rollouts, model_of, root_belief_of
 from intersect.planner.pomcp_search import run_search
 from intersect.planner.synthetic import six_track_belief, turn_path
 
@@ -58,15 +58,15 @@ def bench_planner(queries: int = 2000, repeats: int = 30, scenario: str = "right
     p = config.planner
     path = turn_path(scenario)
     belief = six_track_belief(path, config)
-    model = model_of(belief, path, config)
-    run_search(model, Budget(10, p.depth, p.exploration, p.pw_k, p.pw_alpha, 0))  # compile or load
-    bare_rollouts(model, 10, p.depth, 0)
+    model, root = model_of(belief, path, config), root_belief_of(belief)
+    run_search(model, root, Budget(10, p.depth, p.exploration, p.pw_k, p.pw_alpha, 0))  # compile or load
+    bare_rollouts(model, root, 10, p.depth, 0)
     plan_ms, bare_ms, nodes, depths = [], [], [], []
     for i in range(repeats):
         t0 = time.perf_counter()
-        tree = run_search(model, Budget(queries, p.depth, p.exploration, p.pw_k, p.pw_alpha, i))
+        tree = run_search(model, root, Budget(queries, p.depth, p.exploration, p.pw_k, p.pw_alpha, i))
         t1 = time.perf_counter()
-        bare_rollouts(model, queries, p.depth, i)
+        bare_rollouts(model, root, queries, p.depth, i)
         t2 = time.perf_counter()
         plan_ms.append((t1 - t0) * 1e3)
         bare_ms.append((t2 - t1) * 1e3)

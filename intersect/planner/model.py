@@ -1,8 +1,11 @@
 """The planner's generative model of the intersection POMDP (Sections II-B and III), compiled by numba.
 
-Everything the kernels read is one `Model`, a namedtuple numba compiles as a struct (numba caches
-it, as it does not a jitclass): the POMDP's parameters and the belief the search samples its
-particles from. `model_of` builds it from a `Belief`, an `EgoPath` and an `EpisodeConfig`.
+The kernels read two namedtuples numba compiles as structs (and caches, as it does not a jitclass):
+`Model`, the POMDP's parameters (`model_of` builds it from a `Belief`, an `EgoPath` and an
+`EpisodeConfig`), and `RootBelief`, the belief the particles are sampled from (`root_belief_of`).
+They hold few arrays on purpose, as traffic.Scene does: numba reference-counts every array of a
+struct at every call it is handed to, several times per simulated step, so the path is one table,
+the actions another, and each car's shape one row of a third.
 
 State of one sampled world (a "particle"):
 * ego: arc length `s` of the front bumper along its path and speed `v` (its x, y and heading come
@@ -40,27 +43,21 @@ CLOSING_EPS = 0.1  # m/s: a slower closing speed counts as not approaching (as t
 YIELD_LOOKAHEAD = 10.0  # m beyond its stopping distance at which a driver starts to yield to the ego
 YIELD_CREEP = 1e-3  # m/s^2: a yielding driver that need not brake yet holds its speed, without noise
 
+PATH_S, PATH_X, PATH_Y, PATH_HEADING = range(4)  # columns of Model.path
+ACCEL, COST = 0, 1  # columns of Model.actions
+CAR_HEADING, CAR_LENGTH, CAR_WIDTH = range(3)  # columns of Model.car_table
+
 
 class Model(NamedTuple):
-    """One decision's POMDP as the compiled kernels read it, with the belief its particles come from."""
+    """One decision's POMDP as the compiled kernels read it."""
 
-    path_s: np.ndarray  # (points,) arc length of the ego's path
-    path_x: np.ndarray
-    path_y: np.ndarray
-    path_heading: np.ndarray  # unwrapped
-    actions: np.ndarray  # (n_actions,) m/s^2
-    action_cost: np.ndarray  # (n_actions,)
+    path: np.ndarray  # (points, 4): the ego's path by arc length (heading unwrapped)
+    actions: np.ndarray  # (n_actions, 2): acceleration m/s^2, cost
     transition: np.ndarray  # (2, 6, 6) F_cv, F_ca
     noise_factor: np.ndarray  # (n, 2, 6, 6) per car and model: L L^T = the car's process noise
-    switching: np.ndarray  # (2, 2) p[i, j] = Pr(j next | i now)
-    car_heading: np.ndarray  # (n,)
-    car_length: np.ndarray  # (n,)
-    car_width: np.ndarray  # (n,)
-    track_mean: np.ndarray  # (n, 6): the belief, per track
-    track_cov_factor: np.ndarray  # (n, 6, 6)
-    track_mu: np.ndarray  # (n, 2)
-    ego_s: float  # the belief's ego (known exactly)
-    ego_v: float
+    car_table: np.ndarray  # (n, 3): each car's heading, length, width
+    stay_cv: float  # p[CV, CV], the chance a CV car stays CV over one step
+    stay_ca: float  # p[CA, CA]
     rollout_accelerate: int  # the actions the TTC rollout uses (indices into actions)
     rollout_hold: int
     rollout_brake: int
@@ -84,44 +81,64 @@ class Model(NamedTuple):
     no_reversing: bool  # imagined cars stop at rest instead of reversing (stop_at_rest)
 
 
+class RootBelief(NamedTuple):
+    """The belief at the root, as the compiled kernels sample particles from it."""
+
+    track_mean: np.ndarray  # (n, 6)
+    track_cov_factor: np.ndarray  # (n, 6, 6)
+    track_mu: np.ndarray  # (n, 2)
+    ego_s: float  # the ego, known exactly
+    ego_v: float
+
+
 # ----------------------------------------------------------------------------------------------
 # Geometry
 # ----------------------------------------------------------------------------------------------
 
 
 @njit(cache=True, inline="always")
-def path_point(model: Model, s: float) -> tuple[float, float, float]:
-    """(x, y, heading) at arc length s; beyond either end the path continues straight."""
-    path_s, path_x, path_y, path_heading = model.path_s, model.path_x, model.path_y, model.path_heading
-    last = path_s.shape[0] - 1
-    if s <= path_s[0]:
-        d = s - path_s[0]
-        h = path_heading[0]
-        return path_x[0] + d * math.cos(h), path_y[0] + d * math.sin(h), h
-    if s >= path_s[last]:
-        d = s - path_s[last]
-        h = path_heading[last]
-        return path_x[last] + d * math.cos(h), path_y[last] + d * math.sin(h), h
-    i = np.searchsorted(path_s, s, side="right") - 1
-    t = (s - path_s[i]) / (path_s[i + 1] - path_s[i])
-    return (path_x[i] + t * (path_x[i + 1] - path_x[i]),
-            path_y[i] + t * (path_y[i + 1] - path_y[i]),
-            path_heading[i] + t * (path_heading[i + 1] - path_heading[i]))
+def path_point(path: np.ndarray, s: float) -> tuple[float, float, float]:
+    """(x, y, heading) at arc length s on Model.path; beyond either end the path continues straight."""
+    last = path.shape[0] - 1
+    if s <= path[0, PATH_S]:
+        d = s - path[0, PATH_S]
+        h = path[0, PATH_HEADING]
+        return path[0, PATH_X] + d * math.cos(h), path[0, PATH_Y] + d * math.sin(h), h
+    if s >= path[last, PATH_S]:
+        d = s - path[last, PATH_S]
+        h = path[last, PATH_HEADING]
+        return path[last, PATH_X] + d * math.cos(h), path[last, PATH_Y] + d * math.sin(h), h
+    i, above = 0, last  # path[i] <= s < path[above]: bisect to the last point at or before s
+    while above - i > 1:
+        middle = (i + above) // 2
+        if path[middle, PATH_S] <= s:
+            i = middle
+        else:
+            above = middle
+    t = (s - path[i, PATH_S]) / (path[i + 1, PATH_S] - path[i, PATH_S])
+    return (path[i, PATH_X] + t * (path[i + 1, PATH_X] - path[i, PATH_X]),
+            path[i, PATH_Y] + t * (path[i + 1, PATH_Y] - path[i, PATH_Y]),
+            path[i, PATH_HEADING] + t * (path[i + 1, PATH_HEADING] - path[i, PATH_HEADING]))
 
 
 @njit(cache=True, inline="always")
-def ego_box(model: Model, s: float) -> tuple[float, float, float]:
+def ego_box(path: np.ndarray, s: float, length: float) -> tuple[float, float, float]:
     """(centre x, centre y, heading) of the ego's rectangle when its front bumper is at s.
 
     As SUMO (and intersect.world) do: the heading is the chord from the back bumper's path point
     to the front's, and the centre lies half a length behind the front along that heading.
     """
-    length = model.ego_length
-    fx, fy, fh = path_point(model, s)
-    bx, by, _ = path_point(model, s - length)
+    fx, fy, fh = path_point(path, s)
+    bx, by, _ = path_point(path, s - length)
     dx, dy = fx - bx, fy - by
     heading = math.atan2(dy, dx) if dx * dx + dy * dy > 1e-12 else fh
     return fx - 0.5 * length * math.cos(heading), fy - 0.5 * length * math.sin(heading), heading
+
+
+@njit(cache=True, inline="always")
+def car_shape(model: Model, i: int) -> tuple[float, float, float]:
+    """(heading, length, width) of car i."""
+    return model.car_table[i, CAR_HEADING], model.car_table[i, CAR_LENGTH], model.car_table[i, CAR_WIDTH]
 
 
 @njit(cache=True, inline="always")
@@ -206,7 +223,7 @@ def yield_decel(model: Model, car: np.ndarray, i: int, ego_x: float, ego_y: floa
     SUMO's drivers do for a car on the junction, but never harder than `yield_decel`, so a car too
     close to stop still collides.
     """
-    heading, length, width = model.car_heading[i], model.car_length[i], model.car_width[i]
+    heading, length, width = car_shape(model, i)
     ego_length, ego_width, max_decel = model.ego_length, model.ego_width, model.yield_decel
     c, s = math.cos(heading), math.sin(heading)
     dx, dy = ego_x - car[X], ego_y - car[Y]
@@ -266,10 +283,10 @@ def step_cars(model: Model, cars: np.ndarray, models: np.ndarray, scratch: np.nd
 
     model.noise_factor: (n, 2, 6, 6), per car and model (see car_noise_factors). scratch: (2, 6).
     """
-    transition, noise_factor, switching = model.transition, model.noise_factor, model.switching
+    transition, noise_factor = model.transition, model.noise_factor
     for i in range(cars.shape[0]):
         m = models[i]
-        if np.random.random() >= switching[m, m]:
+        if np.random.random() >= (model.stay_cv if m == CV else model.stay_ca):
             m = 1 - m
             models[i] = m
         for r in range(STATE_SIZE):
@@ -288,28 +305,28 @@ def ego_collides(model: Model, ego_x: float, ego_y: float, ego_heading: float, c
                  corners: np.ndarray) -> bool:
     """Does the ego's rectangle overlap any car's? corners: (2, 4, 2) work space."""
     ego_length, ego_width = model.ego_length, model.ego_width
-    car_heading, car_length, car_width = model.car_heading, model.car_length, model.car_width
     ego_reach = 0.5 * math.hypot(ego_length, ego_width)
     filled = False
     for i in range(cars.shape[0]):
+        heading, length, width = car_shape(model, i)
         dx, dy = cars[i, X] - ego_x, cars[i, Y] - ego_y
-        reach = ego_reach + 0.5 * math.hypot(car_length[i], car_width[i])
+        reach = ego_reach + 0.5 * math.hypot(length, width)
         if dx * dx + dy * dy > reach * reach:  # bounding circles apart: cannot overlap
             continue
         if not filled:
             rectangle_corners(ego_x, ego_y, ego_heading, ego_length, ego_width, corners[0])
             filled = True
-        rectangle_corners(cars[i, X], cars[i, Y], car_heading[i], car_length[i], car_width[i], corners[1])
+        rectangle_corners(cars[i, X], cars[i, Y], heading, length, width, corners[1])
         if quads_overlap(corners[0], corners[1]):
             return True
     return False
 
 
 @njit(cache=True, inline="always")
-def sample_initial_state(model: Model, cars: np.ndarray, models: np.ndarray) -> None:
+def sample_initial_state(root: RootBelief, cars: np.ndarray, models: np.ndarray) -> None:
     """A particle from the belief: per track a Gaussian sample N(mean, L L^T) and a model drawn
     from (mu_cv, mu_ca)."""
-    mean, cov_factor, mu = model.track_mean, model.track_cov_factor, model.track_mu
+    mean, cov_factor, mu = root.track_mean, root.track_cov_factor, root.track_mu
     for i in range(mean.shape[0]):
         models[i] = CV if np.random.random() < mu[i, CV] else CA
         for r in range(STATE_SIZE):
@@ -338,13 +355,13 @@ def min_time_to_line(model: Model, ego_x: float, ego_y: float, ego_heading: floa
     plus half the ego's width), over its closing speed. A car already within the margin has TTC 0;
     a car not approaching (closing speed below CLOSING_EPS) has TTC inf.
     """
-    ego_width, car_length = model.ego_width, model.car_length
+    ego_width, car_table = model.ego_width, model.car_table
     ux, uy = math.cos(ego_heading), math.sin(ego_heading)
     best = math.inf
     for i in range(cars.shape[0]):
         d = ux * (cars[i, Y] - ego_y) - uy * (cars[i, X] - ego_x)
         lateral_speed = ux * cars[i, VY] - uy * cars[i, VX]
-        gap = abs(d) - 0.5 * car_length[i] - 0.5 * ego_width
+        gap = abs(d) - 0.5 * car_table[i, CAR_LENGTH] - 0.5 * ego_width
         if gap <= 0.0:
             return 0.0
         closing = -lateral_speed if d > 0.0 else lateral_speed
@@ -367,13 +384,13 @@ def ttc_rollout_action(model: Model, cars: np.ndarray, s: float, v: float) -> in
     s_entry = model.s_entry
     if s > 0.5 * (s_entry + model.s_exit):
         return model.rollout_accelerate
-    fx, fy, fh = path_point(model, s)
+    fx, fy, fh = path_point(model.path, s)
     if min_time_to_line(model, fx, fy, fh, cars) > model.ttc_threshold:
         return model.rollout_accelerate
     if v <= 1e-9:
         return model.rollout_hold
     needed = v * v / (2.0 * max(s_entry - s, 0.1))
-    if needed <= -model.actions[model.rollout_brake]:
+    if needed <= -model.actions[model.rollout_brake, ACCEL]:
         return model.rollout_brake
     return model.rollout_strong_brake
 
@@ -451,37 +468,20 @@ def car_noise_factors(noise: np.ndarray, headings: np.ndarray, lateral_noise: fl
 
 
 def model_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Model:
-    """The planner's model of this decision: the belief's tracks, the ego's path, the config."""
+    """The planner's model of this decision: the belief's cars, the ego's path, the config."""
     world, reward, planner = config.world, config.reward, config.planner
     transition, noise, switching = dynamics_arrays(config)
     tracks = belief.tracks
-    n = len(tracks)
-    car_heading = np.array([t.heading for t in tracks], dtype=np.float64).reshape(n)
+    car_table = np.array([[t.heading, t.length, t.width] for t in tracks], dtype=np.float64).reshape(len(tracks), 3)
     accelerate, hold, brake, strong_brake = (int(i) for i in rollout_action_indices(config.actions))
-
-    def stacked(values: list[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
-        if not values:
-            return np.zeros((0, *shape))
-        return np.ascontiguousarray(np.stack(values), dtype=np.float64)
-
     return Model(
-        path_s=np.ascontiguousarray(path.s, dtype=np.float64),
-        path_x=np.ascontiguousarray(path.x, dtype=np.float64),
-        path_y=np.ascontiguousarray(path.y, dtype=np.float64),
-        path_heading=np.ascontiguousarray(np.unwrap(path.heading), dtype=np.float64),
-        actions=np.asarray(config.actions, dtype=np.float64),
-        action_cost=action_costs(config),
+        path=np.ascontiguousarray(np.column_stack([path.s, path.x, path.y, np.unwrap(path.heading)]), dtype=np.float64),
+        actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
         transition=transition,
-        noise_factor=car_noise_factors(noise, car_heading, planner.lateral_noise),
-        switching=switching,
-        car_heading=car_heading,
-        car_length=np.array([t.length for t in tracks], dtype=np.float64).reshape(n),
-        car_width=np.array([t.width for t in tracks], dtype=np.float64).reshape(n),
-        track_mean=stacked([np.asarray(t.mean, float).reshape(6) for t in tracks], (6,)),
-        track_cov_factor=stacked([psd_factor(np.asarray(t.cov, float)) for t in tracks], (6, 6)),
-        track_mu=stacked([np.asarray(t.mu, float).reshape(2) for t in tracks], (2,)),
-        ego_s=float(belief.ego.s),
-        ego_v=float(belief.ego.speed),
+        noise_factor=car_noise_factors(noise, car_table[:, CAR_HEADING], planner.lateral_noise),
+        car_table=car_table,
+        stay_cv=float(switching[CV, CV]),
+        stay_ca=float(switching[CA, CA]),
         rollout_accelerate=accelerate, rollout_hold=hold, rollout_brake=brake, rollout_strong_brake=strong_brake,
         dt=float(planner.period),
         v_max=float(world.ego_max_speed),
@@ -503,6 +503,24 @@ def model_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Model:
     )
 
 
+def root_belief_of(belief: Belief) -> RootBelief:
+    """The belief's tracks (each a Gaussian and its model probabilities) and its ego, as arrays."""
+    tracks = belief.tracks
+
+    def stacked(values: list[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
+        if not values:
+            return np.zeros((0, *shape))
+        return np.ascontiguousarray(np.stack(values), dtype=np.float64)
+
+    return RootBelief(
+        track_mean=stacked([np.asarray(t.mean, float).reshape(6) for t in tracks], (6,)),
+        track_cov_factor=stacked([psd_factor(np.asarray(t.cov, float)) for t in tracks], (6, 6)),
+        track_mu=stacked([np.asarray(t.mu, float).reshape(2) for t in tracks], (2,)),
+        ego_s=float(belief.ego.s),
+        ego_v=float(belief.ego.speed),
+    )
+
+
 # ----------------------------------------------------------------------------------------------
 # One step of the POMDP, and the rollout
 # ----------------------------------------------------------------------------------------------
@@ -517,7 +535,7 @@ def step_world(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float,
     terminal). Collision is tested before crossing: a step that both collides and reaches the goal
     is a collision.
     """
-    car_heading, dt = model.car_heading, model.dt
+    car_table, dt = model.car_table, model.dt
     # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
     if model.yielding or model.no_reversing:
         for i in range(cars.shape[0]):
@@ -525,21 +543,21 @@ def step_world(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float,
             scratch[2 + i, STATE_SIZE] = 0.0
     if model.yielding:
         # Drivers react to where the ego is at the start of the step (a reaction time of one step).
-        px, py, ph = ego_box(model, ego_s)
+        px, py, ph = ego_box(model.path, ego_s, model.ego_length)
         for i in range(cars.shape[0]):
             scratch[2 + i, STATE_SIZE] = yield_decel(model, cars[i], i, px, py, ph)
-    s, v = step_ego(ego_s, ego_v, model.actions[action], dt, model.v_max)
+    s, v = step_ego(ego_s, ego_v, model.actions[action, ACCEL], dt, model.v_max)
     step_cars(model, cars, models, scratch)
     if model.no_reversing:
         for i in range(cars.shape[0]):
-            stop_at_rest(cars[i], scratch[2 + i], car_heading[i], dt)
+            stop_at_rest(cars[i], scratch[2 + i], car_table[i, CAR_HEADING], dt)
     if model.yielding:
         for i in range(cars.shape[0]):
             if scratch[2 + i, STATE_SIZE] > 0.0:
                 cars[i] = scratch[2 + i, :STATE_SIZE]
-                brake_along_heading(cars[i], car_heading[i], scratch[2 + i, STATE_SIZE], dt)
-    reward = model.action_cost[action]
-    ex, ey, eh = ego_box(model, s)
+                brake_along_heading(cars[i], car_table[i, CAR_HEADING], scratch[2 + i, STATE_SIZE], dt)
+    reward = model.actions[action, COST]
+    ex, ey, eh = ego_box(model.path, s, model.ego_length)
     if ego_collides(model, ex, ey, eh, cars, corners):
         return s, v, reward + model.collision, True
     if s >= model.s_goal:
@@ -567,19 +585,19 @@ def rollout(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float, eg
 
 
 @njit(cache=True)
-def bare_rollouts(model: Model, count: int, steps: int, seed: int) -> float:
+def bare_rollouts(model: Model, root: RootBelief, count: int, steps: int, seed: int) -> float:
     """`count` rollouts of `steps` steps from fresh belief samples, no tree: the speed yardstick.
 
     Returns the mean return (so the work cannot be optimised away).
     """
     np.random.seed(seed)
-    n = model.track_mean.shape[0]
+    n = root.track_mean.shape[0]
     cars = np.empty((n, STATE_SIZE))
     models = np.empty(n, dtype=np.int64)
     scratch = work_space(n)
     corners = np.empty((2, 4, 2))
     total = 0.0
     for _ in range(count):
-        sample_initial_state(model, cars, models)
-        total += rollout(model, cars, models, model.ego_s, model.ego_v, steps, scratch, corners)
+        sample_initial_state(root, cars, models)
+        total += rollout(model, cars, models, root.ego_s, root.ego_v, steps, scratch, corners)
     return total / max(count, 1)

@@ -3,7 +3,8 @@
 The tree (`Tree`, a namedtuple numba compiles as a struct) is a set of parallel arrays preallocated
 for `queries + 1` observation ("history") nodes: every query adds at most one observation node (the
 leaf it creates), so the bound is exact. It grows only through its small mutators (`new_tree`,
-`add_child`, `pick_child`, `back_up`), as POMCPOW.jl's tree.jl and MCTS.jl's dpw_types.jl keep it.
+`add_child`, `back_up`; `pick_child` reads it), as POMCPOW.jl's tree.jl and MCTS.jl's
+dpw_types.jl keep theirs.
 
 Observation node h (index into the node_* arrays; node 0 is the root, the current belief):
     node_visits[h]     N(h)
@@ -49,6 +50,7 @@ from intersect.planner.budget import Budget
 from intersect.planner.model import (
     STATE_SIZE,
     Model,
+    RootBelief,
     observe,
     rollout,
     sample_initial_state,
@@ -140,17 +142,27 @@ def pick_child(tree: Tree, ha: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def back_up(tree: Tree, h: int, ha: int, value: float) -> None:
-    """One more visit of node h and its action node ha, with return `value` through them."""
-    tree.action_visits[ha] += 1
-    tree.action_value[ha] += (value - tree.action_value[ha]) / tree.action_visits[ha]
-    tree.node_visits[h] += 1
+def back_up(tree: Tree, nodes: np.ndarray, actions: np.ndarray, rewards: np.ndarray, steps: int, leaf_value: float,
+            discount: float) -> None:
+    """Back up one query's `steps` steps, the last first: the return G = r + discount G through
+    (nodes[i], actions[i]) updates N(h, a), the running mean Q(h, a) and N(h)."""
+    value = leaf_value
+    for i in range(steps - 1, -1, -1):
+        value = rewards[i] + discount * value
+        ha = actions[i]
+        tree.action_visits[ha] += 1
+        tree.action_value[ha] += (value - tree.action_value[ha]) / tree.action_visits[ha]
+        tree.node_visits[nodes[i]] += 1
 
 
 @njit(cache=True)
-def select_action(tree: Tree, h: int, n_actions: int, exploration: float) -> int:
-    """UCB1 at node h with the node's own visit count; untried actions first, in random order."""
-    action_visits, action_value = tree.action_visits, tree.action_value
+def select_action(node_visits: np.ndarray, action_visits: np.ndarray, action_value: np.ndarray, h: int,
+                  n_actions: int, exploration: float) -> int:
+    """UCB1 at node h with the node's own visit count; untried actions first, in random order.
+
+    It takes the three arrays of the tree it reads, not the tree: numba reference-counts every
+    array of a struct handed to a call, and this call is made at every step of every descent.
+    """
     base = h * n_actions
     untried = 0
     for a in range(n_actions):
@@ -163,7 +175,7 @@ def select_action(tree: Tree, h: int, n_actions: int, exploration: float) -> int
                 if pick == 0:
                     return a
                 pick -= 1
-    log_n = math.log(tree.node_visits[h])
+    log_n = math.log(node_visits[h])
     best_a = 0
     best = -math.inf
     for a in range(n_actions):
@@ -176,11 +188,11 @@ def select_action(tree: Tree, h: int, n_actions: int, exploration: float) -> int
 
 
 @njit(cache=True)
-def search(model: Model, budget: Budget) -> Tree:
-    """Grow a tree of `budget.queries` queries from the model's belief (see the module docstring)."""
+def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
+    """Grow a tree of `budget.queries` queries from the belief `root` (see the module docstring)."""
     np.random.seed(budget.seed)
     n_actions = model.actions.shape[0]
-    n_cars = model.track_mean.shape[0]
+    n_cars = root.track_mean.shape[0]
     depth = budget.depth
     tree = new_tree(budget.queries, n_actions, n_cars)
 
@@ -193,14 +205,15 @@ def search(model: Model, budget: Budget) -> Tree:
     path_rewards = np.empty(depth + 1)
 
     for _ in range(budget.queries):
-        sample_initial_state(model, cars, models)
-        s, v = model.ego_s, model.ego_v
+        sample_initial_state(root, cars, models)
+        s, v = root.ego_s, root.ego_v
         h = 0
         d = 0
         steps = 0
         leaf_value = 0.0
         while d < depth:
-            a = select_action(tree, h, n_actions, budget.exploration)
+            a = select_action(tree.node_visits, tree.action_visits, tree.action_value, h, n_actions,
+                              budget.exploration)
             ha = h * n_actions + a
             path_nodes[steps] = h
             path_actions[steps] = ha
@@ -226,10 +239,7 @@ def search(model: Model, budget: Budget) -> Tree:
             h = child
             d += 1
 
-        value = leaf_value
-        for i in range(steps - 1, -1, -1):
-            value = path_rewards[i] + model.discount * value
-            back_up(tree, path_nodes[i], path_actions[i], value)
+        back_up(tree, path_nodes, path_actions, path_rewards, steps, leaf_value, model.discount)
     return tree
 
 
@@ -268,9 +278,9 @@ class SearchTree:
         return float((self.root_q * self.root_n).sum() / total) if total else 0.0
 
 
-def run_search(model: Model, budget: Budget) -> SearchTree:
+def run_search(model: Model, root: RootBelief, budget: Budget) -> SearchTree:
     """The compiled `search`, its tree cut to the nodes it used."""
-    tree = search(model, budget)
+    tree = search(model, root, budget)
     n_actions = model.actions.shape[0]
     nodes = int(tree.count[0])
 

@@ -10,7 +10,7 @@ import numpy as np
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
 from intersect.planner.budget import Budget
-from intersect.planner.model import model_of
+from intersect.planner.model import model_of, root_belief_of
 from intersect.planner.pomcp_search import SearchTree, run_search
 from intersect.policies.base import Decision
 from intersect.state import Belief, Observation
@@ -23,7 +23,7 @@ def search_tree(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
     """The whole tree POMCP builds from this belief (for tests and analysis)."""
     p = config.planner
     budget = Budget(p.queries if queries is None else queries, p.depth, p.exploration, p.pw_k, p.pw_alpha, seed)
-    return run_search(model_of(belief, path, config), budget)
+    return run_search(model_of(belief, path, config), root_belief_of(belief), budget)
 
 
 def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Decision:
