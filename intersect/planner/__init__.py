@@ -50,6 +50,7 @@ def _drop_stale_compiled_cache() -> None:
     digest = hashlib.sha256()
     for name in _COMPILED_SOURCES:
         digest.update((package / name).read_bytes())
+    digest.update((package.parent / "measures.py").read_bytes())  # its thresholds compile in as constants
     fingerprint = digest.hexdigest()
     caches = {numba_cache_dir(package / name) for name in _COMPILED_SOURCES} - {None}
     for cache in caches:

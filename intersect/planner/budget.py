@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+NO_NODE = -1  # a tree's "no such node" (a child not yet created, the root's parent), in both searches
+
 
 class Budget(NamedTuple):
     """How much to search, and how: a namedtuple numba compiles as a struct."""

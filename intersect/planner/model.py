@@ -32,6 +32,7 @@ from numba import njit
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
+from intersect.measures import CLOSING_EPS
 from intersect.state import Belief
 
 CV, CA = 0, 1
@@ -39,7 +40,6 @@ STATE_SIZE = 6
 X, VX, AX, Y, VY, AY = range(6)
 
 # TTC rollout rule constants (see ttc_rollout_action).
-CLOSING_EPS = 0.1  # m/s: a slower closing speed counts as not approaching (as the TTC policy)
 YIELD_LOOKAHEAD = 10.0  # m beyond its stopping distance at which a driver starts to yield to the ego
 YIELD_CREEP = 1e-3  # m/s^2: a yielding driver that need not brake yet holds its speed, without noise
 

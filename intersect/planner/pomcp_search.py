@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from intersect.planner.budget import Budget
+from intersect.planner.budget import NO_NODE, Budget
 from intersect.planner.model import (
     STATE_SIZE,
     Model,
@@ -58,7 +58,6 @@ from intersect.planner.model import (
     work_space,
 )
 
-NO_NODE = -1
 EGO_S, EGO_V = 0, 1  # columns of Tree.node_ego
 
 

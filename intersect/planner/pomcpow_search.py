@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from intersect.planner.budget import Budget
+from intersect.planner.budget import NO_NODE, Budget
 from intersect.planner.traffic import (
     CAR_SIZE,
     Scene,
@@ -48,7 +48,6 @@ from intersect.planner.traffic import (
     step,
 )
 
-NO_NODE = -1
 NODES, PARTICLES = 0, 1  # indices into Tree.count
 
 

@@ -35,7 +35,8 @@ from numba import njit
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.planner.model import CLOSING_EPS, action_costs, rollout_action_indices, step_ego
+from intersect.measures import BRAKING_THRESHOLD, CLOSING_EPS
+from intersect.planner.model import action_costs, rollout_action_indices, step_ego
 from intersect.state import Belief
 
 U, V, A, V0 = range(4)  # a car's columns in a particle
@@ -49,7 +50,6 @@ SAME_LANE_COS = 0.9  # cos of the largest heading difference of two cars in one 
 FOLLOW_COS = 0.7  # the ego's body counts as a moving leader when aligned with the lane this well
 NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
 GRID = 0.1  # m between the tables' arc lengths
-BRAKING = 1.0  # m/s^2: braking harder than this counts (analysis.metrics.BRAKING_THRESHOLD)
 
 
 class Scene(NamedTuple):
@@ -304,7 +304,7 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     """Set each car's acceleration for the coming step (column A, noise included); return the
     politeness cost the ego causes over the step: the speed it takes from drivers (m/s: IDM with
     the ego less IDM without it, where the ego is the nearer obstacle), the driver-seconds of
-    braking harder than BRAKING (the metrics' threshold) and of standing for it, each weighted."""
+    braking harder than BRAKING_THRESHOLD (the metrics' threshold) and of standing for it, each weighted."""
     table, lanes = scene.cars, scene.lanes
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
@@ -339,7 +339,7 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
             if with_ego < accel:
                 imposed += (min(accel, scene.idm_accel) - max(with_ego, -scene.max_decel)) * scene.dt
                 accel = with_ego
-                if with_ego < -BRAKING:
+                if with_ego < -BRAKING_THRESHOLD:
                     braking += scene.dt
                 if v < 0.1:
                     waiting += scene.dt
