@@ -9,15 +9,18 @@ chunks copied as they are, B's ego added from B's .mcap.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import rerun as rr
 
 from intersect.network import cache_dir
+from intersect.state import WorldState
 from recordings.blueprint import PLOTS, WORLD
-from recordings.mcap_reader import RecordingError, read_episode
+from recordings.codec import RecordedDecision
+from recordings.history import EpisodeHistory, read_history
+from recordings.mcap_reader import RecordingError
 from recordings.rerun import private_api
 from recordings.rerun.buffer import time_columns
 from recordings.rerun.properties import APP_ID, send_property
@@ -49,24 +52,24 @@ def ghost_rrd(rrd_a: Path, episode_b: str | Path) -> Path:
     target = cache_dir() / "ghost" / f"{_key(mcap_a)}+{_key(mcap_b)}-{_key(Path(rrd_a))}.rrd"
     if target.is_file():
         return target
-    a = read_episode(mcap_a, topics=("/episode",))
-    b = read_episode(mcap_b, topics=("/truth", "/decision", "/episode"))
-    seed_a, seed_b = a.header["seeds"]["episode"], b.header["seeds"]["episode"]
+    a = read_history(mcap_a, topics=("/episode",))
+    b = read_history(mcap_b, topics=("/truth", "/decision", "/episode"))
+    seed_a, seed_b = a.seeds.episode, b.seeds.episode
     if seed_a != seed_b:
         raise RecordingError(f"{mcap_a} and {mcap_b} are episodes of different seeds ({seed_a}, {seed_b}): "
                              "two egos share a scene only in the same traffic")
     target.parent.mkdir(parents=True, exist_ok=True)
     part = target.with_name(target.name + ".part")
-    write_ghost(Path(rrd_a), b.records("/truth"), b.records("/decision"), label_of(b.header, b.summary), part)
+    write_ghost(Path(rrd_a), b.truth, b.decisions, label_of(b), part)
     os.replace(part, target)
     return target
 
 
-def label_of(header: dict[str, Any], summary: dict[str, Any]) -> str:
-    return f"B: {header['config']['policy']} ({summary['outcome']} at {summary['t_end']:.2f} s)"
+def label_of(b: EpisodeHistory) -> str:
+    return f"B: {b.config.policy} ({b.outcome} at {b.result.t_end:.2f} s)"
 
 
-def write_ghost(rrd_a: Path, truth_b: list[dict[str, Any]], decisions_b: list[dict[str, Any]], label: str,
+def write_ghost(rrd_a: Path, truth_b: Sequence[WorldState], decisions_b: Sequence[RecordedDecision], label: str,
                 path: Path) -> None:
     reader = rr.chunk.RrdReader(rrd_a)
     (entry,) = reader.recordings()
@@ -83,13 +86,13 @@ def write_ghost(rrd_a: Path, truth_b: list[dict[str, Any]], decisions_b: list[di
         private_api.cleanup_recordings()
 
 
-def send_ghost(rec: rr.RecordingStream, truth: list[dict[str, Any]], decisions: list[dict[str, Any]],
+def send_ghost(rec: rr.RecordingStream, truth: Sequence[WorldState], decisions: Sequence[RecordedDecision],
                label: str) -> None:
     """B's ego box (filled, translucent), its speed and its commanded acceleration."""
-    steps = [int(m["step"]) for m in truth]
-    times = [float(m["t"]) for m in truth]
-    boxes = np.array([(m["ego"]["x"], m["ego"]["y"], m["ego"]["heading"], m["ego"]["length"], m["ego"]["width"])
-                      for m in truth], float).reshape(-1, 5)
+    steps = [w.step for w in truth]
+    times = [float(w.t) for w in truth]
+    boxes = np.array([(w.ego.x, w.ego.y, w.ego.heading, w.ego.length, w.ego.width) for w in truth],
+                     float).reshape(-1, 5)
     n = len(truth)
     ones = [1] * n
     colour = np.tile(np.array(GHOST_COLOUR, np.uint8), (n, 1))
@@ -103,10 +106,10 @@ def send_ghost(rec: rr.RecordingStream, truth: list[dict[str, Any]], decisions: 
     rec.send_columns(f"{GHOST}/ego_fill", indexes=time_columns(steps, times), columns=body.partition(ones))
     rec.log(f"{PLOTS}/ego/ghost_speed", rr.SeriesLines(names=["B speed (m/s)"], colors=[GHOST_COLOUR]), static=True)
     rec.send_columns(f"{PLOTS}/ego/ghost_speed", indexes=time_columns(steps, times),
-                     columns=rr.Scalars.columns(scalars=np.array([m["ego"]["speed"] for m in truth], float)))
+                     columns=rr.Scalars.columns(scalars=np.array([w.ego.speed for w in truth], float)))
     if decisions:
         rec.log(f"{PLOTS}/decision/ghost_action", rr.SeriesLines(names=["B action"], colors=[GHOST_COLOUR]),
                 static=True)
         rec.send_columns(f"{PLOTS}/decision/ghost_action",
-                         indexes=time_columns([int(d["step"]) for d in decisions], [float(d["t"]) for d in decisions]),
-                         columns=rr.Scalars.columns(scalars=np.array([d["accel"] for d in decisions], float)))
+                         indexes=time_columns([d.step for d in decisions], [float(d.t) for d in decisions]),
+                         columns=rr.Scalars.columns(scalars=np.array([d.accel for d in decisions], float)))
