@@ -97,9 +97,16 @@ def test_a_second_sweep_on_the_same_directory_is_refused(tmp_path: Path) -> None
 
 
 def workers_of(process: subprocess.Popen[str]) -> list[psutil.Process]:
-    """The run's pool workers (multiprocessing's spawned children, not its resource tracker)."""
-    return [p for p in psutil.Process(process.pid).children(recursive=True)
-            if any("spawn_main" in part for part in p.cmdline())]
+    """The run's pool workers (multiprocessing's spawned children, not its resource tracker); a
+    child that exits while it is being looked at (a zombie, or gone) is not a worker."""
+    return [p for p in psutil.Process(process.pid).children(recursive=True) if _is_worker(p)]
+
+
+def _is_worker(child: psutil.Process) -> bool:
+    try:
+        return any("spawn_main" in part for part in child.cmdline())
+    except (psutil.ZombieProcess, psutil.NoSuchProcess):
+        return False
 
 
 def test_sigterm_stops_the_workers_and_leaves_a_resumable_run(tmp_path: Path) -> None:
