@@ -150,9 +150,8 @@ def timeout_class(ego: EgoState, path: EgoPath, left_stop_line: float | None, t_
 
 def left_stop_line(history: EpisodeHistory) -> float | None:
     """When the ego's front first passed the stop line (+ STOP_LINE_TOL), or None."""
-    ego, _ = history.tracks
-    past = np.nonzero(ego.s > history.ego_path.s_entry + STOP_LINE_TOL)[0]
-    return float(ego.t[past[0]]) if past.size else None
+    line = history.ego_path.s_entry + STOP_LINE_TOL
+    return next((world.t for world in history.truth if world.ego.s > line), None)
 
 
 def classify(history: EpisodeHistory) -> Failure | None:

@@ -91,8 +91,9 @@ def box_corners(x: ArrayLike, y: ArrayLike, heading: ArrayLike, length: ArrayLik
 
 
 def rectangle_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
-    """The four corners (4, 2) of a rectangle centred at (x, y)."""
-    return box_corners(x, y, heading, length, width)
+    """The four corners (4, 2) of a rectangle centred at (x, y): `corners` as an array (the world's
+    collision check calls this per car per step; box_corners' broadcasting costs 6x more here)."""
+    return np.array(corners(x, y, heading, length, width))
 
 
 def rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:

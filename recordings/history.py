@@ -10,8 +10,7 @@ topic that was not read from the file is an error naming it, not an empty answer
 from __future__ import annotations
 
 import functools
-import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,7 +39,7 @@ from recordings.codec import (
     episode_message,
     loads,
 )
-from recordings.mcap_reader import EpisodeRecording, RecordingError, read_episode
+from recordings.mcap_reader import EpisodeRecording, read_episode
 from recordings.schema import META_HEADER, META_RESULT, TOPICS
 
 if TYPE_CHECKING:
@@ -231,16 +230,3 @@ def history_of(header: EpisodeHeader, records: Iterable[StepRecord], result: Epi
 def read_history(path: str | Path, topics: tuple[str, ...] = TOPICS) -> EpisodeHistory:
     """One finished episode's history (RecordingError naming the file if it is damaged)."""
     return EpisodeHistory(read_episode(path, topics), topics)
-
-
-def iter_histories(paths: Iterable[str | Path], topics: tuple[str, ...] = TOPICS,
-                   skip_corrupt: bool = False) -> Iterator[EpisodeHistory]:
-    """One history at a time (never all in memory); a damaged file raises RecordingError naming it,
-    or with `skip_corrupt=True` is skipped with a warning naming it."""
-    for path in paths:
-        try:
-            yield read_history(path, topics)
-        except RecordingError as err:
-            if not skip_corrupt:
-                raise
-            warnings.warn(f"skipping {err}", RuntimeWarning, stacklevel=2)
