@@ -166,11 +166,11 @@ def fig6(frame: pl.DataFrame, out: Path) -> list[Path]:
 
 
 BEYOND_DENSITIES = (0.2, 0.5)
-POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.braking_cost", "pomcpow.drivers.max_decel")
+POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.waiting_cost", "pomcpow.braking_cost", "pomcpow.drivers.max_decel")
 
 
 def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
-    """Per turn, density and setting (a TTC threshold, or a pomcpow politeness and braking weight):
+    """Per turn, density and setting (a TTC threshold, or pomcpow weights and counted-on braking):
     the metrics with their intervals, and a `label` naming the setting."""
     tables = []
     ttc = subset(frame, policy="ttc")
@@ -180,7 +180,7 @@ def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
     ours = subset(frame, policy="pomcpow")
     if ours.height:
         t = metric_rows(ours, ["policy", "scenario", "density", *(f"config.{k}" for k in POMCPOW_WEIGHTS)])
-        tables.append(t.with_columns(pl.format("pomcpow p={} b={} d={}", *(pl.col(k) for k in POMCPOW_WEIGHTS))
+        tables.append(t.with_columns(pl.format("pomcpow p={} w={} b={} d={}", *(pl.col(k) for k in POMCPOW_WEIGHTS))
                                      .alias("label")))
     return pl.concat(tables, how="diagonal_relaxed") if tables else pl.DataFrame()
 
@@ -189,7 +189,9 @@ def dominance(table: pl.DataFrame) -> pl.DataFrame:
     """For every collision-free TTC setting of each turn and density: the collision-free pomcpow
     settings at least as fast (mean time to cross) that impose no more braking (mean braking time),
     the fastest of them named (`dominated_by`, null when none does; a setting is labelled by its
-    politeness p, braking cost b and counted-on braking d)."""
+    politeness p, waiting cost w, braking cost b and counted-on braking d). Waiting imposed is not
+    part of the criterion (the issue's figure is time against braking); it is set beside it, and
+    `also_waiting` says whether the named setting imposes no more of it either."""
     rows = []
     for (scenario, density), cell in table.group_by(["scenario", "density"], maintain_order=True):
         safe = cell.filter(pl.col("collision_rate") == 0.0)
@@ -204,7 +206,11 @@ def dominance(table: pl.DataFrame) -> pl.DataFrame:
                          "ttc_success": ttc["success_rate"], "dominating_settings": better.height,
                          "dominated_by": best["label"][0] if best.height else None,
                          "by_time_to_cross": best["time_to_cross_mean"][0] if best.height else None,
-                         "by_braking": best["braking_time_mean"][0] if best.height else None})
+                         "by_braking": best["braking_time_mean"][0] if best.height else None,
+                         "ttc_waiting": ttc["waiting_time_mean"],
+                         "by_waiting": best["waiting_time_mean"][0] if best.height else None,
+                         "also_waiting": (bool(best["waiting_time_mean"][0] <= ttc["waiting_time_mean"])
+                                          if best.height else None)})
     return pl.DataFrame(rows, infer_schema_length=None)
 
 
