@@ -27,7 +27,7 @@ DEFAULT_GROUPS = ("policy", "scenario", "density")
 RATES = ("collision", "success", "timeout", "ego_at_fault")
 NON_NEGATIVE = (0.0, math.inf)  # the support of every one of MEANS: times, gaps and magnitudes
 MEANS = ("time_to_cross", "braking_time", "waiting_time", "duration", "min_ttc", "min_pet", "ego_max_decel",
-         "ego_max_abs_jerk")
+         "ego_max_abs_jerk", "braking_near", "traffic_max_decel")
 
 
 def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:

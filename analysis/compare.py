@@ -20,7 +20,7 @@ import polars as pl
 
 from analysis.statistics import t95
 
-DIFF_METRICS = ("time_to_cross", "braking_time", "waiting_time", "duration")
+DIFF_METRICS = ("time_to_cross", "braking_time", "waiting_time", "duration", "braking_near", "traffic_max_decel")
 PAIR_COLUMNS = ("seed", "episode_id", "file", "policy", "scenario", "density", "outcome", "collision", "success",
                 *DIFF_METRICS)
 
@@ -169,7 +169,8 @@ def compare_runs(run_a: Path, run_b: Path) -> Comparison:
 # -- rendering -----------------------------------------------------------------------------------
 
 LABELS = {"time_to_cross": "time to cross (s), both succeed", "braking_time": "braking imposed (s)",
-          "waiting_time": "waiting imposed (s)", "duration": "duration (s)"}
+          "waiting_time": "waiting imposed (s)", "duration": "duration (s)",
+          "braking_near": "braking within sensor range (s)", "traffic_max_decel": "traffic peak deceleration (m/s2)"}
 
 
 def _num(x: float | None, spec: str = "+.3f") -> str:

@@ -191,7 +191,9 @@ def dominance(table: pl.DataFrame) -> pl.DataFrame:
     the fastest of them named (`dominated_by`, null when none does; a setting is labelled by its
     politeness p, waiting cost w, braking cost b and counted-on braking d). Waiting imposed is not
     part of the criterion (the issue's figure is time against braking); it is set beside it, and
-    `also_waiting` says whether the named setting imposes no more of it either."""
+    `also_waiting` says whether the named setting imposes no more of it either; so is the braking of
+    cars within the sensor's range (`braking_near`: the paper's braking time less the cars that
+    brake far out whatever the ego does)."""
     rows = []
     for (scenario, density), cell in table.group_by(["scenario", "density"], maintain_order=True):
         safe = cell.filter(pl.col("collision_rate") == 0.0)
@@ -207,6 +209,9 @@ def dominance(table: pl.DataFrame) -> pl.DataFrame:
                          "dominated_by": best["label"][0] if best.height else None,
                          "by_time_to_cross": best["time_to_cross_mean"][0] if best.height else None,
                          "by_braking": best["braking_time_mean"][0] if best.height else None,
+                         "ttc_braking_near": ttc.get("braking_near_mean"),
+                         "by_braking_near": best["braking_near_mean"][0] if best.height and "braking_near_mean"
+                         in best.columns else None,
                          "ttc_waiting": ttc["waiting_time_mean"],
                          "by_waiting": best["waiting_time_mean"][0] if best.height else None,
                          "also_waiting": (bool(best["waiting_time_mean"][0] <= ttc["waiting_time_mean"])

@@ -8,6 +8,11 @@ paper's wording.
 - duration: seconds from the start to the end, whatever the outcome (the paper's likely "time to
   cross" for the random policy, which almost never succeeds).
 - braking time: seconds during which at least one other car decelerates harder than BRAKING_THRESHOLD.
+- braking near: the same, counting only cars within the sensor's range of the junction (beyond the
+  paper): cars entering the main road 150 m out brake to their own desired speed whatever the ego
+  does, and the paper's braking time counts that too.
+- traffic peak deceleration: the hardest any car within that range brakes (beyond the paper): how
+  hard a policy that forces its way makes others brake, which braking time cannot tell.
 - waiting time: seconds during which at least one other car is stopped (speed below STOPPED_SPEED).
 - min TTC / min PET: SUMO SSM's crossing-conflict time-to-collision and post-encroachment time at the
   conflict area of the ego's path and each car's lane (analysis.conflict).
@@ -34,8 +39,8 @@ from recordings.history import EpisodeHistory, read_history
 
 METRIC_TOPICS = ("/truth", "/event", "/episode")
 
-__all__ = ["BRAKING_THRESHOLD", "STOPPED_SPEED", "braking_time", "collided", "collision_type", "ego_comfort",
-           "episode_metrics", "episode_row", "time_to_cross", "waiting_time"]
+__all__ = ["BRAKING_THRESHOLD", "STOPPED_SPEED", "braking_time", "braking_time_near", "collided", "collision_type",
+           "ego_comfort", "episode_metrics", "episode_row", "time_to_cross", "traffic_max_decel", "waiting_time"]
 
 
 def steps_with(cars: CarTracks, flags: np.ndarray, dt: float) -> float:
@@ -46,6 +51,22 @@ def steps_with(cars: CarTracks, flags: np.ndarray, dt: float) -> float:
 def braking_time(cars: CarTracks, dt: float, threshold: float = BRAKING_THRESHOLD) -> float:
     """Seconds with at least one other car braking harder than `threshold` m/s^2."""
     return steps_with(cars, cars.accel < -threshold, dt)
+
+
+def near(cars: CarTracks, radius: float) -> np.ndarray:
+    """Rows of cars within `radius` m of the junction centre (the origin)."""
+    return np.hypot(cars.x, cars.y) <= radius
+
+
+def braking_time_near(cars: CarTracks, dt: float, radius: float, threshold: float = BRAKING_THRESHOLD) -> float:
+    """Seconds with at least one car within `radius` m of the junction braking harder than `threshold`."""
+    return steps_with(cars, (cars.accel < -threshold) & near(cars, radius), dt)
+
+
+def traffic_max_decel(cars: CarTracks, radius: float) -> float:
+    """The hardest deceleration (m/s^2, positive; 0 if none) of any car within `radius` m of the junction."""
+    braking = -cars.accel[near(cars, radius) & np.isfinite(cars.accel)]
+    return float(max(0.0, braking.max())) if braking.size else 0.0
 
 
 def waiting_time(cars: CarTracks, dt: float, stopped: float = STOPPED_SPEED) -> float:
@@ -124,6 +145,8 @@ def episode_metrics(history: EpisodeHistory) -> dict[str, Any]:
         "success": result.outcome == "success", "timeout": result.outcome == "timeout",
         "collision_with": result.collision_with, "duration": result.t_end,
         "time_to_cross": time_to_cross(result), "braking_time": braking_time(cars, dt),
+        "braking_near": braking_time_near(cars, dt, config.sensor.range),
+        "traffic_max_decel": traffic_max_decel(cars, config.sensor.range),
         "waiting_time": waiting_time(cars, dt), **conflict, **ego_comfort(ego.accel, dt),
         **collision_summary(history),
         "decisions": result.decisions, "wall_time": result.wall_time, "config": history.config_dict,

@@ -72,6 +72,8 @@ COLUMNS: dict[str, tuple[str, str, bool]] = {
     "duration": ("duration\n(s)", "duration_mean", False), "at_fault": ("at-fault\n%", "ego_at_fault_rate", True),
     "min_ttc": ("min TTC\n(s)", "min_ttc_mean", False), "min_pet": ("min PET\n(s)", "min_pet_mean", False),
     "peak_decel": ("peak decel\n(m/s2)", "ego_max_decel_mean", False),
+    "braking_near": ("braking\nnear (s)", "braking_near_mean", False),
+    "traffic_decel": ("traffic peak\ndecel (m/s2)", "traffic_max_decel_mean", False),
 }
 PAPER_COLUMNS = ("collision", "success", "timeout", "time_to_cross", "braking", "waiting")
 WIDE_WIDTH = 260  # the table as it was before it fitted the terminal

@@ -139,7 +139,8 @@ def metrics(
     by: Annotated[str, typer.Option(help="Comma-separated config fields to group by")] = "policy,scenario,density",
     columns: Annotated[str | None, typer.Option(help="Table columns, comma-separated: collision, success, timeout, "
                                                      "time_to_cross, braking, waiting, duration, at_fault, min_ttc, "
-                                                     "min_pet, peak_decel (default: the paper's six)")] = None,
+                                                     "min_pet, peak_decel, braking_near, traffic_decel "
+                                                     "(default: the paper's six)")] = None,
     wide: Annotated[bool, typer.Option(help="Table with 95% intervals (every column unless --columns)")] = False,
 ) -> None:
     """Aggregate recordings into the paper's metrics, per group, with 95% intervals (csv, json and

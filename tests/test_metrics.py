@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 
 from analysis.aggregate import episodes_frame, group_metrics
-from analysis.metrics import braking_time, waiting_time
+from analysis.metrics import braking_time, braking_time_near, traffic_max_decel, waiting_time
 from analysis.statistics import mean_ci, wilson
 from intersect.config import EpisodeConfig, to_dict
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
@@ -24,7 +24,7 @@ DT = 0.05
 
 
 def _write(path: Path, accels: list[float], speeds: list[float], outcome: str = "success",
-           policy: str = "ttc") -> None:
+           policy: str = "ttc", far_accel: float | None = None) -> None:
     config = EpisodeConfig(policy=policy)  # type: ignore[arg-type]
     recorder = McapRecorder(path)
     line = np.linspace(-10, 30, 81)
@@ -34,6 +34,8 @@ def _write(path: Path, accels: list[float], speeds: list[float], outcome: str = 
         ego = EgoState(0.0, 1.6, -9.45, math.pi / 2, 0.0, 0.0, 4.5, 1.8)
         cars = (CarState("a", -20.0, -1.6, 0.0, v, a, 5.0, 1.8),
                 CarState("b", 40.0, 1.6, math.pi, 13.0, 0.0, 5.0, 1.8))
+        if far_accel is not None:  # a car just entering the main road, 140 m out
+            cars += (CarState("c", -140.0 + 13.0 * k * DT, -1.6, 0.0, 13.0, far_accel, 5.0, 1.8),)
         events = (Event(k * DT, k, outcome),) if k == len(accels) - 1 else ()
         recorder.on_step(StepRecord(WorldState(round(k * DT, 9), k, ego, cars), events=events))
     t_end = (len(accels) - 1) * DT
@@ -49,6 +51,18 @@ def test_braking_and_waiting_time_count_steps(tmp_path: Path) -> None:
     _, cars = read_history(tmp_path / "e.mcap").tracks
     assert braking_time(cars, DT) == pytest.approx(7 * DT)
     assert waiting_time(cars, DT) == pytest.approx(4 * DT)
+
+
+def test_braking_near_leaves_out_cars_beyond_the_sensor_range(tmp_path: Path) -> None:
+    accels = [0.0] * 10 + [-3.0] * 7 + [0.0] * 13  # car a, 20 m from the junction: 7 steps braking
+    _write(tmp_path / "e.mcap", accels, [10.0] * 30, far_accel=-5.0)  # car c brakes at 5 m/s^2 throughout
+    _, cars = read_history(tmp_path / "e.mcap").tracks
+    assert braking_time(cars, DT) == pytest.approx(30 * DT)  # the paper's braking time counts car c
+    assert braking_time_near(cars, DT, radius=100.0) == pytest.approx(7 * DT)
+    assert traffic_max_decel(cars, radius=100.0) == pytest.approx(3.0)
+    assert traffic_max_decel(cars, radius=200.0) == pytest.approx(5.0)
+    row = episodes_frame([tmp_path / "e.mcap"]).row(0, named=True)  # the sensor's range, 100 m
+    assert row["braking_near"] == pytest.approx(7 * DT) and row["traffic_max_decel"] == pytest.approx(3.0)
 
 
 def test_episode_rows_and_group_rates(tmp_path: Path) -> None:
