@@ -185,37 +185,44 @@ def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
     return pl.concat(tables, how="diagonal_relaxed") if tables else pl.DataFrame()
 
 
+def _dominators(ours: pl.DataFrame, ttc: dict[str, Any], braking: str) -> pl.DataFrame:
+    """pomcpow settings at least as fast as this TTC setting, at least as often successful, with no
+    more of `braking` (a mean column), fastest first."""
+    if braking not in ours.columns or ttc.get(braking) is None:
+        return ours.clear()
+    return ours.filter((pl.col("time_to_cross_mean") <= ttc["time_to_cross_mean"])
+                       & (pl.col(braking) <= ttc[braking])
+                       & (pl.col("success_rate") >= ttc["success_rate"])).sort("time_to_cross_mean")
+
+
 def dominance(table: pl.DataFrame) -> pl.DataFrame:
     """For every collision-free TTC setting of each turn and density: the collision-free pomcpow
-    settings at least as fast (mean time to cross) that impose no more braking (mean braking time),
-    the fastest of them named (`dominated_by`, null when none does; a setting is labelled by its
-    politeness p, waiting cost w, braking cost b and counted-on braking d). Waiting imposed is not
-    part of the criterion (the issue's figure is time against braking); it is set beside it, and
-    `also_waiting` says whether the named setting imposes no more of it either; so is the braking of
-    cars within the sensor's range (`braking_near`: the paper's braking time less the cars that
-    brake far out whatever the ego does)."""
+    settings at least as fast (mean time to cross), at least as often successful, that impose no more
+    braking (mean braking time, the paper's), the fastest of them named (`dominated_by`, null when
+    none does; a setting is labelled by its politeness p, waiting cost w, braking cost b and
+    counted-on braking d). The same verdict on the braking of cars within the sensor's range
+    (`dominated_by_near`: the paper's braking time less the cars that brake far out whatever the ego
+    does, which a slower policy gathers more of). Waiting imposed is set beside it, not part of it:
+    `also_waiting` says whether the named setting imposes no more of it either."""
     rows = []
     for (scenario, density), cell in table.group_by(["scenario", "density"], maintain_order=True):
         safe = cell.filter(pl.col("collision_rate") == 0.0)
         ours = safe.filter(pl.col("policy") == "pomcpow")
         for ttc in safe.filter(pl.col("policy") == "ttc").sort("ttc.threshold").iter_rows(named=True):
-            better = ours.filter((pl.col("time_to_cross_mean") <= ttc["time_to_cross_mean"])
-                                 & (pl.col("braking_time_mean") <= ttc["braking_time_mean"])
-                                 & (pl.col("success_rate") >= ttc["success_rate"]))
-            best = better.sort("time_to_cross_mean").head(1)
+            best = _dominators(ours, ttc, "braking_time_mean")
+            near = _dominators(ours, ttc, "braking_near_mean")
+            first = best.row(0, named=True) if best.height else {}
             rows.append({"scenario": scenario, "density": density, "ttc_threshold": ttc["ttc.threshold"],
                          "ttc_time_to_cross": ttc["time_to_cross_mean"], "ttc_braking": ttc["braking_time_mean"],
-                         "ttc_success": ttc["success_rate"], "dominating_settings": better.height,
-                         "dominated_by": best["label"][0] if best.height else None,
-                         "by_time_to_cross": best["time_to_cross_mean"][0] if best.height else None,
-                         "by_braking": best["braking_time_mean"][0] if best.height else None,
+                         "ttc_success": ttc["success_rate"], "dominating_settings": best.height,
+                         "dominated_by": first.get("label"), "by_time_to_cross": first.get("time_to_cross_mean"),
+                         "by_braking": first.get("braking_time_mean"),
                          "ttc_braking_near": ttc.get("braking_near_mean"),
-                         "by_braking_near": best["braking_near_mean"][0] if best.height and "braking_near_mean"
-                         in best.columns else None,
-                         "ttc_waiting": ttc["waiting_time_mean"],
-                         "by_waiting": best["waiting_time_mean"][0] if best.height else None,
-                         "also_waiting": (bool(best["waiting_time_mean"][0] <= ttc["waiting_time_mean"])
-                                          if best.height else None)})
+                         "dominated_by_near": near["label"][0] if near.height else None,
+                         "by_braking_near": near["braking_near_mean"][0] if near.height else None,
+                         "ttc_waiting": ttc["waiting_time_mean"], "by_waiting": first.get("waiting_time_mean"),
+                         "also_waiting": (bool(first["waiting_time_mean"] <= ttc["waiting_time_mean"])
+                                          if first else None)})
     return pl.DataFrame(rows, infer_schema_length=None)
 
 

@@ -11,23 +11,24 @@ from analysis.figures import beyond_tradeoff, dominance, tradeoff_table
 
 
 def rows(policy: str, n: int, time: float, braking: float, collisions: int = 0, waiting: float = 0.0,
-         **config: float) -> list[dict]:
+         near: float | None = None, **config: float) -> list[dict]:
     return [{"policy": policy, "scenario": "right", "density": 0.2, "collision": i < collisions,
              "success": i >= collisions, "timeout": False, "ego_at_fault": False,
              "time_to_cross": None if i < collisions else time + 0.01 * (i % 3),
-             "braking_time": braking + 0.01 * (i % 2), "waiting_time": waiting, "duration": time,
+             "braking_time": braking + 0.01 * (i % 2), "waiting_time": waiting,
+             "braking_near": braking if near is None else near, "duration": time,
              **{f"config.{k.replace('__', '.')}": v for k, v in config.items()}} for i in range(n)]
 
 
 def frame() -> pl.DataFrame:
     data = (rows("ttc", 30, 4.8, 0.8, collisions=1, ttc__threshold=1.5)  # fast but collides: not counted
             + rows("ttc", 30, 6.0, 0.5, waiting=0.1, ttc__threshold=3.0)
-            + rows("ttc", 30, 8.3, 0.2, ttc__threshold=4.5)
+            + rows("ttc", 30, 8.3, 0.2, near=0.0, ttc__threshold=4.5)  # its braking all far out
             + rows("pomcpow", 30, 5.0, 0.45, waiting=0.3, pomcpow__politeness=2.0, pomcpow__waiting_cost=2.0,
                    pomcpow__braking_cost=0.0, pomcpow__drivers__max_decel=4.5)
             + rows("pomcpow", 30, 4.5, 0.3, collisions=2, pomcpow__politeness=0.0, pomcpow__waiting_cost=0.0,
                    pomcpow__braking_cost=0.0, pomcpow__drivers__max_decel=4.5)
-            + rows("pomcpow", 30, 7.9, 0.19, pomcpow__politeness=2.0, pomcpow__waiting_cost=2.0,
+            + rows("pomcpow", 30, 7.9, 0.19, near=0.05, pomcpow__politeness=2.0, pomcpow__waiting_cost=2.0,
                    pomcpow__braking_cost=0.0, pomcpow__drivers__max_decel=1.5))
     return pl.DataFrame(data, infer_schema_length=None)
 
@@ -42,6 +43,9 @@ def test_each_collision_free_threshold_is_checked_against_collision_free_setting
     assert check["dominating_settings"].to_list() == [1, 1]  # d=1.5 is slower than 3.0 s
     # waiting imposed is set beside the criterion, not part of it: 3.0 s waits less than its dominator
     assert dict(zip(check["ttc_threshold"], check["also_waiting"], strict=True)) == {3.0: False, 4.5: True}
+    # on braking within the sensor's range 4.5 s imposes none, which d=1.5's 0.05 s does not match
+    assert dict(zip(check["ttc_threshold"], check["dominated_by_near"], strict=True)) == {
+        3.0: "pomcpow p=2.0 w=2.0 b=0.0 d=4.5", 4.5: None}
 
 
 def test_an_undominated_threshold_is_reported_as_such() -> None:
