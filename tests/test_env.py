@@ -131,10 +131,29 @@ def test_the_training_example_learns_and_its_agent_runs_through_intersect_run(tm
     from examples.train_agent import POLICY, train, write_agent
 
     config = with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": "left", **SHORT})
-    weights = train(config, generations=1, population=3, elite=1, episodes=1, seed=2, log=False)
+    weights = train(config, generations=2, population=3, elite=1, episodes=2, seed=2, screen=3, log=False)
     agent = write_agent(tmp_path / "agent", config, weights)
     result = runner.invoke(app, ["run", "--config", str(agent), "--episodes", "1", "--out", str(tmp_path / "eval"),
                                  "--set", "world.warmup=2", "--set", "world.timeout=6", "--quiet", "--no-rrd"])
     assert result.exit_code == 0, result.stderr
     recorded = json.loads((tmp_path / "eval" / "manifest.json").read_text())["config"]["policy_config"]
     assert recorded["weights"] == pytest.approx(list(weights), abs=1e-6)
+
+
+def test_the_training_examples_looked_up_outcomes_are_those_of_the_rule_driving_the_env() -> None:
+    """train_agent scores a rule from one holding rollout and cached go-at-k rollouts: that must be
+    what the rule itself gets, stepping the env (traffic in sight, so that the rules differ)."""
+    from examples.train_agent import POLICY, run_rule, training_set
+
+    config = with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": "left", "world.timeout": 8.0})
+    env = IntersectionEnv(config)
+    try:
+        episodes, _ = training_set(env, seed=3, screen=2, episodes=2)
+        rules = [np.array(w, float) for w in ([1, 0, 0], [-1, 0, 0], [0.2, 0, 1], [-0.5, 1, 1])]
+        for episode in episodes:
+            looked_up = [episode.outcome(env, w) for w in rules]
+            driven = [run_rule(env, w, episode.seed) for w in rules]
+            assert looked_up == [(total, kind == "collision") for total, kind in driven]
+            assert driven[0][1] != "timeout" and driven[1][1] == "timeout"  # always go, never go
+    finally:
+        env.close()
