@@ -65,7 +65,7 @@ def run(
                                                "Default: the --config file's, else ttc")] = None,
     episodes: Annotated[int, typer.Option(help="Number of episodes")] = 10,
     seed: Annotated[int, typer.Option(help="Run seed: determines every episode's seeds")] = 0,
-    density: Annotated[float | None, typer.Option(help="Vehicles entering per second, per direction")] = None,
+    density: Annotated[float | None, typer.Option(help="Vehicles entering per second, both directions")] = None,
     out: Annotated[Path, typer.Option(help="Run directory to write")] = Path("runs/latest"),
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value")] = None,
     config: Annotated[Path | None, typer.Option("--config", help="TOML file of config overrides")] = None,
