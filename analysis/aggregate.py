@@ -36,7 +36,7 @@ def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
     before it, so such a recording ran with the default."""
     from intersect.config import EpisodeConfig, dotted, to_dict
 
-    defaults = {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig())).items()}
+    defaults = {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig(), complete=True)).items()}
     fills = [pl.col(k).fill_null(pl.lit(defaults[k])) for k in keys
              if k in defaults and not isinstance(defaults[k], list) and episodes[k].null_count()]
     return episodes.with_columns(fills) if fills else episodes

@@ -2,17 +2,25 @@
 
 A *case* is one track at one recorded decision: its belief (the IMM's estimate the planner starts
 from), the ego's recorded trajectory over the next `horizon` planner steps, and the car's true
-along-lane positions at those steps. The driver model (intersect.planner.traffic) predicts the
-car from the belief while the ego follows its recorded trajectory, exactly as the planner
-imagines it, except that the ego's motion is the one that happened.
+positions at those steps. The driver model (intersect.planner.traffic) predicts the car from the
+belief while the ego follows its recorded trajectory, exactly as the planner imagines it (the same
+sampling, the same noise), except that the ego's motion is the one that happened.
 
-The fit, on the training runs: coordinate descent over a grid of each behaviour parameter (IDM's
-accel, decel, tau, min_gap; when drivers start to yield, commit_offset; where they stop,
-conflict_offset), minimising the mean position error of the noise-free prediction at the horizon
-(2.5 s); then the acceleration noise, chosen so that the normalised estimation error squared
-(NEES, along the lane) of the sampled prediction at the horizon is nearest its expected value 1.
-The held-out runs are then scored: mean error at the horizon and NEES, beside the IMM's own CV/CA
-prediction of the same cases (intersect.belief.predict_tracks).
+Each case is also labelled by what the car was doing (`KINDS`), so that the error can be broken
+down: reacting to the ego (it braked or stood for the ego, or the ego was on the junction while
+the car still had to pass its path), following a leader within FOLLOWING m, or free.
+
+The fit, on the training runs: coordinate descent from FIT_START over a grid of each behaviour
+parameter (`GRID`: their desired speeds; when drivers start to yield, by which rule, where they
+stop, whether they yield at all; how often they revise their speed; IDM's accel, decel, tau,
+min_gap and the hardest braking), minimising the mean position error at the horizon (2.5 s) of the
+mean of `FIT_SAMPLES` sampled predictions (the same draws for every candidate); then the spread
+(the acceleration noise, and with the "follow" rule the spread of where drivers yield), chosen so
+that the normalised estimation error squared (NEES, along the lane) of the sampled prediction at
+the horizon is calibrated: its mean nearest the expected 1 and its median nearest chi-square's
+0.455, both on a log scale. The held-out runs are then scored: mean error at the horizon and NEES,
+beside the IMM's own CV/CA prediction of the same cases (intersect.belief.predict_tracks) and the
+shipped defaults, with the error broken down by kind of case and step ahead.
 """
 
 from __future__ import annotations
@@ -27,22 +35,53 @@ import numpy as np
 
 from intersect.belief import predict_tracks
 from intersect.config import DriverModelConfig, EpisodeConfig
-from intersect.planner.traffic import Scene, belief_lane_states, imagine, imagine_many, sample_cars, scene_of
+from intersect.planner.traffic import (
+    LEADER,
+    LENGTH,
+    REMAINING,
+    Scene,
+    belief_lane_states,
+    driver_fields,
+    grid_point,
+    imagine_many,
+    scene_of,
+)
 from recordings.history import read_history
 from recordings.run import RunError
 
 HORIZON = 10  # planner steps: 2.5 s at 0.25 s, the paper's prediction figure
 NEAR = 60.0  # m: cars farther from the junction's centre at the decision are not cases
-GRID = {  # the values coordinate descent tries for each parameter
-    "commit_offset": (-2.0, -1.0, 0.0, 1.0, 2.0, 3.0, 4.0),
-    "conflict_offset": (-3.0, -2.0, -1.0, 0.0, 1.0, 2.0),
-    "accel": (1.5, 2.0, 2.6, 3.2),
-    "decel": (2.0, 3.0, 4.5, 6.0),
-    "tau": (0.6, 0.8, 1.0, 1.2, 1.5),
-    "min_gap": (1.5, 2.5, 3.5),
+FOLLOWING = 50.0  # m: a car with its leader nearer than this (front to rear) is following
+KINDS = ("ego", "following", "free")
+# Where the descent starts: SUMO's own structure (its drivers' desired speeds capped at the
+# vType's maxSpeed, a follower's desired speed above its own, the junction leader rule of
+# MSVehicle::adaptToJunctionLeader) at the shipped IDM values; the grid may take any of it back.
+FIT_START = DriverModelConfig(desired_cap=13.88, cruise_desired="equilibrium", yield_rule="follow",
+                              conflict_offset=-2.0, clear_offset=3.0, merge_offset=4.0)
+GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for each parameter
+    "cruise_desired": ("own", "equilibrium"),
+    "desired_cap": (0.0, 13.88),
+    "yield_rule": ("margin", "follow"),
+    "clear_offset": (0.0, 1.0, 2.0, 3.0, 4.0, 5.0),
+    "merge_offset": (0.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0),
+    "conflict_offset": (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0),
+    "commit_offset": (-1.0, 0.0, 1.0, 2.0),
     "yield_margin": (0.0, 0.5, 1.0, 2.0, 4.0),
+    "yield_prob": (1.0, 0.95, 0.9, 0.8),
+    "reaction_steps": (1, 2),
+    "max_decel": (4.5, 6.0, 9.0),
+    "accel": (2.0, 2.6, 3.2),
+    "decel": (3.0, 4.5, 6.0),
+    "tau": (0.8, 1.0, 1.2),
+    "min_gap": (1.5, 2.5, 3.5),
 }
-NOISE_GRID = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8, 1.2)
+# The spread, chosen last for calibration: white noise on the accelerations, and the spread of
+# where each driver yields (a mixture over drivers, drawn per sampled state).
+NOISE_GRID = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
+SPREAD_GRID = (0.0, 0.5, 1.0, 2.0, 3.0)
+CHI2_1_MEDIAN = 0.455  # the median of a chi-square variable with one degree of freedom: a calibrated NEES's
+FIT_SAMPLES = 12
+SCORE_SAMPLES = 30
 
 
 class DriverFitError(RunError):
@@ -59,18 +98,37 @@ class Case:
     factors: np.ndarray  # (cars, 3, 3)
     ego_s: np.ndarray  # (HORIZON + 1,) the ego's recorded front arc length, every planner step
     ego_v: np.ndarray
-    true_xy: np.ndarray  # (2,) the car's true position at the horizon
-    imm_xy: np.ndarray  # (2,) the IMM's CV/CA prediction of it
+    true_xy: np.ndarray  # (HORIZON, 2) the car's true position at each step ahead
+    imm_xy: np.ndarray  # (HORIZON, 2) the IMM's CV/CA prediction of it
+    kind: str  # one of KINDS
+
+
+def case_kind(scene: Scene, index: int, means: np.ndarray, ego_s: np.ndarray, stood_for_ego: bool) -> str:
+    """What the car was doing over the horizon (see the module docstring)."""
+    k, t = grid_point(scene, float(ego_s[0]))
+    remaining = scene.lanes[REMAINING, index, k if t < 0.5 else k + 1]
+    front = means[index, 0] + 0.5 * scene.cars[index, LENGTH]
+    if stood_for_ego or (front < remaining < math.inf and bool(np.any(ego_s > scene.s_entry))):
+        return "ego"
+    leader = int(scene.cars[index, LEADER])
+    if leader >= 0 and means[leader, 0] - 0.5 * scene.cars[leader, LENGTH] - front < FOLLOWING:
+        return "following"
+    return "free"
 
 
 def episode_cases(path: Path, every: float = 0.5) -> list[Case]:
     """The cases of one recording: each decision `every` seconds apart, each track within NEAR m
-    of the junction that is still seen HORIZON steps later."""
+    of the junction that is still seen at every step of the horizon."""
     history = read_history(path)
     config, ego_path = history.config, history.ego_path
     records = history.steps()
+    stood: dict[str, set[int]] = {}
+    for row in history.interactions():
+        for car in row["cars"]:
+            stood.setdefault(car["id"], set()).add(row["step"])
     dt = config.planner.period
     per_step = int(round(dt / config.world.step_length))
+    model_config = replace(config, pomcpow=replace(config.pomcpow, drivers=DriverModelConfig()))
     cases: list[Case] = []
     last = -math.inf
     for n, record in enumerate(records):
@@ -82,16 +140,18 @@ def episode_cases(path: Path, every: float = 0.5) -> list[Case]:
         future = records[n:end + 1:per_step]
         ego_s = np.array([r.truth.ego.s for r in future])
         ego_v = np.array([r.truth.ego.speed for r in future])
-        truth_then = {c.id: (c.x, c.y) for c in records[end].truth.cars}
-        model_config = replace(config, pomcpow=replace(config.pomcpow, drivers=DriverModelConfig()))
+        truth = [{c.id: (c.x, c.y) for c in r.truth.cars} for r in future[1:]]
+        steps = range(record.truth.step, records[end].truth.step + 1)
         scene = scene_of(belief, ego_path, model_config)
         means, factors = belief_lane_states(belief)
         imm = predict_tracks(belief, replace(config.belief, horizons=HORIZON, prediction_dt=dt))
         for i, track in enumerate(belief.tracks):
-            if track.id not in truth_then or math.hypot(track.mean[0], track.mean[3]) > NEAR:
+            if not all(track.id in seen for seen in truth) or math.hypot(track.mean[0], track.mean[3]) > NEAR:
                 continue
-            cases.append(Case(scene, i, means, factors, ego_s, ego_v, np.array(truth_then[track.id]),
-                              imm[track.id][HORIZON - 1]))
+            stood_for_ego = not stood.get(track.id, set()).isdisjoint(steps)
+            cases.append(Case(scene, i, means, factors, ego_s, ego_v,
+                              np.array([seen[track.id] for seen in truth]), imm[track.id][:HORIZON],
+                              case_kind(scene, i, means, ego_s, stood_for_ego)))
     return cases
 
 
@@ -105,11 +165,7 @@ def load_cases(paths: Iterable[Path]) -> list[Case]:
 
 
 def with_drivers(scene: Scene, drivers: DriverModelConfig) -> Scene:
-    return scene._replace(idm_accel=drivers.accel, idm_decel=drivers.decel, idm_tau=drivers.tau,
-                          idm_min_gap=drivers.min_gap, idm_delta=drivers.delta, max_decel=drivers.max_decel,
-                          accel_noise=drivers.accel_noise, s_commit=scene.s_entry + drivers.commit_offset,
-                          conflict_offset=drivers.conflict_offset,
-                          yield_margin=drivers.yield_margin)
+    return scene._replace(**driver_fields(drivers, scene.s_entry))
 
 
 def lane_xy(scene: Scene, index: int, u: np.ndarray) -> np.ndarray:
@@ -118,66 +174,130 @@ def lane_xy(scene: Scene, index: int, u: np.ndarray) -> np.ndarray:
     return np.stack([u * c - w * s, u * s + w * c], axis=-1)
 
 
-def mean_error(cases: Sequence[Case], drivers: DriverModelConfig) -> float:
-    """Mean position error at the horizon of the noise-free prediction from the belief's mean."""
-    quiet = replace(drivers, accel_noise=0.0)
-    errors = []
-    scenes: dict[int, Scene] = {}
-    for case in cases:
-        scene = scenes.setdefault(id(case.scene), with_drivers(case.scene, quiet))
-        cars = np.empty((len(case.means), 4))
-        sample_cars(case.means, np.zeros_like(case.factors), drivers.desired_speed, 0.0, cars)
-        u = imagine(scene, cars, case.ego_s, case.ego_v)[-1, case.index]
-        errors.append(float(np.hypot(*(lane_xy(scene, case.index, np.array(u)) - case.true_xy))))
-    return float(np.mean(errors))
-
-
-def sampled_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = 30,
-                   seed: int = 0) -> dict[str, float]:
-    """Mean error of the sampled prediction's mean at the horizon, and its NEES along the lane."""
-    errors, nees = [], []
+def sampled_u(cases: Sequence[Case], drivers: DriverModelConfig, samples: int, seed: int) -> list[np.ndarray]:
+    """Per case the (samples, HORIZON) along-lane positions the model predicts for its car. The
+    cases of one decision share its samples (all its cars are imagined together), drawn with seed +
+    the decision's number, so two models are compared on the same draws."""
     desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
-    scenes: dict[int, Scene] = {}
-    for n, case in enumerate(cases):
-        scene = scenes.setdefault(id(case.scene), with_drivers(case.scene, drivers))
-        u = imagine_many(scene, case.means, case.factors, desired, case.ego_s, case.ego_v, samples,
-                         seed + n)[:, -1, case.index]
-        mean = lane_xy(scene, case.index, np.array(u.mean()))
-        errors.append(float(np.hypot(*(mean - case.true_xy))))
-        c, s = scene.cars[case.index, 0], scene.cars[case.index, 1]
-        true_u = case.true_xy[0] * c + case.true_xy[1] * s
-        nees.append((true_u - u.mean()) ** 2 / max(u.var(ddof=1), 1e-6))
-    return {"mean_error_m": float(np.mean(errors)), "nees": float(np.mean(nees)),
-            "nees_median": float(np.median(nees)), "cases": len(cases)}
+    imagined: dict[int, np.ndarray] = {}
+    out = []
+    for case in cases:
+        key = id(case.scene)
+        if key not in imagined:
+            imagined[key] = imagine_many(with_drivers(case.scene, drivers), case.means, case.factors, desired,
+                                         case.ego_s, case.ego_v, samples, seed + len(imagined))
+        out.append(imagined[key][:, :, case.index])
+    return out
+
+
+def true_u(case: Case) -> np.ndarray:
+    """The car's true positions along its lane, (HORIZON,)."""
+    c, s = case.scene.cars[case.index, 0], case.scene.cars[case.index, 1]
+    return case.true_xy[:, 0] * c + case.true_xy[:, 1] * s
+
+
+def errors(cases: Sequence[Case], predicted: Sequence[np.ndarray]) -> np.ndarray:
+    """(cases, HORIZON) position error of the predictions' mean at each step ahead."""
+    return np.array([np.hypot(*(lane_xy(case.scene, case.index, u.mean(axis=0)) - case.true_xy).T)
+                     for case, u in zip(cases, predicted, strict=True)])
+
+
+def mean_error(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = FIT_SAMPLES,
+               seed: int = 0) -> float:
+    """Mean position error at the horizon of the mean of the sampled predictions (the fit's objective)."""
+    return float(errors(cases, sampled_u(cases, drivers, samples, seed))[:, -1].mean())
+
+
+def sampled_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
+                   seed: int = 0) -> dict[str, Any]:
+    """Mean error of the sampled prediction's mean at the horizon, its NEES along the lane, and the
+    mean error per kind of case."""
+    predicted = sampled_u(cases, drivers, samples, seed)
+    error = errors(cases, predicted)[:, -1]
+    nees = np.array([(true_u(case)[-1] - u[:, -1].mean()) ** 2 / max(u[:, -1].var(ddof=1), 1e-6)
+                     for case, u in zip(cases, predicted, strict=True)])
+    kinds = np.array([case.kind for case in cases])
+    return {"mean_error_m": float(error.mean()), "nees": float(nees.mean()), "nees_median": float(np.median(nees)),
+            "cases": len(cases),
+            "by_kind": {kind: {"cases": int((kinds == kind).sum()), "mean_error_m": float(error[kinds == kind].mean())}
+                        for kind in KINDS if (kinds == kind).any()}}
+
+
+def imm_errors(cases: Sequence[Case]) -> np.ndarray:
+    """(cases, HORIZON) error of the IMM's CV/CA prediction of the same cases."""
+    return np.array([np.hypot(*(c.imm_xy - c.true_xy).T) for c in cases])
 
 
 def imm_error(cases: Sequence[Case]) -> float:
     """The IMM's CV/CA prediction's mean error at the horizon on the same cases."""
-    return float(np.mean([np.hypot(*(c.imm_xy - c.true_xy)) for c in cases]))
+    return float(imm_errors(cases)[:, -1].mean())
+
+
+def breakdown(cases: Sequence[Case], models: dict[str, DriverModelConfig], seed: int = 1) -> list[dict[str, Any]]:
+    """Mean error per kind of case and step ahead: the IMM's and each model's (rows for a table)."""
+    kinds = np.array([case.kind for case in cases])
+    table = {"IMM": imm_errors(cases)}
+    table.update({name: errors(cases, sampled_u(cases, m, SCORE_SAMPLES, seed)) for name, m in models.items()})
+    dt = EpisodeConfig().planner.period
+    rows = []
+    for kind in (*KINDS, "all"):
+        chosen = np.ones(len(cases), bool) if kind == "all" else kinds == kind
+        if not chosen.any():
+            continue
+        for k in (1, HORIZON // 2, HORIZON):
+            rows.append({"kind": kind, "cases": int(chosen.sum()), "ahead_s": k * dt,
+                         **{f"{name}_m": round(float(e[chosen, k - 1].mean()), 3) for name, e in table.items()}})
+    return rows
+
+
+def miscalibration(scores: dict[str, Any]) -> float:
+    """How far the NEES is from a calibrated one's: |log mean / 1| + |log median / CHI2_1_MEDIAN|."""
+    return abs(math.log(max(scores["nees"], 1e-9))) + abs(math.log(max(scores["nees_median"], 1e-9) / CHI2_1_MEDIAN))
+
+
+def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
+    """The model with the spread (accel_noise, and yield_spread under the "follow" rule) of the
+    grid whose NEES is least miscalibrated, and the scores of every point tried."""
+    spreads = SPREAD_GRID if drivers.yield_rule == "follow" else (drivers.yield_spread,)
+    tried = []
+    for noise in NOISE_GRID:
+        for spread in spreads:
+            scores = sampled_scores(cases, replace(drivers, accel_noise=noise, yield_spread=spread))
+            tried.append({"accel_noise": noise, "yield_spread": spread, "miscalibration": miscalibration(scores),
+                          **{k: scores[k] for k in ("mean_error_m", "nees", "nees_median")}})
+    best = min(tried, key=lambda t: t["miscalibration"])
+    return replace(drivers, accel_noise=best["accel_noise"], yield_spread=best["yield_spread"]), tried
+
+
+def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> tuple[DriverModelConfig,
+                                                                                    list[dict[str, Any]]]:
+    """Coordinate descent over GRID (ties keep the earlier value), and the trace of its choices."""
+    trace: list[dict[str, Any]] = [{"drivers": asdict(drivers), "mean_error_m": mean_error(cases, drivers)}]
+    for _ in range(rounds):
+        for name, values in GRID.items():
+            scored = [(mean_error(cases, replace(drivers, **{name: v})), n, v) for n, v in enumerate(values)]
+            best_error, _, best = min(scored)
+            drivers = replace(drivers, **{name: best})
+            trace.append({"parameter": name, "value": best, "mean_error_m": best_error})
+    return drivers, trace
 
 
 def fit(train: Sequence[Path], holdout: Sequence[Path] = (), rounds: int = 2,
-        base: DriverModelConfig | None = None) -> dict[str, Any]:
+        base: DriverModelConfig = FIT_START) -> dict[str, Any]:
     """Fit the driver model on `train` and score it on `holdout` (see the module docstring)."""
     cases = load_cases(train)
-    drivers = base or DriverModelConfig()
-    trace = [{"drivers": asdict(drivers), "mean_error_m": mean_error(cases, drivers)}]
-    for _ in range(rounds):
-        for name, values in GRID.items():
-            scored = [(mean_error(cases, replace(drivers, **{name: v})), v) for v in values]
-            best_error, best = min(scored)
-            drivers = replace(drivers, **{name: best})
-            trace.append({"parameter": name, "value": best, "mean_error_m": best_error})
-    noise = [(abs(sampled_scores(cases, replace(drivers, accel_noise=s))["nees"] - 1.0), s) for s in NOISE_GRID]
-    drivers = replace(drivers, accel_noise=min(noise)[1])
+    drivers, trace = descend(cases, base, rounds)
+    drivers, spread = calibrated(cases, drivers)
     out: dict[str, Any] = {"drivers": asdict(drivers), "train_episodes": len(train), "train": {
         **sampled_scores(cases, drivers), "imm_mean_error_m": imm_error(cases),
         "paper_drivers_mean_error_m": sampled_scores(cases, DriverModelConfig())["mean_error_m"]},
-        "trace": trace, "horizon_s": HORIZON * EpisodeConfig().planner.period}
+        "trace": trace, "calibration": spread, "horizon_s": HORIZON * EpisodeConfig().planner.period}
     if holdout:
         held = load_cases(holdout)
         out["holdout_episodes"] = len(holdout)
-        out["holdout"] = {**sampled_scores(held, drivers, seed=1), "imm_mean_error_m": imm_error(held)}
+        out["holdout"] = {**sampled_scores(held, drivers, seed=1), "imm_mean_error_m": imm_error(held),
+                          "defaults": sampled_scores(held, DriverModelConfig(), seed=1)}
+        out["holdout_breakdown"] = breakdown(held, {"defaults": DriverModelConfig(), "fitted": drivers})
     return out
 
 

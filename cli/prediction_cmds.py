@@ -150,6 +150,22 @@ def fit_model(
     sys.stdout.write(_table(rows, f"driver model at {result['horizon_s']} s: fitted vs the IMM's CV/CA "
                                   "(NEES: 1 is calibrated)"))
     print("fitted: " + " ".join(f"{k}={v}" for k, v in result["drivers"].items()))
+    if "holdout" in result:
+        title = (f"held out ({result['holdout']['cases']} cases of {result['holdout_episodes']} episodes) "
+                 f"at {result['horizon_s']} s")
+        sys.stdout.write(_table(heldout_rows(result), title))
+        sys.stdout.write(_table(result["holdout_breakdown"], "held out, mean error by kind of case and time ahead (m)"))
+
+
+def heldout_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """The held-out table of `fit-model`: the IMM's CV/CA, the shipped defaults, the fitted model."""
+    held = result["holdout"]
+    rows: list[dict[str, Any]] = [{"model": "IMM CV/CA", "mean_error_m": held["imm_mean_error_m"], "nees": "-",
+                                   "nees_median": "-"}]
+    for name, scores in (("driver model, shipped defaults", held["defaults"]), ("driver model, fitted", held)):
+        rows.append({"model": name, "mean_error_m": scores["mean_error_m"], "nees": scores["nees"],
+                     "nees_median": scores["nees_median"]})
+    return rows
 
 
 def register(app: typer.Typer) -> None:

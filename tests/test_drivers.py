@@ -1,51 +1,78 @@
-"""pomcpow's driver model against recorded reactive traffic (real SUMO, real POMCP episodes), and
-`intersect fit-model` end to end."""
+"""pomcpow's driver model against recorded reactive traffic (real SUMO, real POMCP and pomcpow
+episodes), and `intersect fit-model` end to end."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
-from analysis.drivers import imm_error, load_cases, mean_error
+from analysis.drivers import FIT_START, descend, imm_error, load_cases, mean_error, sampled_scores
 from cli.main import app
-from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, with_overrides
+from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, to_dict, with_overrides
 from recordings.run import RunDirectory
 from recordings.runner.local import run_batch
 
 
-def pomcp_run(root: Path, seed: int, episodes: int) -> Path:
-    """Left turns of the paper's POMCP: it makes SUMO's drivers brake and queue for it."""
-    config = with_overrides(EpisodeConfig(scenario="left", policy="pomcp"),
-                            {"world.density": 0.5, "planner.queries": 500}).validate()
+def reactive_run(root: Path, policy: str, scenario: str, seed: int, episodes: int) -> Path:
+    """Episodes of a planner that makes SUMO's drivers brake and queue for it (density 0.5)."""
+    config = with_overrides(EpisodeConfig(scenario=scenario, policy=policy),
+                            {"world.density": 0.5, "planner.queries": 500, "pomcpow.queries": 500}).validate()
     run_batch(config, root, RunDirectory(root).create(config, run_seed=seed, episodes=episodes))
     return root
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    return (pomcp_run(tmp_path_factory.mktemp("train"), 31, 2),
-            pomcp_run(tmp_path_factory.mktemp("held"), 32, 2))
+def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Path], list[Path]]:
+    """Training and held-out runs: POMCP turning left, pomcpow turning right, other seeds held out."""
+    def runs_of(name: str, seed: int) -> list[Path]:
+        return [reactive_run(tmp_path_factory.mktemp(f"{name}-pomcp"), "pomcp", "left", seed, 1),
+                reactive_run(tmp_path_factory.mktemp(f"{name}-pomcpow"), "pomcpow", "right", seed, 1)]
+    return runs_of("train", 31), runs_of("held", 32)
 
 
-def test_the_driver_model_beats_cv_ca_on_held_out_reactive_traffic(runs: tuple[Path, Path]) -> None:
-    cases = load_cases(sorted((runs[1] / "episodes").glob("*.mcap")))
-    assert len(cases) >= 20
-    assert mean_error(cases, DriverModelConfig()) < imm_error(cases)
+def episodes_of(dirs: list[Path]) -> list[Path]:
+    return [p for d in dirs for p in sorted((d / "episodes").glob("*.mcap"))]
 
 
-def test_fit_model_writes_a_model_that_run_accepts(runs: tuple[Path, Path], tmp_path: Path) -> None:
+def test_the_fitted_driver_model_beats_cv_ca_on_held_out_reactive_traffic(
+        runs: tuple[list[Path], list[Path]]) -> None:
+    train, held = (load_cases(episodes_of(dirs)) for dirs in runs)
+    assert len(held) >= 40 and {case.kind for case in held} == {"ego", "following", "free"}
+    fitted, _ = descend(train, FIT_START, rounds=1)
+    assert mean_error(held, fitted) < 0.75 * imm_error(held)
+    assert mean_error(held, fitted) < mean_error(held, DriverModelConfig())
+    ego = [case for case in held if case.kind == "ego"]
+    assert sampled_scores(ego, fitted)["mean_error_m"] < imm_error(ego)
+
+
+def test_the_defaults_are_recorded_as_before_and_a_fitted_field_is_recorded() -> None:
+    """The fields added for the fit are left out of a recorded config at their defaults (recordings
+    made at the defaults are unchanged) and recorded when set."""
+    drivers = to_dict(EpisodeConfig())["pomcpow"]["drivers"]
+    assert "yield_rule" not in drivers and "accel" in drivers
+    fitted = with_overrides(EpisodeConfig(), {"pomcpow.drivers.yield_rule": "follow"})
+    assert to_dict(fitted)["pomcpow"]["drivers"]["yield_rule"] == "follow"
+    assert to_dict(EpisodeConfig(), complete=True)["pomcpow"]["drivers"]["yield_rule"] == "margin"
+
+
+def test_fit_model_writes_a_model_that_run_accepts(runs: tuple[list[Path], list[Path]], tmp_path: Path) -> None:
     out = tmp_path / "model.json"
-    result = CliRunner().invoke(app, ["fit-model", str(runs[0]), "--holdout", str(runs[1]), "--out", str(out),
-                                      "--rounds", "1"])
+    args = ["fit-model", *map(str, runs[0]), *[a for d in runs[1] for a in ("--holdout", str(d))],
+            "--out", str(out), "--rounds", "1"]
+    result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
+    assert "driver model, fitted" in result.output and "IMM CV/CA" in result.output
     model = json.loads(out.read_text())
     assert model["train"]["cases"] > 0 and model["holdout"]["cases"] > 0
-    assert model["train"]["mean_error_m"] <= model["trace"][0]["mean_error_m"] + 0.2  # sampled vs noise-free
+    assert model["holdout"]["mean_error_m"] < model["holdout"]["imm_mean_error_m"]
+    assert {row["kind"] for row in model["holdout_breakdown"]} >= {"ego", "all"}
     overrides = load_toml(out)
     assert overrides and all(key.startswith("pomcpow.drivers.") for key in overrides)
-    with_overrides(EpisodeConfig(policy="pomcpow"), overrides).validate()
-    bad = CliRunner().invoke(app, ["fit-model", str(runs[0]), "--out", str(tmp_path / "model.txt")])
+    fitted = with_overrides(EpisodeConfig(policy="pomcpow"), overrides).validate()
+    assert replace(fitted.pomcpow.drivers, accel_noise=0.0) != replace(DriverModelConfig(), accel_noise=0.0)
+    bad = CliRunner().invoke(app, ["fit-model", str(runs[0][0]), "--out", str(tmp_path / "model.txt")])
     assert bad.exit_code == 2 and not (tmp_path / "model.txt").exists()

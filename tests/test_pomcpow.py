@@ -99,7 +99,7 @@ def test_particles_are_drawn_in_proportion_to_their_weights() -> None:
     h = add_node(tree, NO_NODE, 0.0, 0.0, 0)
     weights = [0.1, 0.0, 0.6, 0.3]
     for w in weights:
-        add_particle(tree, h, np.zeros((1, 4)), 0.0, False, w)
+        add_particle(tree, h, np.zeros((1, traffic.CAR_SIZE)), 0.0, False, w)
     traffic.bare_rollouts  # noqa: B018 - the compiled module is loaded
     from numba import njit
 
@@ -143,7 +143,7 @@ def test_drivers_yield_to_a_committed_ego_and_follow_it_after_the_merge(config: 
     scene = traffic.scene_of(belief, right, replace(config, pomcpow=replace(
         config.pomcpow, drivers=replace(config.pomcpow.drivers, accel_noise=0.0))))
     means, _ = traffic.belief_lane_states(belief)
-    cars = np.zeros((1, 4))
+    cars = np.zeros((1, traffic.CAR_SIZE))
     cars[0, :3] = means[0]
     cars[0, traffic.V0] = 13.0
     standing = traffic.imagine(scene, cars.copy(), np.zeros(9), np.zeros(9))
@@ -166,7 +166,7 @@ def test_collisions_between_planner_steps_are_caught(config: EpisodeConfig) -> N
     coarse = fine._replace(substeps=1)
     means, _ = traffic.belief_lane_states(belief)
     for scene, expect in ((fine, True), (coarse, False)):
-        cars = np.zeros((1, 4))
+        cars = np.zeros((1, traffic.CAR_SIZE))
         cars[0, :3] = means[0]
         cars[0, traffic.V0] = 50.0
         *_, reward, terminal = traffic.step(scene, cars, 5.0, 0.0, HOLD)

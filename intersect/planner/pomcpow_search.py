@@ -8,7 +8,7 @@ weight. So a node's belief grows with its visits instead of collapsing to the on
 first generated it.
 
 One simulation (iterative; d counts steps from the root):
-1. sample a state from the root belief (traffic.sample_cars);
+1. sample a state from the root belief (traffic.sample_state);
 2. at node h: UCB1 over the node's distinct actions (braking at rest is holding at rest: such
    actions share one value, `canonical`), untried first in random order; step the model s -> s';
 3. observation widening: while children(h, a) <= k N(h, a)^alpha, s' generates a new child with
@@ -44,7 +44,7 @@ from intersect.planner.traffic import (
     observe,
     progress_value,
     rollout,
-    sample_cars,
+    sample_state,
     step,
 )
 
@@ -206,7 +206,7 @@ def search(scene: Scene, budget: Budget, means: np.ndarray, factors: np.ndarray,
     path_actions = np.empty(depth + 1, dtype=np.int64)
     path_rewards = np.empty(depth + 1)
     for _ in range(budget.queries):
-        sample_cars(means, factors, desired[0], desired[1], cars)
+        sample_state(scene, means, factors, desired, cars)
         h, d, steps, leaf = 0, 0, 0, 0.0
         terminal = False
         while d < depth:

@@ -33,16 +33,18 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from intersect.config import EpisodeConfig
+from intersect.config import DriverModelConfig, EpisodeConfig
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD, CLOSING_EPS
 from intersect.planner.model import action_costs, rollout_action_indices, step_ego
 from intersect.state import Belief
 
-U, V, A, V0 = range(4)  # a car's columns in a particle
-CAR_SIZE = 4
+# a car's columns in a particle: PHASE, steps until its driver next revises its acceleration;
+# SHIFT, how much further on than the model's conflict this driver yields to the ego (inf: it does not)
+U, V, A, V0, PHASE, SHIFT = range(6)
+CAR_SIZE = 6
 # columns of Scene.cars
-COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR = range(8)
+COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR, ENTER = range(9)
 # columns of Scene.ego_table, per grid point (the ego's front at that arc length)
 BODY_X, BODY_Y, BODY_COS, BODY_SIN, FRONT_X, FRONT_Y, FRONT_COS, FRONT_SIN = range(8)
 BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: over the rest of the path
@@ -57,8 +59,9 @@ class Scene(NamedTuple):
 
     ego_table: np.ndarray  # (points, 8): the ego's body and front pose with its front at s0 + k GRID
     lanes: np.ndarray  # (2, cars, points): along-lane u where the body enters the lane (inf: it does not)
-    cars: np.ndarray  # (cars, 8): cos, sin, lateral of the lane line, length, width, radius, leader,
-    # and the ego's front arc length at which its body leaves the lane for good (CLEAR)
+    cars: np.ndarray  # (cars, 9): cos, sin, lateral of the lane line, length, width, radius, leader,
+    # and the ego's front arc lengths at which its body leaves the lane for good (CLEAR) and first
+    # enters it (ENTER)
     actions: np.ndarray  # (n_actions, 2): acceleration, cost
     s0: float  # arc length of the tables' first point
     rollout_accelerate: int
@@ -84,6 +87,14 @@ class Scene(NamedTuple):
     s_commit: float  # the ego's front from which drivers yield to it
     conflict_offset: float
     yield_margin: float  # s: a driver yields unless it reaches the conflict this long after the ego has left it
+    yield_follow: bool  # SUMO's junction leader rule (DriverModelConfig.yield_rule "follow") instead
+    clear_offset: float  # m: the ego counts as clear of a lane this much before its body leaves it
+    merge_offset: float  # m: a merging ego counts as a leader this much further back
+    yield_prob: float  # each driver yields to the ego on the junction with this probability ("follow")
+    yield_spread: float  # m: sd of each driver's SHIFT ("follow")
+    desired_cap: float  # m/s (0: none)
+    cruise_equilibrium: bool  # a cruising follower's desired speed from IDM's equilibrium
+    reaction_steps: int
     collision: float
     crossing: float
     discount: float
@@ -175,6 +186,31 @@ def clear_points(body: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
+def entry_points(body: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Per car the ego's front arc length at which its body first lies in the car's lane (inf if never)."""
+    out = np.full(body.shape[0], np.inf)
+    for i, row in enumerate(body):
+        inside = np.flatnonzero(np.isfinite(row))
+        if inside.size:
+            out[i] = s[inside[0]]
+    return out
+
+
+def driver_fields(drivers: DriverModelConfig, s_entry: float) -> dict[str, float | bool | int]:
+    """The Scene's fields set by the driver model (scene_of, and the fit's replacements)."""
+    return {
+        "idm_accel": drivers.accel, "idm_decel": drivers.decel, "idm_tau": drivers.tau,
+        "idm_min_gap": drivers.min_gap, "idm_delta": drivers.delta, "max_decel": drivers.max_decel,
+        "accel_noise": drivers.accel_noise, "s_commit": float(s_entry + drivers.commit_offset),
+        "conflict_offset": float(drivers.conflict_offset), "yield_margin": float(drivers.yield_margin),
+        "yield_follow": drivers.yield_rule == "follow", "clear_offset": float(drivers.clear_offset),
+        "merge_offset": float(drivers.merge_offset), "yield_prob": float(drivers.yield_prob),
+        "yield_spread": float(drivers.yield_spread),
+        "desired_cap": float(drivers.desired_cap),
+        "cruise_equilibrium": drivers.cruise_desired == "equilibrium",
+        "reaction_steps": int(drivers.reaction_steps)}
+
+
 def car_table(belief: Belief, half_lane: float) -> np.ndarray:
     """(cars, 7) constants of each track's car: heading cos/sin, lane line, size, bounding radius, leader."""
     headings = np.array([t.heading for t in belief.tracks], dtype=np.float64)
@@ -190,7 +226,7 @@ def car_table(belief: Belief, half_lane: float) -> np.ndarray:
 
 def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
     """The model of this decision: the ego's path, the belief's cars on their lanes, the config."""
-    p, d, world = config.pomcpow, config.pomcpow.drivers, config.world
+    p, world = config.pomcpow, config.world
     ego = belief.ego
     s = np.arange(float(path.s[0]), float(path.s[-1]) + GRID, GRID)
     table = ego_poses(path, s, ego.length)
@@ -200,20 +236,17 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
     return Scene(
         ego_table=table,
         lanes=lanes,
-        cars=np.ascontiguousarray(np.column_stack([cars, clear_points(lanes[BODY], s)])),
+        cars=np.ascontiguousarray(np.column_stack([cars, clear_points(lanes[BODY], s), entry_points(lanes[BODY], s)])),
         actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
         s0=float(s[0]),
         rollout_accelerate=int(rollout[0]), rollout_hold=int(rollout[1]), rollout_brake=int(rollout[2]),
         rollout_strong_brake=int(rollout[3]),
-        idm_accel=d.accel, idm_decel=d.decel, idm_tau=d.tau, idm_min_gap=d.min_gap, idm_delta=d.delta,
-        max_decel=d.max_decel, accel_noise=d.accel_noise,
+        **driver_fields(p.drivers, float(path.s_entry)),
         dt=float(config.planner.period), substeps=int(p.substeps), v_max=float(world.ego_max_speed),
         ego_length=float(ego.length), ego_width=float(ego.width),
         ego_radius=0.5 * math.hypot(ego.length, ego.width),
         s_entry=float(path.s_entry), s_exit=float(path.s_exit),
         s_cross=float(path.s_goal if config.planner.crossing_at == "goal" else path.s_exit),
-        s_commit=float(path.s_entry + d.commit_offset), conflict_offset=float(d.conflict_offset),
-        yield_margin=float(d.yield_margin),
         collision=float(config.reward.collision), crossing=float(config.reward.crossing),
         discount=float(config.planner.discount), politeness=float(p.politeness),
         braking_cost=float(p.braking_cost),
@@ -300,11 +333,37 @@ def time_to_cover(distance: float, v: float, accel: float, v_max: float) -> floa
 
 
 @njit(cache=True)
+def junction_yield(scene: Scene, i: int, v: float, v0: float, front: float, remaining: float, ego_s: float,
+                   ego_v: float) -> float:
+    """SUMO's junction leader (yield_rule "follow"): IDM behind the ego seen as a leader on the
+    driver's lane at the ego's speed, its rear as far before the nearest point where the ego's
+    remaining path enters the lane as the ego has yet to go: until its body leaves the lane, less
+    `clear_offset`, where it crosses it (then IDM's stop short of that point, `conflict_offset`
+    nearer, if gentler: the driver need not wait behind an ego that is about to clear); until its
+    body first enters the lane, plus `merge_offset`, where it merges into it."""
+    table = scene.cars
+    crossing = table[i, CLEAR] < math.inf
+    if crossing:
+        to_go = table[i, CLEAR] - ego_s - scene.clear_offset
+    else:
+        to_go = table[i, ENTER] - ego_s + scene.merge_offset
+    behind = idm_accel(v, v0, remaining - max(to_go, 0.0) - front, ego_v, scene.idm_accel, scene.idm_decel,
+                       scene.idm_tau, scene.idm_min_gap, scene.idm_delta)
+    if not crossing:
+        return behind
+    stop = idm_accel(v, v0, max(remaining - front - scene.conflict_offset, 0.0), 0.0, scene.idm_accel,
+                     scene.idm_decel, scene.idm_tau, scene.idm_min_gap, scene.idm_delta)
+    return max(stop, behind)
+
+
+@njit(cache=True)
 def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     """Set each car's acceleration for the coming step (column A, noise included); return the
     politeness cost the ego causes over the step: the speed it takes from drivers (m/s: IDM with
     the ego less IDM without it, where the ego is the nearer obstacle), the driver-seconds of
-    braking harder than BRAKING_THRESHOLD (the metrics' threshold) and of standing for it, each weighted."""
+    braking harder than BRAKING_THRESHOLD (the metrics' threshold) and of standing for it, each weighted.
+    A driver revises its acceleration every `reaction_steps` steps (PHASE counts down to it) and
+    keeps it in between; the costs are counted every step."""
     table, lanes = scene.cars, scene.lanes
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
@@ -320,12 +379,17 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
             gap, lead_v = cars[leader, U] - front - 0.5 * table[leader, LENGTH], cars[leader, V]
         egap, ego_lead_v = NO_OBSTACLE, 0.0
         body = lanes[BODY, i, j]
-        if u < body < math.inf:
+        along = ec * table[i, COS] + es * table[i, SIN]
+        if u < body < math.inf and (along > FOLLOW_COS or not scene.yield_follow):
+            # with yield_rule "follow" a body across the lane is the junction rule's to handle
             egap = body - front
-            along = ec * table[i, COS] + es * table[i, SIN]
             ego_lead_v = ego_v * along if along > FOLLOW_COS else 0.0
         remaining = lanes[REMAINING, i, j]
-        if committed and front < remaining < math.inf and remaining - front - scene.conflict_offset < egap:
+        yielding = math.inf
+        if scene.yield_follow:
+            if committed and front < remaining < math.inf and cars[i, SHIFT] < math.inf:
+                yielding = junction_yield(scene, i, v, v0, front, remaining + cars[i, SHIFT], ego_s, ego_v)
+        elif committed and front < remaining < math.inf and remaining - front - scene.conflict_offset < egap:
             arrive = (remaining - front) / max(v, 0.1)
             leave = time_to_cover(table[i, CLEAR] - ego_s, ego_v, scene.actions[scene.rollout_accelerate, 0],
                                   scene.v_max)
@@ -333,16 +397,22 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
                 egap, ego_lead_v = remaining - front - scene.conflict_offset, 0.0
         accel = idm_accel(v, v0, gap, lead_v, scene.idm_accel, scene.idm_decel, scene.idm_tau,
                           scene.idm_min_gap, scene.idm_delta)
+        with_ego = yielding
         if egap < gap:
-            with_ego = idm_accel(v, v0, max(egap, 0.0), ego_lead_v, scene.idm_accel, scene.idm_decel,
-                                 scene.idm_tau, scene.idm_min_gap, scene.idm_delta)
-            if with_ego < accel:
-                imposed += (min(accel, scene.idm_accel) - max(with_ego, -scene.max_decel)) * scene.dt
-                accel = with_ego
-                if with_ego < -BRAKING_THRESHOLD:
-                    braking += scene.dt
-                if v < 0.1:
-                    waiting += scene.dt
+            with_ego = min(with_ego, idm_accel(v, v0, max(egap, 0.0), ego_lead_v, scene.idm_accel, scene.idm_decel,
+                                               scene.idm_tau, scene.idm_min_gap, scene.idm_delta))
+        if with_ego < accel:
+            imposed += (min(accel, scene.idm_accel) - max(with_ego, -scene.max_decel)) * scene.dt
+            accel = with_ego
+            if with_ego < -BRAKING_THRESHOLD:
+                braking += scene.dt
+            if v < 0.1:
+                waiting += scene.dt
+        if scene.reaction_steps > 1:
+            if cars[i, PHASE] > 0.5:
+                cars[i, PHASE] -= 1.0
+                continue  # between revisions: the acceleration chosen last time
+            cars[i, PHASE] = scene.reaction_steps - 1
         accel += scene.accel_noise * np.random.standard_normal()
         cars[i, A] = min(max(accel, -scene.max_decel), scene.idm_accel)
     return scene.politeness * imposed + scene.braking_cost * braking + scene.waiting_cost * waiting
@@ -470,6 +540,50 @@ def sample_cars(means: np.ndarray, factors: np.ndarray, desired: float, desired_
 
 
 @njit(cache=True)
+def equilibrium_desired(scene: Scene, cars: np.ndarray, i: int) -> float:
+    """The desired speed at which IDM keeps car i cruising at its speed behind its leader at their
+    gap (1 - (v/v0)^delta = (s*/gap)^2); inf when no desired speed would (no leader, or too close)."""
+    leader = int(scene.cars[i, LEADER])
+    if leader < 0:
+        return math.inf
+    v = cars[i, V]
+    gap = cars[leader, U] - cars[i, U] - 0.5 * (scene.cars[i, LENGTH] + scene.cars[leader, LENGTH])
+    s_star = scene.idm_min_gap + max(0.0, v * scene.idm_tau + v * (v - cars[leader, V])
+                                     / (2.0 * math.sqrt(scene.idm_accel * scene.idm_decel)))
+    held = (s_star / gap) ** 2 if gap > 0.0 else 1.0
+    if held >= 1.0:
+        return math.inf
+    return v / (1.0 - held) ** (1.0 / scene.idm_delta)
+
+
+@njit(cache=True)
+def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: np.ndarray,
+                 out: np.ndarray) -> None:
+    """A particle's cars (sample_cars; desired: [mean, spread] of desired speeds), then what the
+    driver model adds: a cruising follower's desired speed from IDM's equilibrium (a draw of the
+    spread where none fits), the cap on desired speeds, each driver's steps to its next revision
+    (uniform), whether it yields to the ego at all and where (SHIFT). At the model's defaults
+    nothing is added and nothing more is drawn."""
+    sample_cars(means, factors, desired[0], desired[1], out)
+    for i in range(means.shape[0]):
+        out[i, PHASE] = 0.0
+        out[i, SHIFT] = 0.0
+        if scene.cruise_equilibrium and abs(means[i, 2]) < 0.3 and scene.cars[i, LEADER] >= 0:
+            v0 = equilibrium_desired(scene, out, i)
+            if v0 == math.inf:
+                v0 = desired[0] + desired[1] * np.random.standard_normal()
+            out[i, V0] = max(v0, out[i, V], 0.5)
+        if scene.desired_cap > 0.0:
+            out[i, V0] = max(min(out[i, V0], scene.desired_cap), 0.5)
+        if scene.reaction_steps > 1:
+            out[i, PHASE] = float(int(np.random.random() * scene.reaction_steps))
+        if scene.yield_spread > 0.0:
+            out[i, SHIFT] = scene.yield_spread * np.random.standard_normal()
+        if scene.yield_prob < 1.0 and np.random.random() >= scene.yield_prob:
+            out[i, SHIFT] = math.inf
+
+
+@njit(cache=True)
 def observe(scene: Scene, cars: np.ndarray, out: np.ndarray) -> None:
     """A planning observation of each car: along-lane position and speed, Gaussian."""
     for i in range(cars.shape[0]):
@@ -562,7 +676,7 @@ def bare_rollouts(scene: Scene, means: np.ndarray, factors: np.ndarray, desired:
     cars = np.empty((means.shape[0], CAR_SIZE))
     total = 0.0
     for _ in range(count):
-        sample_cars(means, factors, desired[0], desired[1], cars)
+        sample_state(scene, means, factors, desired, cars)
         total += rollout(scene, cars, ego_s, ego_v, steps)
     return total / max(count, 1)
 
@@ -589,6 +703,6 @@ def imagine_many(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
     out = np.empty((samples, ego_s.shape[0] - 1, means.shape[0]))
     cars = np.empty((means.shape[0], CAR_SIZE))
     for m in range(samples):
-        sample_cars(means, factors, desired[0], desired[1], cars)
+        sample_state(scene, means, factors, desired, cars)
         out[m] = imagine(scene, cars, ego_s, ego_v)
     return out
