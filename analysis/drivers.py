@@ -12,10 +12,11 @@ the car still had to pass its path), following a leader within FOLLOWING m, or f
 
 The fit, on the training runs: coordinate descent from FIT_START over a grid of each behaviour
 parameter (`GRID`: their desired speeds; when drivers start to yield, by which rule, where they
-stop, whether they yield at all; how often they revise their speed; IDM's accel, decel, tau,
+stop; how often they revise their speed; IDM's accel, decel, tau,
 min_gap and the hardest braking), minimising the mean position error at the horizon (2.5 s) of the
 mean of `FIT_SAMPLES` sampled predictions (the same draws for every candidate); then the spread
-(the acceleration noise, and with the "follow" rule the spread of where drivers yield), chosen so
+(the acceleration noise, and with the "follow" rule the mixture of yielding: whether each driver
+yields at all, and the spread of where), chosen so
 that the normalised estimation error squared (NEES, along the lane) of the sampled prediction at
 the horizon is calibrated: its mean nearest the expected 1 and its median nearest chi-square's
 0.455, both on a log scale. The held-out runs are then scored: mean error at the horizon and NEES,
@@ -55,9 +56,11 @@ FOLLOWING = 50.0  # m: a car with its leader nearer than this (front to rear) is
 KINDS = ("ego", "following", "free")
 # Where the descent starts: SUMO's own structure (its drivers' desired speeds capped at the
 # vType's maxSpeed, a follower's desired speed above its own, the junction leader rule of
-# MSVehicle::adaptToJunctionLeader) at the shipped IDM values; the grid may take any of it back.
+# MSVehicle::adaptToJunctionLeader, braking up to the emergency 9 m/s^2 for it) at the shipped IDM
+# values; the grid may take any of it back.
 FIT_START = DriverModelConfig(desired_cap=13.88, cruise_desired="equilibrium", yield_rule="follow",
-                              conflict_offset=-2.0, clear_offset=3.0, merge_offset=4.0)
+                              conflict_offset=-2.0, clear_offset=3.0, merge_offset=4.0, max_decel=9.0,
+                              yield_decel_limit=9.0)
 GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for each parameter
     "cruise_desired": ("own", "equilibrium"),
     "desired_cap": (0.0, 13.88),
@@ -67,7 +70,7 @@ GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for 
     "conflict_offset": (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0),
     "commit_offset": (-1.0, 0.0, 1.0, 2.0),
     "yield_margin": (0.0, 0.5, 1.0, 2.0, 4.0),
-    "yield_prob": (1.0, 0.95, 0.9, 0.8),
+    "yield_decel_limit": (0.0, 6.0, 9.0, 12.0),
     "reaction_steps": (1, 2),
     "max_decel": (4.5, 6.0, 9.0),
     "accel": (2.0, 2.6, 3.2),
@@ -75,10 +78,12 @@ GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for 
     "tau": (0.8, 1.0, 1.2),
     "min_gap": (1.5, 2.5, 3.5),
 }
-# The spread, chosen last for calibration: white noise on the accelerations, and the spread of
-# where each driver yields (a mixture over drivers, drawn per sampled state).
-NOISE_GRID = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
-SPREAD_GRID = (0.0, 0.5, 1.0, 2.0, 3.0)
+# The spread, chosen last for calibration: white noise on the accelerations, and the mixture of
+# yielding (whether each driver yields at all, and where), drawn per sampled state.
+NOISE_GRID = (0.05, 0.1, 0.2, 0.3, 0.5)
+SPREAD_GRID = (0.0, 1.0, 2.0, 3.0, 5.0)
+YIELD_GRID = (1.0, 0.97, 0.9)
+CALIBRATION_CASES = 8000  # a random subset of the training cases, enough for the NEES's median and tail
 CHI2_1_MEDIAN = 0.455  # the median of a chi-square variable with one degree of freedom: a calibrated NEES's
 FIT_SAMPLES = 12
 SCORE_SAMPLES = 30
@@ -256,17 +261,23 @@ def miscalibration(scores: dict[str, Any]) -> float:
 
 
 def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
-    """The model with the spread (accel_noise, and yield_spread under the "follow" rule) of the
-    grid whose NEES is least miscalibrated, and the scores of every point tried."""
-    spreads = SPREAD_GRID if drivers.yield_rule == "follow" else (drivers.yield_spread,)
+    """The model with the spread (accel_noise, and under the "follow" rule yield_spread and
+    yield_prob) of the grid whose NEES is least miscalibrated on CALIBRATION_CASES of the cases,
+    and the scores of every point tried."""
+    chosen = np.random.default_rng(0).permutation(len(cases))[:CALIBRATION_CASES]
+    subset = [cases[n] for n in sorted(chosen)]
+    mixtures = ([(p, spread) for p in YIELD_GRID for spread in SPREAD_GRID] if drivers.yield_rule == "follow"
+                else [(drivers.yield_prob, drivers.yield_spread)])
     tried = []
     for noise in NOISE_GRID:
-        for spread in spreads:
-            scores = sampled_scores(cases, replace(drivers, accel_noise=noise, yield_spread=spread))
-            tried.append({"accel_noise": noise, "yield_spread": spread, "miscalibration": miscalibration(scores),
+        for prob, spread in mixtures:
+            scores = sampled_scores(subset, replace(drivers, accel_noise=noise, yield_prob=prob, yield_spread=spread))
+            tried.append({"accel_noise": noise, "yield_prob": prob, "yield_spread": spread,
+                          "miscalibration": miscalibration(scores),
                           **{k: scores[k] for k in ("mean_error_m", "nees", "nees_median")}})
     best = min(tried, key=lambda t: t["miscalibration"])
-    return replace(drivers, accel_noise=best["accel_noise"], yield_spread=best["yield_spread"]), tried
+    return replace(drivers, accel_noise=best["accel_noise"], yield_prob=best["yield_prob"],
+                   yield_spread=best["yield_spread"]), tried
 
 
 def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> tuple[DriverModelConfig,

@@ -208,6 +208,9 @@ class DriverModelConfig:
     # (a stop with its nose further in, a quicker start behind the ego), drawn per sampled state.
     yield_prob: float = when_set(1.0)
     yield_spread: float = when_set(0.0)  # m
+    # ("follow") a driver that could only stop where it yields by braking harder than this goes on
+    # (SUMO: a driver past the point where it can still stop, or already on the junction); 0: none
+    yield_decel_limit: float = when_set(0.0)  # m/s^2
 
 
 @dataclass(frozen=True)

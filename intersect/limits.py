@@ -138,6 +138,7 @@ LIMITS: dict[str, Range] = {
     "pomcpow.drivers.merge_offset": Range(-50.0, 50.0, unit="m"),
     "pomcpow.drivers.yield_prob": PROBABILITY,
     "pomcpow.drivers.yield_spread": at_least(0.0, 50.0, "m"),
+    "pomcpow.drivers.yield_decel_limit": at_least(0.0, 100.0, "m/s^2"),
     "pomcpow.drivers.reaction_steps": at_least(1, 100, "steps"),
     **{f"reward.{name}": Range(-1e6, 1e6) for name in
        ("collision", "accelerate", "maintain", "moderate_brake", "strong_brake", "crossing")},

@@ -1,7 +1,8 @@
 """Score driver models on held-out recordings: the shipped defaults, a fitted model (JSON from
-`intersect fit-model`) and the IMM's own CV/CA prediction, on the same cases (analysis.drivers).
+`intersect fit-model`) and the IMM's own CV/CA prediction, on the same cases (analysis.drivers),
+over all the directories together and, with --per-dir, for each one.
 
-Usage: python scripts/score_drivers.py MODEL.json DIR... [--limit N]   (N episodes per directory)
+Usage: python scripts/score_drivers.py MODEL.json DIR... [--limit N] [--per-dir]   (N episodes per directory)
 """
 
 from __future__ import annotations
@@ -10,9 +11,16 @@ import argparse
 import json
 from dataclasses import fields
 from pathlib import Path
+from typing import Any
 
-from analysis.drivers import imm_error, load_cases, sampled_scores
+from analysis.drivers import Case, imm_error, load_cases, sampled_scores
 from intersect.config import DriverModelConfig
+
+
+def scores(cases: list[Case], fitted: DriverModelConfig) -> dict[str, Any]:
+    return {"cases": len(cases), "imm_mean_error_m": imm_error(cases),
+            "defaults": sampled_scores(cases, DriverModelConfig(), seed=1),
+            "fitted": sampled_scores(cases, fitted, seed=1)}
 
 
 def main() -> None:
@@ -20,15 +28,18 @@ def main() -> None:
     parser.add_argument("model", type=Path)
     parser.add_argument("dirs", type=Path, nargs="+")
     parser.add_argument("--limit", type=int, default=100)
+    parser.add_argument("--per-dir", action="store_true", help="Also score each directory on its own")
     args = parser.parse_args()
     names = {f.name for f in fields(DriverModelConfig)}
     fitted = DriverModelConfig(**{k: v for k, v in json.loads(args.model.read_text())["drivers"].items()
                                   if k in names})
-    paths = [p for d in args.dirs for p in sorted((d / "episodes").glob("*.mcap"))[:args.limit]]
-    cases = load_cases(paths)
-    print(json.dumps({"episodes": len(paths), "cases": len(cases), "imm_mean_error_m": imm_error(cases),
-                      "defaults": sampled_scores(cases, DriverModelConfig(), seed=1),
-                      "fitted": sampled_scores(cases, fitted, seed=1)}))
+    per_dir = {d: load_cases(sorted((d / "episodes").glob("*.mcap"))[:args.limit]) for d in args.dirs}
+    cases = [case for d in args.dirs for case in per_dir[d]]
+    report: dict[str, Any] = {"episodes": sum(min(len(list((d / "episodes").glob("*.mcap"))), args.limit)
+                                              for d in args.dirs), **scores(cases, fitted)}
+    if args.per_dir:
+        report["per_dir"] = {str(d): scores(per_dir[d], fitted) for d in args.dirs}
+    print(json.dumps(report))
 
 
 if __name__ == "__main__":

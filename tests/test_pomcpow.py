@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from intersect.config import EpisodeConfig, with_overrides
+from intersect.config import DriverModelConfig, EpisodeConfig, with_overrides
 from intersect.geometry import EgoPath
 from intersect.planner import traffic
 from intersect.planner.budget import Budget
@@ -178,3 +178,144 @@ def test_replanning_with_the_recorded_seed_reproduces_the_decision(config: Episo
     belief = yield_belief(right, config)
     a, b = plan(belief, right, config, 11), plan(belief, right, config, 11)
     assert a.accel == b.accel and a.info["q"] == b.info["q"] and a.info["n"] == b.info["n"]
+
+
+def sumo_like(config: EpisodeConfig, **fields: object) -> EpisodeConfig:
+    """The driver model with SUMO's structure (analysis.drivers.FIT_START), noise off unless given."""
+    from analysis.drivers import FIT_START
+
+    drivers = replace(FIT_START, **{"accel_noise": 0.0, **fields})
+    return replace(config, pomcpow=replace(config.pomcpow, drivers=drivers))
+
+
+def imagined(belief: Belief, path: EgoPath, config: EpisodeConfig, ego_s: np.ndarray, ego_v: np.ndarray,
+             samples: int = 1, seed: int = 0) -> np.ndarray:
+    """(samples, steps, cars) along-lane positions, sampled from the belief as the planner does."""
+    scene = traffic.scene_of(belief, path, config)
+    means, factors = traffic.belief_lane_states(belief)
+    drivers = config.pomcpow.drivers
+    desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
+    return traffic.imagine_many(scene, means, factors * 0.0, desired, ego_s, ego_v, samples, seed)
+
+
+def test_a_cruising_follower_keeps_its_gap_when_its_desired_speed_comes_from_equilibrium(
+        config: EpisodeConfig) -> None:
+    """A follower cruising at its leader's speed 20 m behind it: with its own speed as its desired
+    speed IDM brakes it (the shipped model's error on queues); with IDM's equilibrium it cruises on."""
+    right = turn_path("right")
+    belief = belief_with(right, config, car_track("lead", -80.0, "east", 11.0, accel_sigma=0.05),
+                         car_track("follow", -105.0, "east", 11.0, accel_sigma=0.05))
+    still = np.zeros(11)
+    own = imagined(belief, right, sumo_like(config, cruise_desired="own"), still, still)[0, :, 1]
+    equilibrium = imagined(belief, right, sumo_like(config), still, still)[0, :, 1]
+    assert abs(equilibrium[-1] - (-105.0 + 11.0 * 2.5)) < 0.3
+    assert own[-1] < equilibrium[-1] - 1.5
+
+
+def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:
+    """traffic.equilibrium_desired against IDM itself (traffic.idm_accel) on random followers."""
+    config = replace(EpisodeConfig(policy="pomcpow"), pomcpow=replace(EpisodeConfig().pomcpow, drivers=replace(
+        EpisodeConfig().pomcpow.drivers, cruise_desired="equilibrium")))
+    right = turn_path("right")
+    rng = np.random.default_rng(4)
+    solved = 0
+    for _ in range(300):
+        v, lead_v, gap = rng.uniform(2.0, 14.0), rng.uniform(0.0, 15.0), rng.uniform(3.0, 60.0)
+        belief = belief_with(right, config, car_track("lead", -40.0, "east", lead_v),
+                             car_track("follow", -40.0 - 5.0 - gap, "east", v))
+        scene = traffic.scene_of(belief, right, config)
+        cars = np.zeros((2, traffic.CAR_SIZE))
+        cars[:, traffic.U] = (-40.0, -45.0 - gap)
+        cars[:, traffic.V] = (lead_v, v)
+        v0 = traffic.equilibrium_desired(scene, cars, 1)
+        d = config.pomcpow.drivers
+        if v0 == np.inf:
+            assert traffic.idm_accel(v, 1e6, gap, lead_v, d.accel, d.decel, d.tau, d.min_gap, d.delta) < 1e-9
+            continue
+        solved += 1
+        assert v0 >= v
+        assert abs(traffic.idm_accel(v, v0, gap, lead_v, d.accel, d.decel, d.tau, d.min_gap, d.delta)) < 1e-9
+    assert solved > 100
+
+
+def idm_twin(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, lead_v: np.ndarray, d: DriverModelConfig) -> np.ndarray:
+    """IDM in numpy (the compiled traffic.idm_accel's twin)."""
+    s_star = d.min_gap + np.maximum(0.0, v * d.tau + v * (v - lead_v) / (2.0 * np.sqrt(d.accel * d.decel)))
+    return d.accel * (1.0 - (v / np.maximum(v0, 0.1)) ** d.delta - (s_star / np.maximum(gap, 0.1)) ** 2)
+
+
+def test_the_junction_yield_rule_agrees_with_its_numpy_twin(config: EpisodeConfig) -> None:
+    """traffic.junction_yield against the rule written out in numpy: at a crossing the gentler of
+    the stop short of the conflict and following the ego as a leader still `to go` metres before
+    it; where the ego merges, the following alone."""
+    left = turn_path("left")
+    model = sumo_like(config)
+    d = model.pomcpow.drivers
+    belief = belief_with(left, model, car_track("e", -30.0, "east", 10.0), car_track("w", 30.0, "west", 10.0))
+    scene = traffic.scene_of(belief, left, model)
+    crossing, merging = (scene.cars[i, traffic.CLEAR] < np.inf for i in range(2))
+    assert crossing and not merging
+    rng = np.random.default_rng(8)
+    n = 400
+    v, v0, ego_v = rng.uniform(0, 14, n), rng.uniform(8, 14, n), rng.uniform(0, 8, n)
+    front, ego_s = rng.uniform(-40, 0, n), rng.uniform(0, 14, n)
+    for i in range(2):
+        remaining = front + rng.uniform(0.5, 40, n)
+        got = np.array([traffic.junction_yield(scene, i, v[k], v0[k], front[k], remaining[k], ego_s[k], ego_v[k])
+                        for k in range(n)])
+        if i == 0:
+            to_go = scene.cars[i, traffic.CLEAR] - ego_s - d.clear_offset
+        else:
+            to_go = scene.cars[i, traffic.ENTER] - ego_s + d.merge_offset
+        behind = idm_twin(v, v0, remaining - np.maximum(to_go, 0.0) - front, ego_v, d)
+        stop = idm_twin(v, v0, np.maximum(remaining - front - d.conflict_offset, 0.0), np.zeros(n), d)
+        np.testing.assert_allclose(got, np.maximum(stop, behind) if i == 0 else behind, rtol=1e-9, atol=1e-9)
+
+
+def test_drivers_yield_by_the_follow_rule_and_its_mixture(config: EpisodeConfig) -> None:
+    """Left turn, an eastbound car 30 m out: it stops short of an ego standing in the junction,
+    carries on (slowed) behind one that clears the lane, ignores it when it does not yield
+    (yield_prob 0), and with a yield spread its stops spread."""
+    left = turn_path("left")
+    belief = belief_with(left, config, car_track("e", -30.0, "east", 10.0))
+    standing_s, standing_v = np.full(41, 3.0), np.zeros(41)
+    going_v = np.minimum(3.0 + 2.0 * 0.25 * np.arange(21), 13.88)
+    going_s = 3.0 + np.concatenate([[0.0], np.cumsum(0.25 * 0.5 * (going_v[1:] + going_v[:-1]))])
+    scene = traffic.scene_of(belief, left, sumo_like(config))
+    k, _ = traffic.grid_point(scene, 3.0)
+    conflict = scene.lanes[traffic.REMAINING, 0, k]
+    stops = imagined(belief, left, sumo_like(config), standing_s, standing_v)[0, :, 0]
+    front = stops[-1] + 2.5
+    assert front < conflict + 2.0 and np.ptp(stops[-3:]) < 0.02  # stood short of the ego's path
+    goes = imagined(belief, left, sumo_like(config), going_s, going_v)[0, :, 0]
+    assert goes[-1] + 2.5 > conflict + 5.0  # it went on behind the ego
+    blind = imagined(belief, left, sumo_like(config, yield_prob=0.0), standing_s, standing_v)[0, :, 0]
+    assert blind[-1] > -30.0 + 10.0 * 3.0 - 0.5
+    spread = imagined(belief, left, sumo_like(config, yield_spread=1.0), standing_s, standing_v, samples=40)
+    assert 0.3 < spread[:, -1, 0].std() < 3.0
+
+
+def test_drivers_revise_their_acceleration_every_reaction_steps(config: EpisodeConfig) -> None:
+    """With reaction_steps 2 each driver's acceleration changes only every other step (SUMO's
+    0.5 s action step), its phase drawn per sampled state."""
+    right = turn_path("right")
+    belief = belief_with(right, config, car_track("a", -60.0, "east", 6.0), car_track("b", 60.0, "west", 6.0))
+    model = sumo_like(config, reaction_steps=2, accel_noise=0.3)
+    scene = traffic.scene_of(belief, right, model)
+    means, factors = traffic.belief_lane_states(belief)
+    cars = np.empty((2, traffic.CAR_SIZE))
+    phases = set()
+    for seed in range(6):
+        # imagine_many seeds the compiled code's generator, which the calls below then draw from
+        traffic.imagine_many(scene, means, factors, np.array([13.88, 1.39]), np.zeros(2), np.zeros(2), 1, seed)
+        traffic.sample_state(scene, means, factors, np.array([13.88, 1.39]), cars)
+        phases |= {int(p) for p in cars[:, traffic.PHASE]}
+        accels = []
+        for _ in range(8):
+            traffic.drive(scene, cars, 0.0, 0.0)
+            traffic.move_cars(cars, scene.dt)
+            accels.append(cars[:, traffic.A].copy())
+        changes = np.abs(np.diff(np.array(accels), axis=0)) > 0
+        assert not (changes[:-1] & changes[1:]).any()  # never two changes in a row
+        assert changes.sum(axis=0).min() >= 3
+    assert phases == {0, 1}

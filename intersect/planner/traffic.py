@@ -92,6 +92,7 @@ class Scene(NamedTuple):
     merge_offset: float  # m: a merging ego counts as a leader this much further back
     yield_prob: float  # each driver yields to the ego on the junction with this probability ("follow")
     yield_spread: float  # m: sd of each driver's SHIFT ("follow")
+    yield_decel_limit: float  # m/s^2: a driver that cannot stop where it yields braking this hard goes on (0: none)
     desired_cap: float  # m/s (0: none)
     cruise_equilibrium: bool  # a cruising follower's desired speed from IDM's equilibrium
     reaction_steps: int
@@ -205,7 +206,7 @@ def driver_fields(drivers: DriverModelConfig, s_entry: float) -> dict[str, float
         "conflict_offset": float(drivers.conflict_offset), "yield_margin": float(drivers.yield_margin),
         "yield_follow": drivers.yield_rule == "follow", "clear_offset": float(drivers.clear_offset),
         "merge_offset": float(drivers.merge_offset), "yield_prob": float(drivers.yield_prob),
-        "yield_spread": float(drivers.yield_spread),
+        "yield_spread": float(drivers.yield_spread), "yield_decel_limit": float(drivers.yield_decel_limit),
         "desired_cap": float(drivers.desired_cap),
         "cruise_equilibrium": drivers.cruise_desired == "equilibrium",
         "reaction_steps": int(drivers.reaction_steps)}
@@ -379,16 +380,21 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
             gap, lead_v = cars[leader, U] - front - 0.5 * table[leader, LENGTH], cars[leader, V]
         egap, ego_lead_v = NO_OBSTACLE, 0.0
         body = lanes[BODY, i, j]
+        remaining = lanes[REMAINING, i, j]
         along = ec * table[i, COS] + es * table[i, SIN]
-        if u < body < math.inf and (along > FOLLOW_COS or not scene.yield_follow):
-            # with yield_rule "follow" a body across the lane is the junction rule's to handle
+        # with yield_rule "follow" a body across the lane is the junction rule's to handle, until
+        # the driver is past where it yields (a late stop, nose in the junction)
+        if u < body < math.inf and (along > FOLLOW_COS or not scene.yield_follow
+                                    or front >= remaining + max(0.0, -scene.conflict_offset)):
             egap = body - front
             ego_lead_v = ego_v * along if along > FOLLOW_COS else 0.0
-        remaining = lanes[REMAINING, i, j]
         yielding = math.inf
         if scene.yield_follow:
-            if committed and front < remaining < math.inf and cars[i, SHIFT] < math.inf:
-                yielding = junction_yield(scene, i, v, v0, front, remaining + cars[i, SHIFT], ego_s, ego_v)
+            claim = remaining + cars[i, SHIFT]  # this driver's idea of where the ego's path enters its lane
+            stop_at = claim - scene.conflict_offset
+            if committed and front < max(claim, stop_at) and claim < math.inf and (
+                    scene.yield_decel_limit <= 0.0 or v * v < 2.0 * scene.yield_decel_limit * (stop_at - front)):
+                yielding = junction_yield(scene, i, v, v0, front, claim, ego_s, ego_v)
         elif committed and front < remaining < math.inf and remaining - front - scene.conflict_offset < egap:
             arrive = (remaining - front) / max(v, 0.1)
             leave = time_to_cover(table[i, CLEAR] - ego_s, ego_v, scene.actions[scene.rollout_accelerate, 0],
