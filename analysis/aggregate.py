@@ -30,22 +30,36 @@ MEANS = ("time_to_cross", "braking_time", "waiting_time", "duration", "min_ttc",
          "ego_max_abs_jerk")
 
 
-def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
-    """Config columns `keys` with each missing value (a recording made before its field existed)
-    as the field's default: every field is added with the default that keeps the behaviour from
-    before it, so such a recording ran with the default."""
+def config_defaults() -> dict[str, Any]:
+    """Every config field's default as `config.<dotted key>` (the fields recorded only when set too)."""
     from intersect.config import EpisodeConfig, dotted, to_dict
 
-    defaults = {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig(), complete=True)).items()}
-    fills = [pl.col(k).fill_null(pl.lit(defaults[k])) for k in keys
-             if k in defaults and not isinstance(defaults[k], list) and episodes[k].null_count()]
+    return {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig(), complete=True)).items()}
+
+
+def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
+    """Config columns `keys` with each missing value (a recording made before its field existed,
+    or one that records the field only when set off its default) as the field's default: every
+    field is added with the default that keeps the behaviour from before it, so such a recording
+    ran with the default."""
+    defaults = config_defaults()
+    fills = []
+    for k in keys:
+        if k not in defaults or isinstance(defaults[k], list):
+            continue
+        if k not in episodes.columns:
+            fills.append(pl.lit(defaults[k]).alias(k))
+        elif episodes[k].null_count():
+            fills.append(pl.col(k).fill_null(pl.lit(defaults[k])))
     return episodes.with_columns(fills) if fills else episodes
 
 
 def group_columns(episodes: pl.DataFrame, by: Sequence[str]) -> list[str]:
-    """The frame's columns for the dotted config fields `by` (KeyError naming an unknown one)."""
+    """The frame's columns for the dotted config fields `by` (KeyError naming an unknown one); a
+    config field no recording holds is its default's column (with_defaults)."""
+    defaults = config_defaults()
     keys = [k if k in episodes.columns else f"config.{k}" for k in by]
-    missing = [k for k in keys if k not in episodes.columns]
+    missing = [k for k in keys if k not in episodes.columns and k not in defaults]
     if missing:
         raise KeyError(f"cannot group by {missing[0].removeprefix('config.')!r}: not a recorded field")
     return keys

@@ -12,16 +12,16 @@ the car still had to pass its path), following a leader within FOLLOWING m, or f
 
 The fit, on the training runs: coordinate descent from FIT_START over a grid of each behaviour
 parameter (`GRID`: their desired speeds; when drivers start to yield, by which rule, where they
-stop; how often they revise their speed; IDM's accel, decel, tau,
-min_gap and the hardest braking), minimising the mean position error at the horizon (2.5 s) of the
-mean of `FIT_SAMPLES` sampled predictions (the same draws for every candidate); then the spread
-(the acceleration noise, and with the "follow" rule the mixture of yielding: whether each driver
-yields at all, and the spread of where), chosen so
-that the normalised estimation error squared (NEES, along the lane) of the sampled prediction at
-the horizon is calibrated: its mean nearest the expected 1 and its median nearest chi-square's
-0.455, both on a log scale. The held-out runs are then scored: mean error at the horizon and NEES,
-beside the IMM's own CV/CA prediction of the same cases (intersect.belief.predict_tracks) and the
-shipped defaults, with the error broken down by kind of case and step ahead.
+stop; how often they revise their speed; IDM's accel, decel, tau, min_gap and the hardest braking),
+minimising the mean position error at the horizon (2.5 s) of the mean of `FIT_SAMPLES` sampled
+predictions (the same draws for every candidate); then the spread (the acceleration noise, and with
+the "follow" rule the mixture of yielding: whether each driver yields at all, and the spread of
+where), chosen so that the normalised estimation error squared (NEES, along the lane) of the
+sampled prediction at the horizon is calibrated: its mean nearest the expected 1 and its median
+nearest chi-square's 0.455, both on a log scale, at no more than 5% of the mean error. The held-out
+runs are then scored: mean error at the horizon and NEES, beside the IMM's own CV/CA prediction of
+the same cases (intersect.belief.predict_tracks) and the shipped defaults, with the error broken
+down by kind of case and step ahead.
 """
 
 from __future__ import annotations
@@ -81,9 +81,10 @@ GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for 
 # The spread, chosen last for calibration: white noise on the accelerations, and the mixture of
 # yielding (whether each driver yields at all, and where), drawn per sampled state.
 NOISE_GRID = (0.05, 0.1, 0.2, 0.3, 0.5)
-SPREAD_GRID = (0.0, 1.0, 2.0, 3.0, 5.0)
+SPREAD_GRID = (0.0, 0.5, 1.0, 2.0)
 YIELD_GRID = (1.0, 0.97, 0.9)
 CALIBRATION_CASES = 8000  # a random subset of the training cases, enough for the NEES's median and tail
+ACCURACY_KEPT = 1.05  # the spread may cost at most 5% of the mean error of the grid's most accurate point
 CHI2_1_MEDIAN = 0.455  # the median of a chi-square variable with one degree of freedom: a calibrated NEES's
 FIT_SAMPLES = 12
 SCORE_SAMPLES = 30
@@ -263,7 +264,8 @@ def miscalibration(scores: dict[str, Any]) -> float:
 def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
     """The model with the spread (accel_noise, and under the "follow" rule yield_spread and
     yield_prob) of the grid whose NEES is least miscalibrated on CALIBRATION_CASES of the cases,
-    and the scores of every point tried."""
+    among the points no more than ACCURACY_KEPT times as wrong as the most accurate one (a wide
+    mixture shifts the predictions' mean too), and the scores of every point tried."""
     chosen = np.random.default_rng(0).permutation(len(cases))[:CALIBRATION_CASES]
     subset = [cases[n] for n in sorted(chosen)]
     mixtures = ([(p, spread) for p in YIELD_GRID for spread in SPREAD_GRID] if drivers.yield_rule == "follow"
@@ -275,7 +277,8 @@ def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[Drive
             tried.append({"accel_noise": noise, "yield_prob": prob, "yield_spread": spread,
                           "miscalibration": miscalibration(scores),
                           **{k: scores[k] for k in ("mean_error_m", "nees", "nees_median")}})
-    best = min(tried, key=lambda t: t["miscalibration"])
+    accurate = ACCURACY_KEPT * min(t["mean_error_m"] for t in tried)
+    best = min((t for t in tried if t["mean_error_m"] <= accurate), key=lambda t: t["miscalibration"])
     return replace(drivers, accel_noise=best["accel_noise"], yield_prob=best["yield_prob"],
                    yield_spread=best["yield_spread"]), tried
 

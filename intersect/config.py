@@ -175,7 +175,7 @@ class DriverModelConfig:
     metres past the junction's entry, short of where the ego's remaining path crosses the lane (the
     junction foe SUMO's drivers yield to) unless they would reach it `yield_margin` seconds after
     the ego left their lane, `conflict_offset` metres nearer; plus white noise on the
-    acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/drivers.md).
+    acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/pomcpow.md).
     """
 
     accel: float = 2.6  # m/s^2, IDM maximum acceleration

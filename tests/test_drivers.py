@@ -7,9 +7,11 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import polars as pl
 import pytest
 from typer.testing import CliRunner
 
+from analysis.aggregate import group_columns, with_defaults
 from analysis.drivers import FIT_START, descend, imm_error, load_cases, mean_error, sampled_scores
 from cli.main import app
 from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, to_dict, with_overrides
@@ -57,6 +59,12 @@ def test_the_defaults_are_recorded_as_before_and_a_fitted_field_is_recorded() ->
     fitted = with_overrides(EpisodeConfig(), {"pomcpow.drivers.yield_rule": "follow"})
     assert to_dict(fitted)["pomcpow"]["drivers"]["yield_rule"] == "follow"
     assert to_dict(EpisodeConfig(), complete=True)["pomcpow"]["drivers"]["yield_rule"] == "margin"
+    # runs recorded at the default still group by the field, as its default
+    frame = pl.DataFrame({"config.policy": ["pomcpow", "pomcpow"], "config.pomcpow.drivers.accel": [2.6, 3.2]})
+    keys = group_columns(frame, ["policy", "pomcpow.drivers.yield_rule"])
+    assert with_defaults(frame, keys)["config.pomcpow.drivers.yield_rule"].to_list() == ["margin", "margin"]
+    with pytest.raises(KeyError):
+        group_columns(frame, ["pomcpow.drivers.no_such_field"])
 
 
 def test_fit_model_writes_a_model_that_run_accepts(runs: tuple[list[Path], list[Path]], tmp_path: Path) -> None:

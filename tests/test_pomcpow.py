@@ -210,6 +210,10 @@ def test_a_cruising_follower_keeps_its_gap_when_its_desired_speed_comes_from_equ
     equilibrium = imagined(belief, right, sumo_like(config), still, still)[0, :, 1]
     assert abs(equilibrium[-1] - (-105.0 + 11.0 * 2.5)) < 0.3
     assert own[-1] < equilibrium[-1] - 1.5
+    # a free car standing still is waiting, not cruising at 0 m/s: it gets a driver's desired speed
+    waiting = belief_with(right, config, car_track("wait", -60.0, "east", 0.0, accel_sigma=0.05))
+    assert imagined(waiting, right, sumo_like(config, cruise_desired="own"), still, still)[0, -1, 0] < -60.0 + 1.5
+    assert imagined(waiting, right, sumo_like(config), still, still)[0, -1, 0] > -60.0 + 5.0
 
 
 def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:

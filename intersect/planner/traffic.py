@@ -565,20 +565,23 @@ def equilibrium_desired(scene: Scene, cars: np.ndarray, i: int) -> float:
 @njit(cache=True)
 def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: np.ndarray,
                  out: np.ndarray) -> None:
-    """A particle's cars (sample_cars; desired: [mean, spread] of desired speeds), then what the
-    driver model adds: a cruising follower's desired speed from IDM's equilibrium (a draw of the
-    spread where none fits), the cap on desired speeds, each driver's steps to its next revision
-    (uniform), whether it yields to the ego at all and where (SHIFT). At the model's defaults
-    nothing is added and nothing more is drawn."""
+    """A particle's cars (sample_cars; desired: [mean, spread] of desired speeds), then what the driver
+    model adds: a cruising follower's desired speed from IDM's equilibrium (a draw of the spread
+    where none fits, or for a free car far slower than drivers go), the cap on desired speeds,
+    each driver's steps to its next revision (uniform), whether it yields to the ego at all and
+    where (SHIFT). At the model's defaults nothing is added and nothing more is drawn."""
     sample_cars(means, factors, desired[0], desired[1], out)
     for i in range(means.shape[0]):
         out[i, PHASE] = 0.0
         out[i, SHIFT] = 0.0
-        if scene.cruise_equilibrium and abs(means[i, 2]) < 0.3 and scene.cars[i, LEADER] >= 0:
-            v0 = equilibrium_desired(scene, out, i)
-            if v0 == math.inf:
+        if scene.cruise_equilibrium and abs(means[i, 2]) < 0.3:
+            # a follower wants what keeps it at its gap; a free car far slower than drivers go is
+            # waiting (for the ego), not cruising: it wants a driver's speed (drawn, as one not seen)
+            v0 = equilibrium_desired(scene, out, i) if scene.cars[i, LEADER] >= 0 else math.inf
+            if v0 == math.inf and (scene.cars[i, LEADER] >= 0 or out[i, V] < desired[0] - 3.0 * desired[1]):
                 v0 = desired[0] + desired[1] * np.random.standard_normal()
-            out[i, V0] = max(v0, out[i, V], 0.5)
+            if v0 < math.inf:
+                out[i, V0] = max(v0, out[i, V], 0.5)
         if scene.desired_cap > 0.0:
             out[i, V0] = max(min(out[i, V0], scene.desired_cap), 0.5)
         if scene.reaction_steps > 1:
