@@ -31,15 +31,15 @@ MEANS = ("time_to_cross", "braking_time", "waiting_time", "duration", "min_ttc",
 
 
 def config_defaults() -> dict[str, Any]:
-    """Every config field's default as `config.<dotted key>` (the fields recorded only when set too)."""
+    """Every config field's default as `config.<dotted key>`."""
     from intersect.config import EpisodeConfig, dotted, to_dict
 
-    return {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig(), complete=True)).items()}
+    return {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig())).items()}
 
 
 def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
-    """Config columns `keys` with each missing value (a recording made before its field existed,
-    or one that records the field only when set off its default) as the field's default: every
+    """Config columns `keys` with each missing value (a recording made before its field existed)
+    as the field's default: every
     field is added with the default that keeps the behaviour from before it, so such a recording
     ran with the default."""
     defaults = config_defaults()

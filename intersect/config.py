@@ -25,17 +25,6 @@ POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go", "pomcpow")  # built
 POLICY_NAME = re.compile(r"^[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?$")
 
 
-# A field added after episodes were recorded, whose default keeps the behaviour from before it, is
-# left out of `to_dict` while it holds that default: recordings made at the defaults stay byte for
-# byte what they were (tests/test_golden.py), and reading one fills the field with its default.
-RECORDED_WHEN_SET = types.MappingProxyType({"recorded": "when_set"})
-
-
-def when_set(default: Any) -> Any:
-    """A dataclass field recorded only when it differs from `default` (see RECORDED_WHEN_SET)."""
-    return field(default=default, metadata=RECORDED_WHEN_SET)
-
-
 class ConfigError(ValueError):
     """A configuration value or override is invalid; the message says which and how to fix it."""
 
@@ -191,26 +180,26 @@ class DriverModelConfig:
     conflict_offset: float = 0.0  # m: drivers stop this much nearer than IDM's min_gap short of the conflict
     yield_margin: float = 1.0  # s: no yielding if the driver reaches the conflict this long after the ego left
     # Closer to SUMO's drivers (`intersect fit-model`, docs/pomcpow.md); each default keeps the model above.
-    desired_cap: float = when_set(0.0)  # m/s: no driver wants to go faster (SUMO: its vType's maxSpeed); 0: no cap
+    desired_cap: float = 0.0  # m/s: no driver wants to go faster (SUMO: its vType's maxSpeed); 0: no cap
     # A cruising car's desired speed: its own ("own"), or, behind a leader, the one at which IDM
     # keeps it cruising at that gap ("equilibrium": a follower held back by its leader wants more).
-    cruise_desired: Literal["own", "equilibrium"] = when_set("own")
-    reaction_steps: int = when_set(1)  # planner steps between a driver's revisions of its acceleration (SUMO: 0.5 s)
+    cruise_desired: Literal["own", "equilibrium"] = "own"
+    reaction_steps: int = 1  # planner steps between a driver's revisions of its acceleration (SUMO: 0.5 s)
     # How a driver yields to the ego on the junction: "margin", as above; "follow", SUMO's junction
     # leader (traffic.junction_yield): behind the ego seen as a leader on the driver's lane, as far
     # back as the ego has yet to go to clear it (`clear_offset` less) or to merge into it
     # (`merge_offset` more); where it crosses, stopping short of it instead if that is gentler.
-    yield_rule: Literal["margin", "follow"] = when_set("margin")
-    clear_offset: float = when_set(0.0)  # m ("follow")
-    merge_offset: float = when_set(0.0)  # m ("follow")
+    yield_rule: Literal["margin", "follow"] = "margin"
+    clear_offset: float = 0.0  # m ("follow")
+    merge_offset: float = 0.0  # m ("follow")
     # A mixture of yielding ("follow"): each driver yields to the ego on the junction at all with
     # probability `yield_prob`, and then treats the conflict as N(0, yield_spread) m further on
     # (a stop with its nose further in, a quicker start behind the ego), drawn per sampled state.
-    yield_prob: float = when_set(1.0)
-    yield_spread: float = when_set(0.0)  # m
+    yield_prob: float = 1.0
+    yield_spread: float = 0.0  # m
     # ("follow") a driver that could only stop where it yields by braking harder than this goes on
     # (SUMO: a driver past the point where it can still stop, or already on the junction); 0: none
-    yield_decel_limit: float = when_set(0.0)  # m/s^2
+    yield_decel_limit: float = 0.0  # m/s^2
 
 
 @dataclass(frozen=True)
@@ -308,24 +297,12 @@ class EpisodeConfig:
         return self
 
 
-def to_dict(config: Any, complete: bool = False) -> dict[str, Any]:
-    """The config as plain JSON-able data (tuples become lists); an empty policy_config left out,
-    and unless `complete` the RECORDED_WHEN_SET fields at their defaults too (as recorded)."""
+def to_dict(config: Any) -> dict[str, Any]:
+    """The config as plain JSON-able data (tuples become lists); an empty policy_config left out."""
     data = json.loads(json.dumps(dataclasses.asdict(config)))
     if isinstance(config, EpisodeConfig) and not config.policy_config:
         del data["policy_config"]
-    if not complete:
-        _drop_unset(config, data)
     return data
-
-
-def _drop_unset(config: Any, data: dict[str, Any]) -> None:
-    for f in fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            _drop_unset(value, data[f.name])
-        elif f.metadata.get("recorded") == "when_set" and value == f.default:
-            del data[f.name]
 
 
 def _coerce(value: Any, hint: Any, key: str) -> Any:
@@ -396,7 +373,7 @@ def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeC
     policy is imported and its policy_config checked and completed with its defaults."""
     from intersect.policies.registry import settle
 
-    data = to_dict(config, complete=True)
+    data = to_dict(config)
     data.setdefault("policy_config", {})
     if "policy" in overrides and overrides["policy"] != data["policy"]:
         data["policy_config"] = {}  # another policy: the previous one's settings do not carry over

@@ -4,7 +4,7 @@ episodes), and `intersect fit-model` end to end."""
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import polars as pl
@@ -51,15 +51,15 @@ def test_the_fitted_driver_model_beats_cv_ca_on_held_out_reactive_traffic(
     assert sampled_scores(ego, fitted)["mean_error_m"] < imm_error(ego)
 
 
-def test_the_defaults_are_recorded_as_before_and_a_fitted_field_is_recorded() -> None:
-    """The fields added for the fit are left out of a recorded config at their defaults (recordings
-    made at the defaults are unchanged) and recorded when set."""
+def test_every_driver_field_is_recorded_and_an_older_recording_reads_as_the_default() -> None:
+    """The fields added for the fit are recorded whole, at their defaults too; a run recorded before
+    a field existed groups by it as its default (the one that keeps the behaviour from before)."""
     drivers = to_dict(EpisodeConfig())["pomcpow"]["drivers"]
-    assert "yield_rule" not in drivers and "accel" in drivers
+    assert {f.name for f in fields(DriverModelConfig)} == set(drivers)
+    assert drivers["yield_rule"] == "margin"
     fitted = with_overrides(EpisodeConfig(), {"pomcpow.drivers.yield_rule": "follow"})
     assert to_dict(fitted)["pomcpow"]["drivers"]["yield_rule"] == "follow"
-    assert to_dict(EpisodeConfig(), complete=True)["pomcpow"]["drivers"]["yield_rule"] == "margin"
-    # runs recorded at the default still group by the field, as its default
+    # a run recorded before yield_rule existed
     frame = pl.DataFrame({"config.policy": ["pomcpow", "pomcpow"], "config.pomcpow.drivers.accel": [2.6, 3.2]})
     keys = group_columns(frame, ["policy", "pomcpow.drivers.yield_rule"])
     assert with_defaults(frame, keys)["config.pomcpow.drivers.yield_rule"].to_list() == ["margin", "margin"]
