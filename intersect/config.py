@@ -164,7 +164,7 @@ class DriverModelConfig:
     metres past the junction's entry, short of where the ego's remaining path crosses the lane (the
     junction foe SUMO's drivers yield to) unless they would reach it `yield_margin` seconds after
     the ego left their lane, `conflict_offset` metres nearer; plus white noise on the
-    acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/drivers.md).
+    acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/pomcpow.md).
     """
 
     accel: float = 2.6  # m/s^2, IDM maximum acceleration
@@ -179,6 +179,27 @@ class DriverModelConfig:
     commit_offset: float = 0.0  # m past the junction's entry from which drivers yield to the ego
     conflict_offset: float = 0.0  # m: drivers stop this much nearer than IDM's min_gap short of the conflict
     yield_margin: float = 1.0  # s: no yielding if the driver reaches the conflict this long after the ego left
+    # Closer to SUMO's drivers (`intersect fit-model`, docs/pomcpow.md); each default keeps the model above.
+    desired_cap: float = 0.0  # m/s: no driver wants to go faster (SUMO: its vType's maxSpeed); 0: no cap
+    # A cruising car's desired speed: its own ("own"), or, behind a leader, the one at which IDM
+    # keeps it cruising at that gap ("equilibrium": a follower held back by its leader wants more).
+    cruise_desired: Literal["own", "equilibrium"] = "own"
+    reaction_steps: int = 1  # planner steps between a driver's revisions of its acceleration (SUMO: 0.5 s)
+    # How a driver yields to the ego on the junction: "margin", as above; "follow", SUMO's junction
+    # leader (traffic.junction_yield): behind the ego seen as a leader on the driver's lane, as far
+    # back as the ego has yet to go to clear it (`clear_offset` less) or to merge into it
+    # (`merge_offset` more); where it crosses, stopping short of it instead if that is gentler.
+    yield_rule: Literal["margin", "follow"] = "margin"
+    clear_offset: float = 0.0  # m ("follow")
+    merge_offset: float = 0.0  # m ("follow")
+    # A mixture of yielding ("follow"): each driver yields to the ego on the junction at all with
+    # probability `yield_prob`, and then treats the conflict as N(0, yield_spread) m further on
+    # (a stop with its nose further in, a quicker start behind the ego), drawn per sampled state.
+    yield_prob: float = 1.0
+    yield_spread: float = 0.0  # m
+    # ("follow") a driver that could only stop where it yields by braking harder than this goes on
+    # (SUMO: a driver past the point where it can still stop, or already on the junction); 0: none
+    yield_decel_limit: float = 0.0  # m/s^2
 
 
 @dataclass(frozen=True)
