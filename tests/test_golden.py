@@ -10,8 +10,9 @@ import json
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
-from tests.golden import GOLDEN, mcap_content, produce
+from tests.golden import GOLDEN, WALL_CLOCK, mcap_content, produce
 from tests.mcap_edit import rewrite_mcap
 
 GOLDEN_FILES = sorted(p.name for p in GOLDEN.iterdir())
@@ -63,3 +64,16 @@ def test_the_content_digest_sees_content_and_ignores_the_clock(produced: dict[st
     assert mcap_content(tmp_path / "same.mcap") == original
     assert mcap_content(tmp_path / "clock.mcap") == original
     assert mcap_content(tmp_path / "moved.mcap") != original
+
+
+def test_a_key_left_out_of_the_content_is_one_added_to_the_config(produced_at: Path, tmp_path: Path) -> None:
+    """`--check KEY`: a recording whose config gained a field reads as the same content once that
+    key is left out, and as different content otherwise."""
+    episode = produced_at / "ttc-left" / "episodes" / "ep-00000.mcap"
+    with open(episode, "rb") as f:
+        config = json.loads(next(dict(m.metadata) for m in make_reader(f).iter_metadata()
+                                 if "config" in m.metadata)["config"])
+    config["pomcpow"]["drivers"]["a_new_field"] = 1.0
+    rewrite_mcap(episode, tmp_path / "grown.mcap", header={"config": json.dumps(config)})
+    assert mcap_content(tmp_path / "grown.mcap") != mcap_content(episode)
+    assert mcap_content(tmp_path / "grown.mcap", WALL_CLOCK | {"a_new_field"}) == mcap_content(episode)
