@@ -221,7 +221,11 @@ class PomcpowConfig:
     obs_sigma_v: float = 0.5  # m/s, planning observation noise of each car's speed (weights)
     substeps: int = 5  # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
     politeness: float = 2.0  # reward per m/s of speed the ego's presence takes from other drivers
-    braking_cost: float = 0.0  # reward per second a driver brakes harder than 1 m/s^2 for the ego
+    braking_cost: float = 0.0  # reward per second a driver brakes harder than braking_threshold for the ego
+    # m/s^2: the braking that braking_cost counts, by default the metrics' 1 m/s^2. SUMO's drivers brake
+    # for an ego on the junction harder than the IDM model imagines them to (about 1.2 against 0.6 m/s^2
+    # 55-77 m out, docs/pomcpow.md), so a lower threshold here prices the braking the metric sees.
+    braking_threshold: float = 1.0
     waiting_cost: float = 2.0  # reward per second a driver stands for the ego
     # The rollout policy is the paper's TTC rule with its own threshold (s): the imagined drivers
     # react to the ego, so a rollout may go into gaps the independent CV/CA cars of `pomcp` forbid.

@@ -9,6 +9,7 @@ import pytest
 
 from intersect.config import DriverModelConfig, EpisodeConfig, with_overrides
 from intersect.geometry import EgoPath
+from intersect.measures import BRAKING_THRESHOLD
 from intersect.planner import traffic
 from intersect.planner.budget import Budget
 from intersect.planner.pomcpow_search import NO_NODE, rest_and_cruise, search
@@ -323,3 +324,26 @@ def test_drivers_revise_their_acceleration_every_reaction_steps(config: EpisodeC
         assert not (changes[:-1] & changes[1:]).any()  # never two changes in a row
         assert changes.sum(axis=0).min() >= 3
     assert phases == {0, 1}
+
+
+def test_the_braking_priced_is_the_metrics_by_default_and_braking_threshold_moves_it(config: EpisodeConfig) -> None:
+    """braking_cost counts imagined braking harder than braking_threshold: by default the metrics'
+    BRAKING_THRESHOLD; the eastbound car 45 m out brakes for an ego already on the junction, so a
+    low threshold prices that step's braking and one above any braking prices nothing."""
+    assert config.pomcpow.braking_threshold == BRAKING_THRESHOLD
+    right = turn_path("right")
+    belief = yield_belief(right, config)
+
+    def cost(threshold: float) -> float:
+        cfg = with_overrides(config, {"pomcpow.politeness": 0.0, "pomcpow.waiting_cost": 0.0,
+                                      "pomcpow.braking_cost": 1.0, "pomcpow.braking_threshold": threshold,
+                                      "pomcpow.drivers.accel_noise": 0.0})
+        scene = traffic.scene_of(belief, right, cfg)
+        means, _ = traffic.belief_lane_states(belief)
+        cars = np.zeros((1, traffic.CAR_SIZE))
+        cars[0, :3] = means[0]
+        cars[0, traffic.V0] = 13.0
+        return traffic.drive(scene, cars, scene.s_entry + 1.0, 2.0)
+
+    assert cost(0.01) == pytest.approx(config.planner.period)
+    assert cost(19.0) == 0.0

@@ -35,7 +35,7 @@ from numba import njit
 
 from intersect.config import DriverModelConfig, EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.measures import BRAKING_THRESHOLD, CLOSING_EPS
+from intersect.measures import CLOSING_EPS
 from intersect.planner.model import action_costs, rollout_action_indices, step_ego
 from intersect.state import Belief
 
@@ -101,6 +101,7 @@ class Scene(NamedTuple):
     discount: float
     politeness: float
     braking_cost: float
+    braking_threshold: float  # m/s^2: an imagined driver braking harder than this counts as braking
     waiting_cost: float
     ttc_threshold: float
     leaf_value: bool
@@ -250,7 +251,7 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         s_cross=float(path.s_goal if config.planner.crossing_at == "goal" else path.s_exit),
         collision=float(config.reward.collision), crossing=float(config.reward.crossing),
         discount=float(config.planner.discount), politeness=float(p.politeness),
-        braking_cost=float(p.braking_cost),
+        braking_cost=float(p.braking_cost), braking_threshold=float(p.braking_threshold),
         waiting_cost=float(p.waiting_cost), ttc_threshold=float(p.rollout_threshold),
         leaf_value=p.leaf_value == "progress", obs_sigma_p=float(p.obs_sigma_p),
         obs_sigma_v=float(p.obs_sigma_v))
@@ -362,7 +363,8 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     """Set each car's acceleration for the coming step (column A, noise included); return the
     politeness cost the ego causes over the step: the speed it takes from drivers (m/s: IDM with
     the ego less IDM without it, where the ego is the nearer obstacle), the driver-seconds of
-    braking harder than BRAKING_THRESHOLD (the metrics' threshold) and of standing for it, each weighted.
+    braking harder than `braking_threshold` (by default the metrics' BRAKING_THRESHOLD) and of standing
+    for it, each weighted.
     A driver revises its acceleration every `reaction_steps` steps (PHASE counts down to it) and
     keeps it in between; the costs are counted every step."""
     table, lanes = scene.cars, scene.lanes
@@ -410,7 +412,7 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
         if with_ego < accel:
             imposed += (min(accel, scene.idm_accel) - max(with_ego, -scene.max_decel)) * scene.dt
             accel = with_ego
-            if with_ego < -BRAKING_THRESHOLD:
+            if with_ego < -scene.braking_threshold:
                 braking += scene.dt
             if v < 0.1:
                 waiting += scene.dt
