@@ -31,7 +31,7 @@ def split(path: Path) -> tuple[Counter, float]:
     route = history.ego_path
     flagged = (cars.accel < -BRAKING_THRESHOLD) & near(cars, radius)
     by: Counter = Counter()
-    ego_s = dict(zip(ego.step.astype(int), ego.s))
+    ego_s = dict(zip(ego.step.astype(int), ego.s, strict=True))
     for step in np.unique(cars.step[flagged]).astype(int):
         rows = flagged & (cars.step == step)
         lanes = {"eastbound" if math.cos(h) > 0 else "westbound" for h in cars.heading[rows]}
