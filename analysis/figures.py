@@ -26,7 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import polars as pl  # noqa: E402
 
-from analysis.aggregate import group_metrics  # noqa: E402
+from analysis.aggregate import config_defaults, group_metrics  # noqa: E402
 from analysis.cache import episodes, run_recordings  # noqa: E402
 from analysis.statistics import Z95  # noqa: E402
 from intersect.measures import PAPER_ERROR_M  # noqa: E402
@@ -167,6 +167,21 @@ def fig6(frame: pl.DataFrame, out: Path) -> list[Path]:
 
 BEYOND_DENSITIES = (0.2, 0.5)
 POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.waiting_cost", "pomcpow.braking_cost", "pomcpow.drivers.max_decel")
+# Settings a label names only when off their default (short name: field)
+POMCPOW_EXTRAS = {"ym": "pomcpow.drivers.yield_margin", "bt": "pomcpow.braking_threshold",
+                  "rt": "pomcpow.rollout_threshold"}
+
+
+def setting_label(table: pl.DataFrame) -> pl.Expr:
+    """"pomcpow p= w= b= d=" (politeness, waiting cost, braking cost, counted-on braking), then each
+    of POMCPOW_EXTRAS that is off its default."""
+    defaults = config_defaults()
+    parts: list[pl.Expr] = [pl.format("pomcpow p={} w={} b={} d={}", *(pl.col(k) for k in POMCPOW_WEIGHTS))]
+    for short, key in POMCPOW_EXTRAS.items():
+        if key in table.columns:
+            parts.append(pl.when(pl.col(key) != defaults[f"config.{key}"])
+                         .then(pl.format(" {}={}", pl.lit(short), pl.col(key))).otherwise(pl.lit("")))
+    return pl.concat_str(parts)
 
 
 def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
@@ -179,9 +194,9 @@ def tradeoff_table(frame: pl.DataFrame) -> pl.DataFrame:
         tables.append(t.with_columns(pl.format("TTC {}", pl.col("ttc.threshold")).alias("label")))
     ours = subset(frame, policy="pomcpow")
     if ours.height:
-        t = metric_rows(ours, ["policy", "scenario", "density", *(f"config.{k}" for k in POMCPOW_WEIGHTS)])
-        tables.append(t.with_columns(pl.format("pomcpow p={} w={} b={} d={}", *(pl.col(k) for k in POMCPOW_WEIGHTS))
-                                     .alias("label")))
+        keys = [*POMCPOW_WEIGHTS, *POMCPOW_EXTRAS.values()]
+        t = metric_rows(ours, ["policy", "scenario", "density", *keys])
+        tables.append(t.with_columns(setting_label(t).alias("label")))
     return pl.concat(tables, how="diagonal_relaxed") if tables else pl.DataFrame()
 
 

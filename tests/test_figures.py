@@ -61,3 +61,14 @@ def test_the_figure_and_its_tables_are_written(tmp_path: Path) -> None:
     table = pl.read_csv(tmp_path / "beyond_tradeoff.csv")
     assert set(table["label"]) >= {"TTC 3.0", "pomcpow p=2.0 w=2.0 b=0.0 d=1.5"}
     assert beyond_tradeoff(frame().filter(pl.col("policy") == "ttc"), tmp_path / "none") == []
+
+
+def test_a_setting_off_its_default_yield_margin_is_a_point_of_its_own() -> None:
+    """Two pomcpow settings alike but for the drivers' yield margin are two points, the one off the
+    default named by it; recordings made before the field existed read as the default."""
+    weights = {"pomcpow__politeness": 20.0, "pomcpow__waiting_cost": 2.0, "pomcpow__braking_cost": 20.0,
+               "pomcpow__drivers__max_decel": 1.0}
+    data = (rows("pomcpow", 10, 8.0, 0.34, **weights)
+            + rows("pomcpow", 10, 8.2, 0.28, pomcpow__drivers__yield_margin=5.0, **weights))
+    labels = sorted(tradeoff_table(pl.DataFrame(data, infer_schema_length=None))["label"])
+    assert labels == ["pomcpow p=20.0 w=2.0 b=20.0 d=1.0", "pomcpow p=20.0 w=2.0 b=20.0 d=1.0 ym=5.0"]
