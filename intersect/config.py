@@ -230,6 +230,10 @@ class PomcpowConfig:
     # The rollout policy is the paper's TTC rule with its own threshold (s): the imagined drivers
     # react to the ego, so a rollout may go into gaps the independent CV/CA cars of `pomcp` forbid.
     rollout_threshold: float = 2.0
+    # The share of the politeness costs a rollout pays: 1, as the tree does; less, and waiting is not
+    # charged for the rudeness of the rollout policy's own later entry (with large politeness
+    # weights every future then looks equally costly, and going now no worse than waiting).
+    rollout_politeness: float = 1.0
     # Root actions whose Q lie within tie_margin standard errors of the best, or within
     # tie_tolerance of it (a fifth of one step's action cost), are ties: before the
     # junction the slowest of them is taken (no creeping in on flat values), inside it the fastest

@@ -170,7 +170,7 @@ def test_collisions_between_planner_steps_are_caught(config: EpisodeConfig) -> N
         cars = np.zeros((1, traffic.CAR_SIZE))
         cars[0, :3] = means[0]
         cars[0, traffic.V0] = 50.0
-        *_, reward, terminal = traffic.step(scene, cars, 5.0, 0.0, HOLD)
+        *_, reward, terminal = traffic.step(scene, cars, 5.0, 0.0, HOLD, 1.0)
         assert (reward < -1000) is expect and terminal is expect
 
 
@@ -347,3 +347,22 @@ def test_the_braking_priced_is_the_metrics_by_default_and_braking_threshold_move
 
     assert cost(0.01) == pytest.approx(config.planner.period)
     assert cost(19.0) == 0.0
+
+
+def test_a_rollout_pays_its_share_of_the_politeness_costs(config: EpisodeConfig) -> None:
+    """rollout_politeness scales what a rollout pays for the braking it imposes: on the same draws,
+    the rollouts' mean return rises as the share falls, and by exactly the costs they impose."""
+    right = turn_path("right")
+    belief = yield_belief(right, config)
+    means, factors = traffic.belief_lane_states(belief)
+    desired = np.array([config.pomcpow.drivers.desired_speed, config.pomcpow.drivers.desired_speed_dev])
+
+    def mean_return(share: float) -> float:
+        cfg = with_overrides(config, {"pomcpow.politeness": 20.0, "pomcpow.braking_cost": 20.0,
+                                      "pomcpow.rollout_politeness": share})
+        scene = traffic.scene_of(belief, right, cfg)
+        return traffic.bare_rollouts(scene, means, factors, desired, 0.0, 0.0, 200, cfg.pomcpow.depth, 7)
+
+    paid, half, free = mean_return(1.0), mean_return(0.5), mean_return(0.0)
+    assert paid < half < free
+    assert half == pytest.approx(0.5 * (paid + free), rel=1e-9)

@@ -100,6 +100,7 @@ class Scene(NamedTuple):
     crossing: float
     discount: float
     politeness: float
+    rollout_politeness: float  # the share of the politeness costs a rollout pays
     braking_cost: float
     braking_threshold: float  # m/s^2: an imagined driver braking harder than this counts as braking
     waiting_cost: float
@@ -251,6 +252,7 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         s_cross=float(path.s_goal if config.planner.crossing_at == "goal" else path.s_exit),
         collision=float(config.reward.collision), crossing=float(config.reward.crossing),
         discount=float(config.planner.discount), politeness=float(p.politeness),
+        rollout_politeness=float(p.rollout_politeness),
         braking_cost=float(p.braking_cost), braking_threshold=float(p.braking_threshold),
         waiting_cost=float(p.waiting_cost), ttc_threshold=float(p.rollout_threshold),
         leaf_value=p.leaf_value == "progress", obs_sigma_p=float(p.obs_sigma_p),
@@ -499,16 +501,17 @@ def move_cars(cars: np.ndarray, dt: float) -> None:
 
 
 @njit(cache=True)
-def step(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float,
-         action: int) -> tuple[float, float, float, bool]:
+def step(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float, action: int,
+         politeness_share: float) -> tuple[float, float, float, bool]:
     """One planner step under `action` (cars in place): (ego_s', ego_v', reward, terminal).
 
     Drivers choose their accelerations at the step's start (a reaction time of one step); the step
     is integrated in `substeps` pieces with a collision test after each (skipped while no car is
     within reach). Reward: the action's cost, the politeness costs, and the collision penalty or
-    the crossing reward (terminal; a step that both collides and crosses is a collision).
+    the crossing reward (terminal; a step that both collides and crosses is a collision). The
+    politeness costs count `politeness_share` times (the tree: 1; a rollout: scene.rollout_politeness).
     """
-    reward = scene.actions[action, 1] - drive(scene, cars, ego_s, ego_v)
+    reward = scene.actions[action, 1] - politeness_share * drive(scene, cars, ego_s, ego_v)
     check = within_reach(scene, cars, ego_s)
     h = scene.dt / scene.substeps
     s, v = ego_s, ego_v
@@ -670,7 +673,7 @@ def rollout(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float, steps: i
     total, weight = 0.0, 1.0
     for _ in range(steps):
         a = rollout_action(scene, cars, ego_s, ego_v)
-        ego_s, ego_v, reward, terminal = step(scene, cars, ego_s, ego_v, a)
+        ego_s, ego_v, reward, terminal = step(scene, cars, ego_s, ego_v, a, scene.rollout_politeness)
         total += weight * reward
         if terminal:
             return total
