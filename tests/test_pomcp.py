@@ -215,8 +215,9 @@ def imagined_car_paths(world: tuple[pm.Model, pm.RootBelief], samples: int, step
         cars, models = root.track_mean.copy(), np.array([pm.CA])
         scratch, corners = pm.work_space(1), np.empty((2, 4, 2))
         out[k, 0] = cars[0]
+        pose = pm.ego_pose(model.path, root.ego_s, model.ego_length)
         for step in range(steps):
-            pm.step_world(model, cars, models, root.ego_s, root.ego_v, hold, scratch, corners)
+            pm.step_world(model, cars, models, pose, root.ego_v, hold, scratch, corners)
             out[k, step + 1] = cars[0]
     return out
 

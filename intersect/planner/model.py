@@ -121,9 +121,22 @@ def path_point(path: np.ndarray, s: float) -> tuple[float, float, float]:
             path[i, PATH_HEADING] + t * (path[i + 1, PATH_HEADING] - path[i, PATH_HEADING]))
 
 
+class EgoPose(NamedTuple):
+    """Where the ego is when its front bumper is at arc length s: the front's path point (what the
+    TTC rule measures from) and the rectangle's centre and heading (what collides)."""
+
+    s: float
+    front_x: float
+    front_y: float
+    front_heading: float
+    x: float
+    y: float
+    heading: float
+
+
 @njit(cache=True, inline="always")
-def ego_box(path: np.ndarray, s: float, length: float) -> tuple[float, float, float]:
-    """(centre x, centre y, heading) of the ego's rectangle when its front bumper is at s.
+def ego_pose(path: np.ndarray, s: float, length: float) -> EgoPose:
+    """The ego's pose with its front bumper at s.
 
     As SUMO (and intersect.world) do: the heading is the chord from the back bumper's path point
     to the front's, and the centre lies half a length behind the front along that heading.
@@ -132,7 +145,22 @@ def ego_box(path: np.ndarray, s: float, length: float) -> tuple[float, float, fl
     bx, by, _ = path_point(path, s - length)
     dx, dy = fx - bx, fy - by
     heading = math.atan2(dy, dx) if dx * dx + dy * dy > 1e-12 else fh
-    return fx - 0.5 * length * math.cos(heading), fy - 0.5 * length * math.sin(heading), heading
+    return EgoPose(s, fx, fy, fh, fx - 0.5 * length * math.cos(heading), fy - 0.5 * length * math.sin(heading),
+                   heading)
+
+
+@njit(cache=True, inline="always")
+def ego_box(path: np.ndarray, s: float, length: float) -> tuple[float, float, float]:
+    """(centre x, centre y, heading) of the ego's rectangle when its front bumper is at s."""
+    pose = ego_pose(path, s, length)
+    return pose.x, pose.y, pose.heading
+
+
+@njit(cache=True, inline="always")
+def pose_after(model: Model, pose: EgoPose, s: float) -> EgoPose:
+    """The ego's pose at s, reusing `pose` when the ego has not moved (it stands still for whole
+    rollouts while it waits at the stop line)."""
+    return pose if s == pose.s else ego_pose(model.path, s, model.ego_length)
 
 
 @njit(cache=True, inline="always")
@@ -371,8 +399,8 @@ def min_time_to_line(model: Model, ego_x: float, ego_y: float, ego_heading: floa
 
 
 @njit(cache=True, inline="always")
-def ttc_rollout_action(model: Model, cars: np.ndarray, s: float, v: float) -> int:
-    """The rollout policy: index of the action to take in this sampled state.
+def ttc_rollout_action(model: Model, cars: np.ndarray, pose: EgoPose, v: float) -> int:
+    """The rollout policy: index of the action to take in this sampled state (the ego at `pose`).
 
     * committed (front past the middle of the junction, (s_entry + s_exit) / 2): accelerate, as
       the TTC policy's crossing phase never turns back; before that point the ego can still stop
@@ -381,11 +409,10 @@ def ttc_rollout_action(model: Model, cars: np.ndarray, s: float, v: float) -> in
     * else if stopped: hold;
     * else brake: the moderate brake if it stops the ego before s_entry, the strong one otherwise.
     """
-    s_entry = model.s_entry
+    s, s_entry = pose.s, model.s_entry
     if s > 0.5 * (s_entry + model.s_exit):
         return model.rollout_accelerate
-    fx, fy, fh = path_point(model.path, s)
-    if min_time_to_line(model, fx, fy, fh, cars) > model.ttc_threshold:
+    if min_time_to_line(model, pose.front_x, pose.front_y, pose.front_heading, cars) > model.ttc_threshold:
         return model.rollout_accelerate
     if v <= 1e-9:
         return model.rollout_hold
@@ -527,13 +554,14 @@ def root_belief_of(belief: Belief) -> RootBelief:
 
 
 @njit(cache=True, inline="always")
-def step_world(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float, ego_v: float, action: int,
-               scratch: np.ndarray, corners: np.ndarray) -> tuple[float, float, float, bool]:
-    """Advance the sampled world one step under `action` (cars and their models in place).
+def step_world(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, action: int,
+               scratch: np.ndarray, corners: np.ndarray) -> tuple[EgoPose, float, float, bool]:
+    """Advance the sampled world one step under `action` (cars and their models in place), the ego
+    from `pose` (`ego_pose` at its s) at speed ego_v.
 
-    scratch: work_space(cars), corners: (2, 4, 2) work space. Returns (ego_s', ego_v', reward,
-    terminal). Collision is tested before crossing: a step that both collides and reaches the goal
-    is a collision.
+    scratch: work_space(cars), corners: (2, 4, 2) work space. Returns (the ego's pose after the
+    step, its speed, reward, terminal). Collision is tested before crossing: a step that both
+    collides and reaches the goal is a collision.
     """
     car_table, dt = model.car_table, model.dt
     # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
@@ -543,10 +571,9 @@ def step_world(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float,
             scratch[2 + i, STATE_SIZE] = 0.0
     if model.yielding:
         # Drivers react to where the ego is at the start of the step (a reaction time of one step).
-        px, py, ph = ego_box(model.path, ego_s, model.ego_length)
         for i in range(cars.shape[0]):
-            scratch[2 + i, STATE_SIZE] = yield_decel(model, cars[i], i, px, py, ph)
-    s, v = step_ego(ego_s, ego_v, model.actions[action, ACCEL], dt, model.v_max)
+            scratch[2 + i, STATE_SIZE] = yield_decel(model, cars[i], i, pose.x, pose.y, pose.heading)
+    s, v = step_ego(pose.s, ego_v, model.actions[action, ACCEL], dt, model.v_max)
     step_cars(model, cars, models, scratch)
     if model.no_reversing:
         for i in range(cars.shape[0]):
@@ -557,16 +584,16 @@ def step_world(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float,
                 cars[i] = scratch[2 + i, :STATE_SIZE]
                 brake_along_heading(cars[i], car_table[i, CAR_HEADING], scratch[2 + i, STATE_SIZE], dt)
     reward = model.actions[action, COST]
-    ex, ey, eh = ego_box(model.path, s, model.ego_length)
-    if ego_collides(model, ex, ey, eh, cars, corners):
-        return s, v, reward + model.collision, True
+    pose = pose_after(model, pose, s)
+    if ego_collides(model, pose.x, pose.y, pose.heading, cars, corners):
+        return pose, v, reward + model.collision, True
     if s >= model.s_goal:
-        return s, v, reward + model.crossing, True
-    return s, v, reward, False
+        return pose, v, reward + model.crossing, True
+    return pose, v, reward, False
 
 
 @njit(cache=True)
-def rollout(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float, ego_v: float, steps: int,
+def rollout(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, steps: int,
             scratch: np.ndarray, corners: np.ndarray) -> float:
     """Discounted return of `steps` steps of the TTC rule from this state (cars changed in place).
 
@@ -575,8 +602,8 @@ def rollout(model: Model, cars: np.ndarray, models: np.ndarray, ego_s: float, eg
     total = 0.0
     weight = 1.0
     for _ in range(steps):
-        a = ttc_rollout_action(model, cars, ego_s, ego_v)
-        ego_s, ego_v, reward, terminal = step_world(model, cars, models, ego_s, ego_v, a, scratch, corners)
+        a = ttc_rollout_action(model, cars, pose, ego_v)
+        pose, ego_v, reward, terminal = step_world(model, cars, models, pose, ego_v, a, scratch, corners)
         total += weight * reward
         if terminal:
             break
@@ -596,8 +623,9 @@ def bare_rollouts(model: Model, root: RootBelief, count: int, steps: int, seed: 
     models = np.empty(n, dtype=np.int64)
     scratch = work_space(n)
     corners = np.empty((2, 4, 2))
+    start = ego_pose(model.path, root.ego_s, model.ego_length)
     total = 0.0
     for _ in range(count):
         sample_initial_state(root, cars, models)
-        total += rollout(model, cars, models, root.ego_s, root.ego_v, steps, scratch, corners)
+        total += rollout(model, cars, models, start, root.ego_v, steps, scratch, corners)
     return total / max(count, 1)

@@ -51,6 +51,7 @@ from intersect.planner.model import (
     STATE_SIZE,
     Model,
     RootBelief,
+    ego_pose,
     observe,
     rollout,
     sample_initial_state,
@@ -202,6 +203,7 @@ def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
     path_nodes = np.empty(depth + 1, dtype=np.int64)
     path_actions = np.empty(depth + 1, dtype=np.int64)
     path_rewards = np.empty(depth + 1)
+    start = ego_pose(model.path, root.ego_s, model.ego_length)
 
     for _ in range(budget.queries):
         sample_initial_state(root, cars, models)
@@ -218,13 +220,14 @@ def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
             path_actions[steps] = ha
             if tree.action_children[ha] <= budget.obs_k * tree.action_visits[ha] ** budget.obs_alpha:
                 # widen: a new observation child from this state
-                s, v, reward, terminal = step_world(model, cars, models, s, v, a, scratch, corners)
-                child = add_child(tree, ha, d + 1, s, v, reward, terminal, cars, models)
+                pose = ego_pose(model.path, s, model.ego_length) if d > 0 else start
+                pose, v, reward, terminal = step_world(model, cars, models, pose, v, a, scratch, corners)
+                child = add_child(tree, ha, d + 1, pose.s, v, reward, terminal, cars, models)
                 observe(model, cars, tree.node_observation[child])
                 path_rewards[steps] = reward
                 steps += 1
                 if not terminal:
-                    leaf_value = rollout(model, cars, models, s, v, depth - (d + 1), scratch, corners)
+                    leaf_value = rollout(model, cars, models, pose, v, depth - (d + 1), scratch, corners)
                 break
             child = pick_child(tree, ha)
             path_rewards[steps] = tree.node_reward[child]
