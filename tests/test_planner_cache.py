@@ -23,7 +23,7 @@ path = turn_path("right")
 decision = plan(six_track_belief(path, config), path, config, seed=1)
 print(json.dumps({"package": intersect.__file__, "q": decision.info["q"]}))
 """
-STEP_REWARD = "    reward = model.actions[action, COST]\n"
+STEP_REWARD = "        reward = actions[a, COST]\n"
 
 
 def root_q(src: Path, cache: Path) -> tuple[str, list[float]]:
@@ -44,6 +44,6 @@ def test_an_edit_to_the_model_takes_effect_with_numba_cache_dir_set(tmp_path: Pa
     model = src / "intersect" / "planner" / "model.py"
     text = model.read_text()
     assert text.count(STEP_REWARD) == 1  # the model's reward of every simulated step
-    model.write_text(text.replace(STEP_REWARD, "    reward = model.actions[action, COST] + 10000.0\n"))
+    model.write_text(text.replace(STEP_REWARD, "        reward = actions[a, COST] + 10000.0\n"))
     _, after = root_q(src, cache)
     assert max(after) > max(before) + 1000.0, (before, after)  # the old compiled model would give `before`

@@ -98,27 +98,30 @@ class RootBelief(NamedTuple):
 
 @njit(cache=True, inline="always")
 def path_point(path: np.ndarray, s: float) -> tuple[float, float, float]:
-    """(x, y, heading) at arc length s on Model.path; beyond either end the path continues straight."""
+    """(x, y, heading) at arc length s on Model.path; beyond either end the path continues straight.
+
+    One return, as the other compiled helpers have where they can: numba has to keep counting
+    references to the arrays of a helper inlined with several exits (docs/planner.md, "Speed").
+    """
     last = path.shape[0] - 1
-    if s <= path[0, PATH_S]:
-        d = s - path[0, PATH_S]
-        h = path[0, PATH_HEADING]
-        return path[0, PATH_X] + d * math.cos(h), path[0, PATH_Y] + d * math.sin(h), h
-    if s >= path[last, PATH_S]:
-        d = s - path[last, PATH_S]
-        h = path[last, PATH_HEADING]
-        return path[last, PATH_X] + d * math.cos(h), path[last, PATH_Y] + d * math.sin(h), h
-    i, above = 0, last  # path[i] <= s < path[above]: bisect to the last point at or before s
-    while above - i > 1:
-        middle = (i + above) // 2
-        if path[middle, PATH_S] <= s:
-            i = middle
-        else:
-            above = middle
-    t = (s - path[i, PATH_S]) / (path[i + 1, PATH_S] - path[i, PATH_S])
-    return (path[i, PATH_X] + t * (path[i + 1, PATH_X] - path[i, PATH_X]),
-            path[i, PATH_Y] + t * (path[i + 1, PATH_Y] - path[i, PATH_Y]),
-            path[i, PATH_HEADING] + t * (path[i + 1, PATH_HEADING] - path[i, PATH_HEADING]))
+    if s <= path[0, PATH_S] or s >= path[last, PATH_S]:
+        end = 0 if s <= path[0, PATH_S] else last
+        d = s - path[end, PATH_S]
+        h = path[end, PATH_HEADING]
+        x, y = path[end, PATH_X] + d * math.cos(h), path[end, PATH_Y] + d * math.sin(h)
+    else:
+        i, above = 0, last  # path[i] <= s < path[above]: bisect to the last point at or before s
+        while above - i > 1:
+            middle = (i + above) // 2
+            if path[middle, PATH_S] <= s:
+                i = middle
+            else:
+                above = middle
+        t = (s - path[i, PATH_S]) / (path[i + 1, PATH_S] - path[i, PATH_S])
+        x = path[i, PATH_X] + t * (path[i + 1, PATH_X] - path[i, PATH_X])
+        y = path[i, PATH_Y] + t * (path[i + 1, PATH_Y] - path[i, PATH_Y])
+        h = path[i, PATH_HEADING] + t * (path[i + 1, PATH_HEADING] - path[i, PATH_HEADING])
+    return x, y, h
 
 
 class EgoPose(NamedTuple):
@@ -154,13 +157,6 @@ def ego_box(path: np.ndarray, s: float, length: float) -> tuple[float, float, fl
     """(centre x, centre y, heading) of the ego's rectangle when its front bumper is at s."""
     pose = ego_pose(path, s, length)
     return pose.x, pose.y, pose.heading
-
-
-@njit(cache=True, inline="always")
-def pose_after(model: Model, pose: EgoPose, s: float) -> EgoPose:
-    """The ego's pose at s, reusing `pose` when the ego has not moved (it stands still for whole
-    rollouts while it waits at the stop line)."""
-    return pose if s == pose.s else ego_pose(model.path, s, model.ego_length)
 
 
 @njit(cache=True, inline="always")
@@ -334,7 +330,7 @@ def ego_collides(model: Model, ego_x: float, ego_y: float, ego_heading: float, c
     """Does the ego's rectangle overlap any car's? corners: (2, 4, 2) work space."""
     ego_length, ego_width = model.ego_length, model.ego_width
     ego_reach = 0.5 * math.hypot(ego_length, ego_width)
-    filled = False
+    filled = hit = False
     for i in range(cars.shape[0]):
         heading, length, width = car_shape(model, i)
         dx, dy = cars[i, X] - ego_x, cars[i, Y] - ego_y
@@ -346,8 +342,9 @@ def ego_collides(model: Model, ego_x: float, ego_y: float, ego_heading: float, c
             filled = True
         rectangle_corners(cars[i, X], cars[i, Y], heading, length, width, corners[1])
         if quads_overlap(corners[0], corners[1]):
-            return True
-    return False
+            hit = True
+            break
+    return hit
 
 
 @njit(cache=True, inline="always")
@@ -391,7 +388,8 @@ def min_time_to_line(model: Model, ego_x: float, ego_y: float, ego_heading: floa
         lateral_speed = ux * cars[i, VY] - uy * cars[i, VX]
         gap = abs(d) - 0.5 * car_table[i, CAR_LENGTH] - 0.5 * ego_width
         if gap <= 0.0:
-            return 0.0
+            best = 0.0
+            break
         closing = -lateral_speed if d > 0.0 else lateral_speed
         if closing > CLOSING_EPS:
             best = min(best, gap / closing)
@@ -411,15 +409,16 @@ def ttc_rollout_action(model: Model, cars: np.ndarray, pose: EgoPose, v: float) 
     """
     s, s_entry = pose.s, model.s_entry
     if s > 0.5 * (s_entry + model.s_exit):
-        return model.rollout_accelerate
-    if min_time_to_line(model, pose.front_x, pose.front_y, pose.front_heading, cars) > model.ttc_threshold:
-        return model.rollout_accelerate
-    if v <= 1e-9:
-        return model.rollout_hold
-    needed = v * v / (2.0 * max(s_entry - s, 0.1))
-    if needed <= -model.actions[model.rollout_brake, ACCEL]:
-        return model.rollout_brake
-    return model.rollout_strong_brake
+        action = model.rollout_accelerate
+    elif min_time_to_line(model, pose.front_x, pose.front_y, pose.front_heading, cars) > model.ttc_threshold:
+        action = model.rollout_accelerate
+    elif v <= 1e-9:
+        action = model.rollout_hold
+    elif v * v / (2.0 * max(s_entry - s, 0.1)) <= -model.actions[model.rollout_brake, ACCEL]:
+        action = model.rollout_brake
+    else:
+        action = model.rollout_strong_brake
+    return action
 
 
 # ----------------------------------------------------------------------------------------------
@@ -553,43 +552,74 @@ def root_belief_of(belief: Belief) -> RootBelief:
 # ----------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
-def step_world(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, action: int,
-               scratch: np.ndarray, corners: np.ndarray) -> tuple[EgoPose, float, float, bool]:
-    """Advance the sampled world one step under `action` (cars and their models in place), the ego
-    from `pose` (`ego_pose` at its s) at speed ego_v.
+TTC_RULE = -1  # simulate's `action` when every step follows the rollout policy
+
+
+@njit(cache=True)
+def simulate(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, steps: int,
+             action: int, scratch: np.ndarray, corners: np.ndarray) -> tuple[EgoPose, float, float, bool]:
+    """Advance the sampled world up to `steps` steps (cars and their models in place), the ego from
+    `pose` (`ego_pose` at its s) at speed ego_v: the first step under `action`, or under the TTC
+    rule (ttc_rollout_action) like every later step when action is TTC_RULE.
+
+    Each step: drivers that yield decide (from where the ego is at the step's start: a reaction
+    time of one step), the ego moves by Eq. (1), the cars by step_cars, then the rewards: the
+    action's cost, plus the collision penalty if the ego's rectangle overlaps a car's (tested
+    before crossing: a step that does both is a collision), else the crossing reward once its front
+    reaches s_goal; either ends the episode.
 
     scratch: work_space(cars), corners: (2, 4, 2) work space. Returns (the ego's pose after the
-    step, its speed, reward, terminal). Collision is tested before crossing: a step that both
-    collides and reaches the goal is a collision.
+    last step, its speed, the discounted return with the first step's reward undiscounted,
+    terminal). The whole step is written out in this one loop, not handed to a helper per step:
+    numba counted references to every array of the model at each such call, which cost more than
+    the step's arithmetic (docs/planner.md, "Speed").
     """
-    car_table, dt = model.car_table, model.dt
-    # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
-    if model.yielding or model.no_reversing:
-        for i in range(cars.shape[0]):
-            scratch[2 + i, :STATE_SIZE] = cars[i]
-            scratch[2 + i, STATE_SIZE] = 0.0
-    if model.yielding:
-        # Drivers react to where the ego is at the start of the step (a reaction time of one step).
-        for i in range(cars.shape[0]):
-            scratch[2 + i, STATE_SIZE] = yield_decel(model, cars[i], i, pose.x, pose.y, pose.heading)
-    s, v = step_ego(pose.s, ego_v, model.actions[action, ACCEL], dt, model.v_max)
-    step_cars(model, cars, models, scratch)
-    if model.no_reversing:
-        for i in range(cars.shape[0]):
-            stop_at_rest(cars[i], scratch[2 + i], car_table[i, CAR_HEADING], dt)
-    if model.yielding:
-        for i in range(cars.shape[0]):
-            if scratch[2 + i, STATE_SIZE] > 0.0:
-                cars[i] = scratch[2 + i, :STATE_SIZE]
-                brake_along_heading(cars[i], car_table[i, CAR_HEADING], scratch[2 + i, STATE_SIZE], dt)
-    reward = model.actions[action, COST]
-    pose = pose_after(model, pose, s)
-    if ego_collides(model, pose.x, pose.y, pose.heading, cars, corners):
-        return pose, v, reward + model.collision, True
-    if s >= model.s_goal:
-        return pose, v, reward + model.crossing, True
-    return pose, v, reward, False
+    path, actions, car_table = model.path, model.actions, model.car_table
+    dt, length, discount = model.dt, model.ego_length, model.discount
+    total, weight, terminal = 0.0, 1.0, False
+    for step in range(steps):
+        a = action if step == 0 and action != TTC_RULE else ttc_rollout_action(model, cars, pose, ego_v)
+        # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
+        if model.yielding or model.no_reversing:
+            for i in range(cars.shape[0]):  # element by element: a slice assignment would allocate
+                for r in range(STATE_SIZE):
+                    scratch[2 + i, r] = cars[i, r]
+                scratch[2 + i, STATE_SIZE] = 0.0
+        if model.yielding:
+            for i in range(cars.shape[0]):
+                scratch[2 + i, STATE_SIZE] = yield_decel(model, cars[i], i, pose.x, pose.y, pose.heading)
+        s, ego_v = step_ego(pose.s, ego_v, actions[a, ACCEL], dt, model.v_max)
+        step_cars(model, cars, models, scratch)
+        if model.no_reversing:
+            for i in range(cars.shape[0]):
+                stop_at_rest(cars[i], scratch[2 + i], car_table[i, CAR_HEADING], dt)
+        if model.yielding:
+            for i in range(cars.shape[0]):
+                if scratch[2 + i, STATE_SIZE] > 0.0:
+                    for r in range(STATE_SIZE):
+                        cars[i, r] = scratch[2 + i, r]
+                    brake_along_heading(cars[i], car_table[i, CAR_HEADING], scratch[2 + i, STATE_SIZE], dt)
+        reward = actions[a, COST]
+        if s != pose.s:
+            pose = ego_pose(path, s, length)
+        if ego_collides(model, pose.x, pose.y, pose.heading, cars, corners):
+            reward += model.collision
+            terminal = True
+        elif s >= model.s_goal:
+            reward += model.crossing
+            terminal = True
+        total += weight * reward
+        if terminal:
+            break
+        weight *= discount
+    return pose, ego_v, total, terminal
+
+
+@njit(cache=True)
+def step_world(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, action: int,
+               scratch: np.ndarray, corners: np.ndarray) -> tuple[EgoPose, float, float, bool]:
+    """One step of the world under `action`: simulate's (pose, speed, reward, terminal)."""
+    return simulate(model, cars, models, pose, ego_v, 1, action, scratch, corners)
 
 
 @njit(cache=True)
@@ -599,16 +629,7 @@ def rollout(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, e
 
     The first step's reward is undiscounted; the caller discounts the whole rollout once.
     """
-    total = 0.0
-    weight = 1.0
-    for _ in range(steps):
-        a = ttc_rollout_action(model, cars, pose, ego_v)
-        pose, ego_v, reward, terminal = step_world(model, cars, models, pose, ego_v, a, scratch, corners)
-        total += weight * reward
-        if terminal:
-            break
-        weight *= model.discount
-    return total
+    return simulate(model, cars, models, pose, ego_v, steps, TTC_RULE, scratch, corners)[2]
 
 
 @njit(cache=True)

@@ -55,7 +55,7 @@ from intersect.planner.model import (
     observe,
     rollout,
     sample_initial_state,
-    step_world,
+    simulate,
     work_space,
 )
 
@@ -120,8 +120,10 @@ def add_child(tree: Tree, ha: int, depth: int, ego_s: float, ego_v: float, rewar
     tree.node_terminal[child] = terminal
     tree.node_ego[child, EGO_S] = ego_s
     tree.node_ego[child, EGO_V] = ego_v
-    tree.node_cars[child] = cars
-    tree.node_models[child] = models
+    for i in range(cars.shape[0]):  # element by element: a slice assignment would allocate (numba's overlap check)
+        tree.node_models[child, i] = models[i]
+        for r in range(STATE_SIZE):
+            tree.node_cars[child, i, r] = cars[i, r]
     tree.node_next_sibling[child] = tree.action_first_child[ha]
     tree.action_first_child[ha] = child
     tree.action_children[ha] += 1
@@ -221,7 +223,7 @@ def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
             if tree.action_children[ha] <= budget.obs_k * tree.action_visits[ha] ** budget.obs_alpha:
                 # widen: a new observation child from this state
                 pose = ego_pose(model.path, s, model.ego_length) if d > 0 else start
-                pose, v, reward, terminal = step_world(model, cars, models, pose, v, a, scratch, corners)
+                pose, v, reward, terminal = simulate(model, cars, models, pose, v, 1, a, scratch, corners)
                 child = add_child(tree, ha, d + 1, pose.s, v, reward, terminal, cars, models)
                 observe(model, cars, tree.node_observation[child])
                 path_rewards[steps] = reward
@@ -236,8 +238,10 @@ def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
                 break
             s = tree.node_ego[child, EGO_S]
             v = tree.node_ego[child, EGO_V]
-            cars[:, :] = tree.node_cars[child]
-            models[:] = tree.node_models[child]
+            for i in range(n_cars):  # element by element, as in add_child
+                models[i] = tree.node_models[child, i]
+                for r in range(STATE_SIZE):
+                    cars[i, r] = tree.node_cars[child, i, r]
             h = child
             d += 1
 
