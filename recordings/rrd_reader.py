@@ -50,6 +50,10 @@ def read_rrd(path: str | Path) -> RrdRecording:
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"{path}: no such recording")
+    # rerun's decoder panics on some damaged files (a bit flipped in a chunk's arrow schema), and
+    # a panic aborts this whole process rather than raising: the file is decoded once in a child
+    # process first (`rerun rrd verify`), which dies in its place.
+    verify_rrd(path)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -73,7 +77,17 @@ def verify_rrd(path: str | Path) -> None:
     out = subprocess.run([str(viewer_binary()), "rrd", "verify", str(path)], capture_output=True, text=True,
                          check=False, env=_quiet_env())
     if out.returncode != 0:
-        raise RecordingError(f"{path}: rerun rrd verify failed: {(out.stderr or out.stdout).strip()[-500:]}")
+        reason = verify_reason(out.stderr or out.stdout)
+        raise RecordingError(f"{path}: damaged Rerun recording (rerun rrd verify: {reason}): re-record the "
+                             "episode, or rebuild it from its .mcap")
+
+
+def verify_reason(text: str) -> str:
+    """The one line of `rerun rrd verify`'s output that says what is wrong (a panic's message, or
+    the last line)."""
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    panic = next((line for line in lines if "panicked at" in line), None)
+    return (panic or (lines[-1] if lines else "no output"))[:300]
 
 
 def _quiet_env() -> dict[str, str]:
