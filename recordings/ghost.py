@@ -26,6 +26,7 @@ from recordings.rerun.buffer import time_columns
 from recordings.rerun.properties import APP_ID, send_property
 from recordings.rerun.recorder import save_with_blueprint
 from recordings.rerun.shapes import box_filled, box_strips
+from recordings.rrd_reader import verify_rrd
 
 GHOST_COLOUR = (255, 150, 30)
 GHOST = f"{WORLD}/ghost"
@@ -71,6 +72,7 @@ def label_of(b: EpisodeHistory) -> str:
 
 def write_ghost(rrd_a: Path, truth_b: Sequence[WorldState], decisions_b: Sequence[RecordedDecision], label: str,
                 path: Path) -> None:
+    verify_rrd(rrd_a)  # in a child process: rerun's decoder aborts on some damaged files (rrd_reader.read_rrd)
     reader = rr.chunk.RrdReader(rrd_a)
     (entry,) = reader.recordings()
     rec = rr.RecordingStream(APP_ID, recording_id=f"{entry.recording_id}+ghost", send_properties=False)
