@@ -1,7 +1,7 @@
 """Where the braking a policy imposes near the junction happens: each second of `braking_near` (a car
-within the sensor's range braking harder than 1 m/s^2) split by the braking car's lane (near lane:
-traffic crossing the ego's path first; far lane: the one a left-turning ego merges into) and by
-where the ego was (at the stop line, on the junction, past its exit), per run directory.
+within the sensor's range braking harder than 1 m/s^2) split by the braking car's direction
+(eastbound, westbound: the lane it drives) and by where the ego was (at the stop line, on the
+junction, past its exit), per run directory.
 
     python scripts/near_braking.py RUN_DIR... [--limit N]
 """
