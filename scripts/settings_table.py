@@ -12,22 +12,20 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from analysis.aggregate import group_metrics
+from analysis.aggregate import config_defaults, group_metrics
 from analysis.cache import run_episodes
-from intersect.config import EpisodeConfig, dotted, to_dict
 
-SHOWN = ("policy", "scenario", "world.density")
+SHOWN = ("config.policy", "config.scenario", "config.world.density")
 
 
-def setting(config: dict[str, Any]) -> str:
-    """The fields of one run's config that differ from the defaults, policy-specific ones first."""
-    defaults = dotted(to_dict(EpisodeConfig()))
-    policy = config["config.policy"]
-    changed = {k.removeprefix("config."): v for k, v in config.items()
-               if k.startswith("config.") and k.removeprefix("config.") in defaults
-               and v != defaults[k.removeprefix("config.")] and k.removeprefix("config.") not in SHOWN}
+def setting(row: dict[str, Any]) -> str:
+    """The run's policy and the fields of that policy's config it sets off their defaults."""
+    defaults = config_defaults()
+    policy = row["config.policy"]
+    changed = {k.removeprefix("config."): v for k, v in row.items()
+               if k in defaults and k not in SHOWN and v != defaults[k]}
     if policy == "ttc":
-        return f"TTC {changed.pop('ttc.threshold', EpisodeConfig().ttc.threshold)}"
+        return f"TTC {changed.get('ttc.threshold', defaults['config.ttc.threshold'])}"
     own = [f"{k.removeprefix(policy + '.')}={v}" for k, v in sorted(changed.items()) if k.startswith(policy + ".")]
     return " ".join([policy, *own]) if own else f"{policy} (defaults)"
 
