@@ -234,6 +234,12 @@ class PomcpowConfig:
     # charged for the rudeness of the rollout policy's own later entry (with large politeness
     # weights every future then looks equally costly, and going now no worse than waiting).
     rollout_politeness: float = 1.0
+    # s: a courtesy rule at the stop line. Before the junction the ego accelerates only while every car
+    # whose lane its path enters is at least this far away in time (traffic.time_to_path, the
+    # rollout rule's TTC, on the belief's means); the search is unchanged, and so are its other
+    # actions. SUMO's drivers brake for an ego that leaves the stop line 4-5 s ahead of them, harder
+    # than the imagined drivers do (docs/pomcpow.md, "The slow end"). 0: no rule.
+    entry_gap: float = 0.0
     # Root actions whose Q lie within tie_margin standard errors of the best, or within
     # tie_tolerance of it (a fifth of one step's action cost), are ties: before the
     # junction the slowest of them is taken (no creeping in on flat values), inside it the fastest

@@ -121,6 +121,7 @@ LIMITS: dict[str, Range] = {
     "pomcpow.braking_threshold": positive(20.0, "m/s^2"),
     "pomcpow.rollout_threshold": at_least(0.0, 100.0, "s"),
     "pomcpow.rollout_politeness": PROBABILITY,
+    "pomcpow.entry_gap": at_least(0.0, 100.0, "s"),
     "pomcpow.tie_margin": at_least(0.0, 100.0),
     "pomcpow.tie_tolerance": at_least(0.0, 1e6),
     "pomcpow.drivers.accel": positive(20.0, "m/s^2"),

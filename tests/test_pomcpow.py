@@ -366,3 +366,26 @@ def test_a_rollout_pays_its_share_of_the_politeness_costs(config: EpisodeConfig)
     paid, half, free = mean_return(1.0), mean_return(0.5), mean_return(0.0)
     assert paid < half < free
     assert half == pytest.approx(0.5 * (paid + free), rel=1e-9)
+
+
+def test_the_entry_gap_holds_the_ego_at_the_stop_line_while_a_car_is_nearer_in_time(config: EpisodeConfig) -> None:
+    """pomcpow.entry_gap: at rest before the junction the ego does not accelerate while a car whose
+    lane its path enters is nearer in time than the gap (the rollout rule's TTC on the belief's
+    means, recorded as entry_time); a gap the car is beyond changes no decision."""
+    left = turn_path("left")
+    belief = belief_with(left, config, car_track("e", -60.0, "east", 13.5))
+    free = decisions(belief, left, config, seeds=10)
+    assert free.count(ACCELERATE) >= 9  # a 4.3 s gap: the defaults take it
+    for gap, held in ((3.0, False), (6.0, True)):
+        gated = with_overrides(config, {"pomcpow.entry_gap": gap})
+        chosen = [plan(belief, left, gated, seed) for seed in range(10)]
+        assert all(d.info["entry_held"] is held for d in chosen)
+        assert chosen[0].info["entry_time"] == pytest.approx((60.0 - 1.8) / 13.5, abs=0.3)
+        if held:
+            assert ACCELERATE not in [d.info["action_index"] for d in chosen]
+        else:
+            assert [d.info["action_index"] for d in chosen] == free
+    # past the stop line the rule no longer applies
+    inside = belief_with(left, config, car_track("e", -60.0, "east", 13.5), s=2.0, speed=3.0)
+    gated = with_overrides(config, {"pomcpow.entry_gap": 6.0})
+    assert [plan(inside, left, gated, seed).info["entry_held"] for seed in range(3)] == [False] * 3

@@ -265,13 +265,17 @@ class RootEstimate:
     particles: int
     max_depth: int
 
-    def best_action(self, accelerations: np.ndarray, margin: float, tolerance: float, prefer_slower: bool) -> int:
-        """argmax Q over the distinct tried actions; but among the actions whose Q is within
+    def best_action(self, accelerations: np.ndarray, margin: float, tolerance: float, prefer_slower: bool,
+                    allowed: np.ndarray | None = None) -> int:
+        """argmax Q over the distinct tried actions (those `allowed`, when given: their canonical
+        actions stand for them); but among the actions whose Q is within
         `tolerance` of it (values that differ by less than is worth acting on), or before the
         junction within `margin` standard errors of it (values the search cannot tell apart), the
         slowest when `prefer_slower` (before the junction: no creeping in on flat values), else the
         fastest (inside it: no stopping in other drivers' way)."""
         tried = (self.n > 0) & (self.canonical == np.arange(len(self.q)))
+        if allowed is not None:
+            tried &= np.isin(np.arange(len(self.q)), self.canonical[allowed])
         best = int(np.argmax(np.where(tried, self.q, -np.inf)))
         if margin <= 0.0 and tolerance <= 0.0:
             return best

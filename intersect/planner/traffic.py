@@ -617,14 +617,10 @@ def observation_weight(scene: Scene, cars: np.ndarray, observation: np.ndarray) 
 
 
 @njit(cache=True)
-def rollout_action(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> int:
-    """The paper's TTC rollout rule (model.ttc_rollout_action) on lane coordinates, counting only
-    the cars whose lanes the ego's remaining path enters (the right turn never meets the far lane):
-    committed past the junction's middle, or every such car's time to the line through the ego's
-    front (less the clearance) above the threshold: accelerate; else hold at rest, or brake (moderately if that
-    stops the ego before the entry)."""
-    if ego_s > 0.5 * (scene.s_entry + scene.s_exit):
-        return scene.rollout_accelerate
+def time_to_path(scene: Scene, cars: np.ndarray, ego_s: float) -> float:
+    """The paper's TTC (model.ttc_rollout_action) on lane coordinates, counting only the cars whose
+    lanes the ego's remaining path enters (the right turn never meets the far lane): the least time
+    of such a car to the line through the ego's front, less the clearance (inf: none closing)."""
     fx, fy, ux, uy = ego_pose(scene, ego_s, FRONT_X)
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
@@ -637,11 +633,21 @@ def rollout_action(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -
         lateral_speed = cars[i, V] * (ux * scene.cars[i, SIN] - uy * scene.cars[i, COS])
         gap = abs(d) - 0.5 * scene.cars[i, LENGTH] - 0.5 * scene.ego_width
         if gap <= 0.0:
-            best = 0.0
-            break
+            return 0.0
         closing = -lateral_speed if d > 0.0 else lateral_speed
         if closing > CLOSING_EPS:
             best = min(best, gap / closing)
+    return best
+
+
+@njit(cache=True)
+def rollout_action(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> int:
+    """The rollout policy: committed past the junction's middle, or every car whose lane the ego's
+    path enters further than the rollout threshold away in time (time_to_path): accelerate; else
+    hold at rest, or brake (moderately if that stops the ego before the entry)."""
+    if ego_s > 0.5 * (scene.s_entry + scene.s_exit):
+        return scene.rollout_accelerate
+    best = time_to_path(scene, cars, ego_s)
     if best > scene.ttc_threshold:
         return scene.rollout_accelerate
     if ego_v <= 1e-9:

@@ -10,7 +10,7 @@ from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
 from intersect.planner.budget import Budget
 from intersect.planner.pomcpow_search import RootEstimate, rest_and_cruise, root_estimate, search
-from intersect.planner.traffic import belief_lane_states, scene_of
+from intersect.planner.traffic import CAR_SIZE, Scene, belief_lane_states, scene_of, time_to_path
 from intersect.policies.base import Decision
 from intersect.policies.pomcp import SEED_BOUND, TreeSearchPolicy
 from intersect.state import Belief
@@ -19,6 +19,12 @@ from intersect.state import Belief
 def root_of(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
             queries: int | None = None) -> RootEstimate:
     """The root estimate POMCPOW builds from this belief (deterministic given the seed)."""
+    return search_belief(belief, path, config, seed, queries)[0]
+
+
+def search_belief(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
+                  queries: int | None = None) -> tuple[RootEstimate, Scene, np.ndarray]:
+    """The root estimate, the decision's scene and the belief's along-lane means."""
     p, drivers = config.pomcpow, config.pomcpow.drivers
     scene = scene_of(belief, path, config)
     means, factors = belief_lane_states(belief)
@@ -28,20 +34,35 @@ def root_of(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
     desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
     ego = np.array([belief.ego.s, belief.ego.speed])
     tree = search(scene, budget, means, factors, desired, ego, rest, cruise)
-    return root_estimate(tree, scene, float(belief.ego.speed), rest, cruise)
+    return root_estimate(tree, scene, float(belief.ego.speed), rest, cruise), scene, means
+
+
+def entry_time(scene: Scene, means: np.ndarray, ego_s: float) -> float:
+    """The courtesy rule's measure: the least time of a car whose lane the ego's path enters to
+    the line through the ego's front, at the belief's mean position and speed."""
+    cars = np.zeros((means.shape[0], CAR_SIZE))
+    cars[:, :3] = means
+    return float(time_to_path(scene, cars, ego_s))
 
 
 def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Decision:
-    """One decision: argmax-Q root action; re-planning with the recorded seed reproduces it."""
+    """One decision: argmax-Q root action (before the junction, no acceleration while a car is
+    nearer in time than `pomcpow.entry_gap`); re-planning with the recorded seed reproduces it."""
     if not 0 <= seed < SEED_BOUND:
         raise ValueError(f"planner seed {seed} must lie in [0, 2**32)")
     start = time.perf_counter()
-    root = root_of(belief, path, config, seed)
+    root, scene, means = search_belief(belief, path, config, seed)
     plan_ms = (time.perf_counter() - start) * 1e3
+    accelerations = np.asarray(config.actions, float)
     before_junction = belief.ego.s <= path.s_entry
-    best = root.best_action(np.asarray(config.actions, float), config.pomcpow.tie_margin,
-                             config.pomcpow.tie_tolerance, before_junction)
-    return Decision(accel=float(config.actions[best]), info={
+    gap = config.pomcpow.entry_gap
+    waits = np.inf
+    if gap > 0.0 and before_junction:
+        waits = entry_time(scene, means, float(belief.ego.s))
+    allowed = accelerations <= 0.0 if waits < gap else None
+    best = root.best_action(accelerations, config.pomcpow.tie_margin, config.pomcpow.tie_tolerance,
+                            before_junction, allowed)
+    info = {
         "q": [float(q) for q in root.q],
         "n": [int(n) for n in root.n],
         "q_se": [float(s) if np.isfinite(s) else None for s in root.se],
@@ -52,7 +73,11 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
         "plan_ms": plan_ms,
         "planner_seed": int(seed),
         "action_index": best,
-    })
+    }
+    if gap > 0.0:
+        info["entry_time"] = waits if np.isfinite(waits) else None
+        info["entry_held"] = allowed is not None
+    return Decision(accel=float(config.actions[best]), info=info)
 
 
 class PomcpowPolicy(TreeSearchPolicy):
