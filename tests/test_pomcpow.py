@@ -385,6 +385,15 @@ def test_the_entry_gap_holds_the_ego_at_the_stop_line_while_a_car_is_nearer_in_t
             assert ACCELERATE not in [d.info["action_index"] for d in chosen]
         else:
             assert [d.info["action_index"] for d in chosen] == free
+    # a car across the ego's line holds it while it closes, not once it is leaving (the rollout rule
+    # counts it either way: it is in front of the ego); the ego's front lies on x = 1.6
+    for x, held in ((0.0, True), (3.0, False)):
+        across = belief_with(left, config, car_track("e", x, "east", 13.5))
+        assert plan(across, left, with_overrides(config, {"pomcpow.entry_gap": 6.0}), 0).info["entry_held"] is held
+        scene = traffic.scene_of(across, left, config)
+        cars = np.zeros((1, traffic.CAR_SIZE))
+        cars[:, :3] = traffic.belief_lane_states(across)[0]
+        assert traffic.time_to_path(scene, cars, 0.0, True) == 0.0
     # past the stop line the rule no longer applies
     inside = belief_with(left, config, car_track("e", -60.0, "east", 13.5), s=2.0, speed=3.0)
     gated = with_overrides(config, {"pomcpow.entry_gap": 6.0})

@@ -617,10 +617,12 @@ def observation_weight(scene: Scene, cars: np.ndarray, observation: np.ndarray) 
 
 
 @njit(cache=True)
-def time_to_path(scene: Scene, cars: np.ndarray, ego_s: float) -> float:
+def time_to_path(scene: Scene, cars: np.ndarray, ego_s: float, passing_blocks: bool) -> float:
     """The paper's TTC (model.ttc_rollout_action) on lane coordinates, counting only the cars whose
     lanes the ego's remaining path enters (the right turn never meets the far lane): the least time
-    of such a car to the line through the ego's front, less the clearance (inf: none closing)."""
+    of such a car to the line through the ego's front, less the clearance (inf: none closing). A car
+    across that line counts as 0 while it closes, and also while it moves away if `passing_blocks`
+    (the rollout rule: it is in front of the ego)."""
     fx, fy, ux, uy = ego_pose(scene, ego_s, FRONT_X)
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
@@ -632,10 +634,11 @@ def time_to_path(scene: Scene, cars: np.ndarray, ego_s: float) -> float:
         d = ux * (y - fy) - uy * (x - fx)
         lateral_speed = cars[i, V] * (ux * scene.cars[i, SIN] - uy * scene.cars[i, COS])
         gap = abs(d) - 0.5 * scene.cars[i, LENGTH] - 0.5 * scene.ego_width
-        if gap <= 0.0:
-            return 0.0
         closing = -lateral_speed if d > 0.0 else lateral_speed
-        if closing > CLOSING_EPS:
+        if gap <= 0.0:
+            if passing_blocks or closing > CLOSING_EPS:
+                return 0.0
+        elif closing > CLOSING_EPS:
             best = min(best, gap / closing)
     return best
 
@@ -647,7 +650,7 @@ def rollout_action(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -
     hold at rest, or brake (moderately if that stops the ego before the entry)."""
     if ego_s > 0.5 * (scene.s_entry + scene.s_exit):
         return scene.rollout_accelerate
-    best = time_to_path(scene, cars, ego_s)
+    best = time_to_path(scene, cars, ego_s, True)
     if best > scene.ttc_threshold:
         return scene.rollout_accelerate
     if ego_v <= 1e-9:

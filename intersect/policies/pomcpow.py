@@ -39,10 +39,11 @@ def search_belief(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: in
 
 def entry_time(scene: Scene, means: np.ndarray, ego_s: float) -> float:
     """The courtesy rule's measure: the least time of a car whose lane the ego's path enters to
-    the line through the ego's front, at the belief's mean position and speed."""
+    the line through the ego's front, at the belief's mean position and speed (a car already
+    across that line and leaving it holds nobody up)."""
     cars = np.zeros((means.shape[0], CAR_SIZE))
     cars[:, :3] = means
-    return float(time_to_path(scene, cars, ego_s))
+    return float(time_to_path(scene, cars, ego_s, False))
 
 
 def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Decision:
