@@ -11,6 +11,7 @@ import pytest
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath, rectangle_corners, rectangles_overlap
 from intersect.planner import model as pm
+from intersect.planner.rng import as_state, seeded
 from intersect.planner.synthetic import car_track, ego_at, six_track_belief, turn_path
 from intersect.policies.pomcp import PomcpPolicy, plan, search_tree
 from intersect.state import Belief, Observation
@@ -158,18 +159,26 @@ def test_ego_kinematics_clamp_speed(config: EpisodeConfig) -> None:
     assert pm.step_ego(1.0, 4.0, 2.0, 0.25, v_max) == pytest.approx((1.0 + 1.0 + 0.0625, 4.5))
 
 
-def test_noise_factors_reproduce_the_belief_noise(config: EpisodeConfig) -> None:
+def test_planner_noise_is_the_belief_noise_scaled_across_the_heading(config: EpisodeConfig) -> None:
+    """step_cars draws u (x) L z + lateral n (x) L z' (u the heading, n its normal, L the per-axis
+    factor): covariance kron(u u^T + lateral^2 n n^T, L L^T), which is the belief's Q with its
+    across-heading part scaled, T Q T^T for T = R diag(1, lateral) R^T; with lateral 1 it is Q."""
     from intersect.belief import transition_matrices
 
     _, q_cv, _, q_ca = transition_matrices(config.planner.period, config.belief)
-    _, noise, _ = pm.dynamics_arrays(config)
-    headings = np.array([0.0, 1.0, math.pi])
-    full = pm.car_noise_factors(noise, headings, 1.0)
-    for i in range(3):
-        assert np.allclose(full[i, 0] @ full[i, 0].T, q_cv)
-        assert np.allclose(full[i, 1] @ full[i, 1].T, q_ca)
-    along = pm.car_noise_factors(noise, headings[:1], 0.0)[0, 1]
-    assert np.allclose((along @ along.T)[3:, 3:], 0.0)  # heading east: no noise on y
+    factors = pm.axis_noise_factors(np.stack([q_cv, q_ca]))
+    assert not factors[pm.CV, 2].any() and np.all(np.diag(factors[pm.CA]) > 0)  # ranks 2 and 3
+    for lateral in (0.0, 0.5, 1.0):
+        for h in (0.0, 1.0, math.pi):
+            rotation = np.array([[math.cos(h), -math.sin(h)], [math.sin(h), math.cos(h)]])
+            t6 = np.kron(rotation @ np.diag([1.0, lateral]) @ rotation.T, np.eye(3))
+            along, across = rotation[:, 0], rotation[:, 1]
+            for m, q in ((pm.CV, q_cv), (pm.CA, q_ca)):
+                drawn = np.kron(np.outer(along, along) + lateral**2 * np.outer(across, across),
+                                factors[m] @ factors[m].T)
+                np.testing.assert_allclose(drawn, t6 @ q @ t6.T, rtol=0.0, atol=1e-15)
+                if lateral == 1.0:
+                    np.testing.assert_allclose(drawn, q, rtol=0.0, atol=1e-15)
 
 
 def test_junction_commit_forbids_braking_inside_the_junction_only(config: EpisodeConfig) -> None:
@@ -206,18 +215,20 @@ def braking_car_world(no_reversing: bool) -> tuple[pm.Model, pm.RootBelief]:
     return pm.model_of(belief, right, config), pm.root_belief_of(belief)
 
 
-def imagined_car_paths(world: tuple[pm.Model, pm.RootBelief], samples: int, steps: int = 15) -> np.ndarray:
+def imagined_car_paths(world: tuple[pm.Model, pm.RootBelief], samples: int, steps: int = 15,
+                       seed: int = 7) -> np.ndarray:
     """(samples, steps + 1, 6) states of the one imagined car, the ego holding at the stop line."""
     model, root = world
     hold = int(np.flatnonzero(model.actions[:, pm.ACCEL] == 0.0)[0])
     out = np.empty((samples, steps + 1, 6))
+    rng = seeded(seed)
     for k in range(samples):
         cars, models = root.track_mean.copy(), np.array([pm.CA])
-        scratch, corners = pm.work_space(1), np.empty((2, 4, 2))
+        scratch = pm.work_space(1)
         out[k, 0] = cars[0]
         pose = pm.ego_pose(model.path, root.ego_s, model.ego_length)
         for step in range(steps):
-            pm.step_world(model, cars, models, pose, root.ego_v, hold, scratch, corners)
+            pose, _, _, _, rng = pm.step_world(model, cars, models, pose, root.ego_v, hold, scratch, as_state(rng))
             out[k, step + 1] = cars[0]
     return out
 
@@ -225,7 +236,6 @@ def imagined_car_paths(world: tuple[pm.Model, pm.RootBelief], samples: int, step
 def test_no_reversing_stops_imagined_braking_cars_at_rest() -> None:
     """Beyond the paper (`belief.no_reversing`): the linear CA car brakes through zero speed and drives
     backwards; with the flag it comes to rest near where braking from 10 m/s at 4 m/s^2 ends (12.5 m)."""
-    pm.seed(7)
     linear = imagined_car_paths(braking_car_world(False), 40)
     assert (linear[:, -1, 1] < -1.0).mean() > 0.9  # premise: 3.75 s on, the paper's model reverses
     stopping = imagined_car_paths(braking_car_world(True), 40)

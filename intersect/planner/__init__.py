@@ -25,7 +25,7 @@ from typing import Any
 
 __all__ = ["bench_planner"]
 
-_COMPILED_SOURCES = ("model.py", "pomcp_search.py", "traffic.py", "pomcpow_search.py", "budget.py")
+_COMPILED_SOURCES = ("rng.py", "model.py", "pomcp_search.py", "traffic.py", "pomcpow_search.py", "budget.py")
 
 
 def _probe() -> None:

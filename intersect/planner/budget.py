@@ -15,4 +15,4 @@ class Budget(NamedTuple):
     exploration: float  # UCB1's constant c
     obs_k: float  # observation widening: a new child of (h, a) while children <= obs_k N(h, a)^obs_alpha
     obs_alpha: float
-    seed: int  # of numba's generator, drawn from before the search's first draw
+    seed: int  # of the search's generator (pomcp: planner.rng's; pomcpow: numba's), seeded before its first draw

@@ -3,9 +3,17 @@
 The kernels read two namedtuples numba compiles as structs (and caches, as it does not a jitclass):
 `Model`, the POMDP's parameters (`model_of` builds it from a `Belief`, an `EgoPath` and an
 `EpisodeConfig`), and `RootBelief`, the belief the particles are sampled from (`root_belief_of`).
-They hold few arrays on purpose, as traffic.Scene does: numba reference-counts every array of a
-struct at every call it is handed to, several times per simulated step, so the path is one table,
-the actions another, and each car's shape one row of a third.
+They hold few arrays on purpose, as traffic.Scene does: numba reference-counts the arrays a
+function is handed wherever it cannot prove the count unneeded, so the path is one table, the
+actions another, each car's constants one row of a third.
+
+What must be fast is written for speed (docs/planner.md, "Speed"): the whole simulated step is
+one loop in `simulate`, not helpers handed arrays per step (numba counted references at each such
+call, which cost more than the step); the random numbers are the planner's own (intersect.planner.
+rng, a value-typed xoshiro256++ state with ziggurat normals: numba's np.random cost ~28 ns a
+normal); each car's noise is drawn at its rank (2 normals per CV car and step, 3 per CA car, at
+lateral_noise = 0) rather than six through a full factor; the ego's pose is computed once per
+position and reused while it stands still.
 
 State of one sampled world (a "particle"):
 * ego: arc length `s` of the front bumper along its path and speed `v` (its x, y and heading come
@@ -17,7 +25,8 @@ One step of dt seconds under action `a`:
 * ego, Eq. (1) along the path, speed kept in [0, v_max] (the step is split exactly where the
   speed reaches a bound, so the ego never rolls backwards);
 * each car first switches model by the matrix p (row = current model), then moves by the new
-  model's linear Gaussian dynamics x' = F x + L w, w ~ N(0, I), L L^T = Q;
+  model's linear Gaussian dynamics x' = F x + w, w ~ N(0, T Q T^T) (Q the belief's noise, T its
+  across-heading scaling by planner.lateral_noise; see step_cars);
 * reward: the action's cost, plus the collision penalty (terminal) if the ego's rectangle overlaps
   any car's, else the crossing reward (terminal) once the ego's front reaches s_goal.
 """
@@ -33,6 +42,7 @@ from numba import njit
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
 from intersect.measures import CLOSING_EPS
+from intersect.planner.rng import RngState, normal, seeded, uniform
 from intersect.state import Belief
 
 CV, CA = 0, 1
@@ -45,7 +55,9 @@ YIELD_CREEP = 1e-3  # m/s^2: a yielding driver that need not brake yet holds its
 
 PATH_S, PATH_X, PATH_Y, PATH_HEADING = range(4)  # columns of Model.path
 ACCEL, COST = 0, 1  # columns of Model.actions
-CAR_HEADING, CAR_LENGTH, CAR_WIDTH = range(3)  # columns of Model.car_table
+# columns of Model.car_table: the track's heading, length and width, the heading's cos and sin, and
+# half the rectangle's diagonal (the radius of the circle it lies in)
+CAR_HEADING, CAR_LENGTH, CAR_WIDTH, CAR_COS, CAR_SIN, CAR_REACH = range(6)
 
 
 class Model(NamedTuple):
@@ -53,9 +65,9 @@ class Model(NamedTuple):
 
     path: np.ndarray  # (points, 4): the ego's path by arc length (heading unwrapped)
     actions: np.ndarray  # (n_actions, 2): acceleration m/s^2, cost
-    transition: np.ndarray  # (2, 6, 6) F_cv, F_ca
-    noise_factor: np.ndarray  # (n, 2, 6, 6) per car and model: L L^T = the car's process noise
-    car_table: np.ndarray  # (n, 3): each car's heading, length, width
+    axis_noise: np.ndarray  # (2, 3, 3) CV, CA: lower-triangular L with L L^T = one axis's process noise
+    lateral_noise: float  # planner.lateral_noise: the noise across a car's heading, as a share of along
+    car_table: np.ndarray  # (n, 6): each car's heading, length, width, cos, sin, reach (CAR_*)
     stay_cv: float  # p[CV, CV], the chance a CV car stays CV over one step
     stay_ca: float  # p[CA, CA]
     rollout_accelerate: int  # the actions the TTC rollout uses (indices into actions)
@@ -66,6 +78,7 @@ class Model(NamedTuple):
     v_max: float
     ego_length: float
     ego_width: float
+    ego_reach: float  # half the ego's diagonal
     s_entry: float
     s_exit: float
     s_goal: float  # where the crossing reward is paid
@@ -125,16 +138,19 @@ def path_point(path: np.ndarray, s: float) -> tuple[float, float, float]:
 
 
 class EgoPose(NamedTuple):
-    """Where the ego is when its front bumper is at arc length s: the front's path point (what the
-    TTC rule measures from) and the rectangle's centre and heading (what collides)."""
+    """Where the ego is when its front bumper is at arc length s: the front's path point and the
+    path's direction there (what the TTC rule measures from), and the rectangle's centre and
+    heading's cos and sin (what collides)."""
 
     s: float
     front_x: float
     front_y: float
-    front_heading: float
+    front_cos: float
+    front_sin: float
     x: float
     y: float
-    heading: float
+    cos: float
+    sin: float
 
 
 @njit(cache=True, inline="always")
@@ -147,49 +163,42 @@ def ego_pose(path: np.ndarray, s: float, length: float) -> EgoPose:
     fx, fy, fh = path_point(path, s)
     bx, by, _ = path_point(path, s - length)
     dx, dy = fx - bx, fy - by
-    heading = math.atan2(dy, dx) if dx * dx + dy * dy > 1e-12 else fh
-    return EgoPose(s, fx, fy, fh, fx - 0.5 * length * math.cos(heading), fy - 0.5 * length * math.sin(heading),
-                   heading)
+    front_cos, front_sin = math.cos(fh), math.sin(fh)
+    chord = math.sqrt(dx * dx + dy * dy)
+    c, sn = (dx / chord, dy / chord) if chord > 1e-6 else (front_cos, front_sin)
+    return EgoPose(s, fx, fy, front_cos, front_sin, fx - 0.5 * length * c, fy - 0.5 * length * sn, c, sn)
 
 
 @njit(cache=True, inline="always")
 def ego_box(path: np.ndarray, s: float, length: float) -> tuple[float, float, float]:
     """(centre x, centre y, heading) of the ego's rectangle when its front bumper is at s."""
     pose = ego_pose(path, s, length)
-    return pose.x, pose.y, pose.heading
+    return pose.x, pose.y, math.atan2(pose.sin, pose.cos)
+
+
+Corners = tuple[tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]]
 
 
 @njit(cache=True, inline="always")
-def car_shape(model: Model, i: int) -> tuple[float, float, float]:
-    """(heading, length, width) of car i."""
-    return model.car_table[i, CAR_HEADING], model.car_table[i, CAR_LENGTH], model.car_table[i, CAR_WIDTH]
+def rectangle_corners(x: float, y: float, c: float, s: float, length: float, width: float) -> Corners:
+    """The four corners of a centred rectangle heading (c, s) = (cos, sin), in
+    geometry.rectangle_corners' order; values, not an array (nothing to reference-count)."""
+    ul, us, wl, ws = 0.5 * length * c, 0.5 * length * s, 0.5 * width * c, 0.5 * width * s
+    return ((x + ul - ws, y + us + wl), (x + ul + ws, y + us - wl), (x - ul + ws, y - us - wl),
+            (x - ul - ws, y - us + wl))
 
 
 @njit(cache=True, inline="always")
-def rectangle_corners(x: float, y: float, heading: float, length: float, width: float,
-                      out: np.ndarray) -> None:
-    """The four corners of a centred rectangle into out (4, 2), in geometry.rectangle_corners' order."""
-    c, s = math.cos(heading), math.sin(heading)
-    hl, hw = 0.5 * length, 0.5 * width
-    signs_l = (1.0, 1.0, -1.0, -1.0)
-    signs_w = (1.0, -1.0, -1.0, 1.0)
-    for k in range(4):
-        u, w = signs_l[k] * hl, signs_w[k] * hw
-        out[k, 0] = x + u * c - w * s
-        out[k, 1] = y + u * s + w * c
-
-
-@njit(cache=True)
-def _separated_along_edges(poly: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+def _separated_along_edges(poly: Corners, a: Corners, b: Corners) -> bool:
     for k in range(4):
         j = (k + 1) % 4
-        nx = -(poly[j, 1] - poly[k, 1])
-        ny = poly[j, 0] - poly[k, 0]
-        a_min = a_max = a[0, 0] * nx + a[0, 1] * ny
-        b_min = b_max = b[0, 0] * nx + b[0, 1] * ny
+        nx = -(poly[j][1] - poly[k][1])
+        ny = poly[j][0] - poly[k][0]
+        a_min = a_max = a[0][0] * nx + a[0][1] * ny
+        b_min = b_max = b[0][0] * nx + b[0][1] * ny
         for m in range(1, 4):
-            pa = a[m, 0] * nx + a[m, 1] * ny
-            pb = b[m, 0] * nx + b[m, 1] * ny
+            pa = a[m][0] * nx + a[m][1] * ny
+            pb = b[m][0] * nx + b[m][1] * ny
             a_min = min(a_min, pa)
             a_max = max(a_max, pa)
             b_min = min(b_min, pb)
@@ -199,9 +208,9 @@ def _separated_along_edges(poly: np.ndarray, a: np.ndarray, b: np.ndarray) -> bo
     return False
 
 
-@njit(cache=True)
-def quads_overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    """Separating-axis test of two convex quadrilaterals (4, 2): geometry.rectangles_overlap compiled."""
+@njit(cache=True, inline="always")
+def quads_overlap(a: Corners, b: Corners) -> bool:
+    """Separating-axis test of two convex quadrilaterals: geometry.rectangles_overlap compiled."""
     return not (_separated_along_edges(a, a, b) or _separated_along_edges(b, a, b))
 
 
@@ -225,41 +234,34 @@ def step_ego(s: float, v: float, accel: float, dt: float, v_max: float) -> tuple
 
 
 @njit(cache=True)
-def seed(value: int) -> None:
-    """Seed the compiled code's generator (numba's own, not numpy's), e.g. before calling
-    `step_world` directly."""
-    np.random.seed(value)
-
-
-@njit(cache=True)
 def work_space(n_cars: int) -> np.ndarray:
-    """The scratch array step_world needs: 2 rows for step_cars, one per car for yielding."""
-    return np.empty((2 + n_cars, STATE_SIZE + 1))
+    """The scratch array step_world needs: a row per car for yielding and no_reversing."""
+    return np.empty((n_cars, STATE_SIZE + 1))
 
 
 @njit(cache=True, inline="always")
-def yield_decel(model: Model, car: np.ndarray, i: int, ego_x: float, ego_y: float, ego_heading: float) -> float:
-    """Deceleration (>= 0) the driver of car i (state `car`) applies for the ego's rectangle at
-    (ego_x, ego_y, ego_heading) standing in its lane ahead, or 0.
+def yield_decel(model: Model, cars: np.ndarray, i: int, ego: EgoPose) -> float:
+    """Deceleration (>= 0) the driver of car i applies for the ego's rectangle (at `ego`) standing
+    in its lane ahead, or 0.
 
     The interaction the paper's independent CV/CA cars lack (`model.yielding` enables it): a car
     whose forward corridor holds the ego's rectangle brakes to stop `yield_gap` short of it, as
     SUMO's drivers do for a car on the junction, but never harder than `yield_decel`, so a car too
     close to stop still collides.
     """
-    heading, length, width = car_shape(model, i)
+    table = model.car_table
+    length, width, c, s = table[i, CAR_LENGTH], table[i, CAR_WIDTH], table[i, CAR_COS], table[i, CAR_SIN]
     ego_length, ego_width, max_decel = model.ego_length, model.ego_width, model.yield_decel
-    c, s = math.cos(heading), math.sin(heading)
-    dx, dy = ego_x - car[X], ego_y - car[Y]
+    dx, dy = ego.x - cars[i, X], ego.y - cars[i, Y]
     along = c * dx + s * dy
     lateral = -s * dx + c * dy
-    rel = ego_heading - heading
-    half_along = 0.5 * ego_length * abs(math.cos(rel)) + 0.5 * ego_width * abs(math.sin(rel))
-    half_across = 0.5 * ego_length * abs(math.sin(rel)) + 0.5 * ego_width * abs(math.cos(rel))
+    cos_rel, sin_rel = abs(ego.cos * c + ego.sin * s), abs(ego.sin * c - ego.cos * s)  # of ego minus car heading
+    half_along = 0.5 * ego_length * cos_rel + 0.5 * ego_width * sin_rel
+    half_across = 0.5 * ego_length * sin_rel + 0.5 * ego_width * cos_rel
     if along <= 0.0 or abs(lateral) > half_across + 0.5 * width:
         return 0.0
     gap = along - half_along - 0.5 * length - model.yield_gap
-    v = max(c * car[VX] + s * car[VY], 0.0)
+    v = max(c * cars[i, VX] + s * cars[i, VY], 0.0)
     if gap > YIELD_LOOKAHEAD + v * v / (2.0 * max_decel):
         return 0.0
     if gap <= 0.05:
@@ -302,86 +304,127 @@ def stop_at_rest(car: np.ndarray, before: np.ndarray, heading: float, dt: float)
 
 
 @njit(cache=True, inline="always")
-def step_cars(model: Model, cars: np.ndarray, models: np.ndarray, scratch: np.ndarray) -> None:
-    """Switch each car's model by p, then x' = F_m x + L_im w in place.
-
-    model.noise_factor: (n, 2, 6, 6), per car and model (see car_noise_factors). scratch: (2, 6).
-    """
-    transition, noise_factor = model.transition, model.noise_factor
-    for i in range(cars.shape[0]):
-        m = models[i]
-        if np.random.random() >= (model.stay_cv if m == CV else model.stay_ca):
-            m = 1 - m
-            models[i] = m
-        for r in range(STATE_SIZE):
-            scratch[0, r] = np.random.standard_normal()
-        for r in range(STATE_SIZE):
-            acc = 0.0
-            for c in range(STATE_SIZE):
-                acc += transition[m, r, c] * cars[i, c] + noise_factor[i, m, r, c] * scratch[0, c]
-            scratch[1, r] = acc
-        for r in range(STATE_SIZE):
-            cars[i, r] = scratch[1, r]
+def axis_noise_draw(factor: tuple[float, float, float, float, float, float], rank: int,
+                    rng: RngState) -> tuple[float, float, float, RngState]:
+    """One axis's (position, velocity, acceleration) noise L z, z ~ N(0, I_rank), L lower-triangular
+    given by its six entries (l00, l10, l11, l20, l21, l22): CV's has rank 2 (no acceleration
+    noise), CA's 3, so a CV car draws 2 normals per axis and a CA car 3."""
+    l00, l10, l11, l20, l21, l22 = factor
+    z0, rng = normal(rng)
+    z1, rng = normal(rng)
+    acceleration = 0.0
+    if rank == 3:
+        z2, rng = normal(rng)
+        acceleration = l20 * z0 + l21 * z1 + l22 * z2
+    return l00 * z0, l10 * z0 + l11 * z1, acceleration, rng
 
 
 @njit(cache=True, inline="always")
-def ego_collides(model: Model, ego_x: float, ego_y: float, ego_heading: float, cars: np.ndarray,
-                 corners: np.ndarray) -> bool:
-    """Does the ego's rectangle overlap any car's? corners: (2, 4, 2) work space."""
-    ego_length, ego_width = model.ego_length, model.ego_width
-    ego_reach = 0.5 * math.hypot(ego_length, ego_width)
-    filled = hit = False
+def lower_entries(noise: np.ndarray, m: int) -> tuple[float, float, float, float, float, float]:
+    return noise[m, 0, 0], noise[m, 1, 0], noise[m, 1, 1], noise[m, 2, 0], noise[m, 2, 1], noise[m, 2, 2]
+
+
+@njit(cache=True, inline="always")
+def step_cars(model: Model, cars: np.ndarray, models: np.ndarray, rng: RngState) -> RngState:
+    """Switch each car's model by p, then move it by the model: x' = F x + w, w ~ N(0, T Q T^T).
+
+    F and Q act on each axis alone (intersect.belief.transition_matrices: Q = kron(I2, Q_axis)),
+    and T = R(h) diag(1, lateral_noise) R(h)^T, so T Q T^T = kron(u u^T + lateral_noise^2 n n^T,
+    Q_axis) with u the car's heading and n its normal: the noise is u (x) L z + lateral_noise
+    n (x) L z' (L from axis_noise_factors). At lateral_noise = 0 that is the same Gaussian as six
+    normals through a full 6x6 factor, drawn from 2 (CV) or 3 (CA).
+    """
+    car_table, dt, lateral = model.car_table, model.dt, model.lateral_noise
+    factor_cv, factor_ca = lower_entries(model.axis_noise, CV), lower_entries(model.axis_noise, CA)
     for i in range(cars.shape[0]):
-        heading, length, width = car_shape(model, i)
-        dx, dy = cars[i, X] - ego_x, cars[i, Y] - ego_y
-        reach = ego_reach + 0.5 * math.hypot(length, width)
+        m = models[i]
+        u, rng = uniform(rng)
+        if u >= (model.stay_cv if m == CV else model.stay_ca):
+            m = 1 - m
+            models[i] = m
+        factor, rank = (factor_cv, 2) if m == CV else (factor_ca, 3)
+        c, s = car_table[i, CAR_COS], car_table[i, CAR_SIN]
+        p, v, a, rng = axis_noise_draw(factor, rank, rng)
+        dx, dvx, dax, dy, dvy, day = c * p, c * v, c * a, s * p, s * v, s * a
+        if lateral > 0.0:  # across the heading, scaled
+            p, v, a, rng = axis_noise_draw(factor, rank, rng)
+            dx, dvx, dax = dx - lateral * s * p, dvx - lateral * s * v, dax - lateral * s * a
+            dy, dvy, day = dy + lateral * c * p, dvy + lateral * c * v, day + lateral * c * a
+        if m == CV:  # the CV rows of F: position += dt velocity, acceleration zero
+            cars[i, X] += dt * cars[i, VX] + dx
+            cars[i, VX] += dvx
+            cars[i, AX] = dax
+            cars[i, Y] += dt * cars[i, VY] + dy
+            cars[i, VY] += dvy
+            cars[i, AY] = day
+        else:  # CA: constant acceleration over the step
+            cars[i, X] += dt * (cars[i, VX] + 0.5 * dt * cars[i, AX]) + dx
+            cars[i, VX] += dt * cars[i, AX] + dvx
+            cars[i, AX] += dax
+            cars[i, Y] += dt * (cars[i, VY] + 0.5 * dt * cars[i, AY]) + dy
+            cars[i, VY] += dt * cars[i, AY] + dvy
+            cars[i, AY] += day
+    return rng
+
+
+@njit(cache=True, inline="always")
+def ego_collides(model: Model, ego: EgoPose, cars: np.ndarray) -> bool:
+    """Does the ego's rectangle (at `ego`) overlap any car's?"""
+    table = model.car_table
+    hit = False
+    for i in range(cars.shape[0]):
+        dx, dy = cars[i, X] - ego.x, cars[i, Y] - ego.y
+        reach = model.ego_reach + table[i, CAR_REACH]
         if dx * dx + dy * dy > reach * reach:  # bounding circles apart: cannot overlap
             continue
-        if not filled:
-            rectangle_corners(ego_x, ego_y, ego_heading, ego_length, ego_width, corners[0])
-            filled = True
-        rectangle_corners(cars[i, X], cars[i, Y], heading, length, width, corners[1])
-        if quads_overlap(corners[0], corners[1]):
+        if quads_overlap(rectangle_corners(ego.x, ego.y, ego.cos, ego.sin, model.ego_length, model.ego_width),
+                         rectangle_corners(cars[i, X], cars[i, Y], table[i, CAR_COS], table[i, CAR_SIN],
+                                           table[i, CAR_LENGTH], table[i, CAR_WIDTH])):
             hit = True
             break
     return hit
 
 
 @njit(cache=True, inline="always")
-def sample_initial_state(root: RootBelief, cars: np.ndarray, models: np.ndarray) -> None:
+def sample_initial_state(root: RootBelief, cars: np.ndarray, models: np.ndarray, rng: RngState) -> RngState:
     """A particle from the belief: per track a Gaussian sample N(mean, L L^T) and a model drawn
     from (mu_cv, mu_ca)."""
     mean, cov_factor, mu = root.track_mean, root.track_cov_factor, root.track_mu
     for i in range(mean.shape[0]):
-        models[i] = CV if np.random.random() < mu[i, CV] else CA
+        u, rng = uniform(rng)
+        models[i] = CV if u < mu[i, CV] else CA
         for r in range(STATE_SIZE):
             cars[i, r] = mean[i, r]
         for c in range(STATE_SIZE):
-            w = np.random.standard_normal()
+            w, rng = normal(rng)
             for r in range(STATE_SIZE):
                 cars[i, r] += cov_factor[i, r, c] * w
+    return rng
 
 
 @njit(cache=True, inline="always")
-def observe(model: Model, cars: np.ndarray, out: np.ndarray) -> None:
+def observe(model: Model, cars: np.ndarray, out: np.ndarray, rng: RngState) -> RngState:
     """Gaussian measurement of each car's position and speed into out (n, 3): [x, y, speed]."""
     sigma_p, sigma_v = model.sigma_p, model.sigma_v
     for i in range(cars.shape[0]):
-        out[i, 0] = cars[i, X] + sigma_p * np.random.standard_normal()
-        out[i, 1] = cars[i, Y] + sigma_p * np.random.standard_normal()
-        out[i, 2] = math.hypot(cars[i, VX], cars[i, VY]) + sigma_v * np.random.standard_normal()
+        zx, rng = normal(rng)
+        zy, rng = normal(rng)
+        zv, rng = normal(rng)
+        out[i, 0] = cars[i, X] + sigma_p * zx
+        out[i, 1] = cars[i, Y] + sigma_p * zy
+        out[i, 2] = math.hypot(cars[i, VX], cars[i, VY]) + sigma_v * zv
+    return rng
 
 
 @njit(cache=True, inline="always")
-def min_time_to_line(model: Model, ego_x: float, ego_y: float, ego_heading: float, cars: np.ndarray) -> float:
-    """Smallest time for a car to reach the line through the ego's front along its heading.
+def min_time_to_line(model: Model, ego_x: float, ego_y: float, ux: float, uy: float, cars: np.ndarray) -> float:
+    """Smallest time for a car to reach the line through (ego_x, ego_y) along the direction (ux, uy).
 
     For each car: its signed distance d to the line, less a clearance margin (half the car's length
     plus half the ego's width), over its closing speed. A car already within the margin has TTC 0;
     a car not approaching (closing speed below CLOSING_EPS) has TTC inf.
     """
     ego_width, car_table = model.ego_width, model.car_table
-    ux, uy = math.cos(ego_heading), math.sin(ego_heading)
     best = math.inf
     for i in range(cars.shape[0]):
         d = ux * (cars[i, Y] - ego_y) - uy * (cars[i, X] - ego_x)
@@ -410,7 +453,8 @@ def ttc_rollout_action(model: Model, cars: np.ndarray, pose: EgoPose, v: float) 
     s, s_entry = pose.s, model.s_entry
     if s > 0.5 * (s_entry + model.s_exit):
         action = model.rollout_accelerate
-    elif min_time_to_line(model, pose.front_x, pose.front_y, pose.front_heading, cars) > model.ttc_threshold:
+    elif min_time_to_line(model, pose.front_x, pose.front_y, pose.front_cos, pose.front_sin,
+                          cars) > model.ttc_threshold:
         action = model.rollout_accelerate
     elif v <= 1e-9:
         action = model.rollout_hold
@@ -463,56 +507,67 @@ def rollout_action_indices(actions: tuple[float, ...]) -> np.ndarray:
     return np.array([accelerate, hold, moderate, strong], dtype=np.int64)
 
 
-def dynamics_arrays(config: EpisodeConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(F (2,6,6), L (2,6,6), p (2,2)) from the belief's own CV/CA models at the planner's step."""
-    from intersect.belief import switching_matrix, transition_matrices
-
-    dt = config.planner.period
-    f_cv, q_cv, f_ca, q_ca = transition_matrices(dt, config.belief)
-    transition = np.ascontiguousarray(np.stack([f_cv, f_ca]), dtype=np.float64)
-    noise = np.ascontiguousarray(np.stack([psd_factor(q_cv), psd_factor(q_ca)]), dtype=np.float64)
-    switching = np.ascontiguousarray(switching_matrix(dt, config.belief), dtype=np.float64)
-    return transition, noise, switching
+def kinematic_transitions(dt: float) -> np.ndarray:
+    """The F (2, 6, 6) step_cars applies: CV moves at constant velocity with zero acceleration, CA
+    at constant acceleration, each axis alone."""
+    per_axis = (np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]]),
+                np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]]))
+    return np.stack([np.kron(np.eye(2), f) for f in per_axis])
 
 
-def car_noise_factors(noise: np.ndarray, headings: np.ndarray, lateral_noise: float) -> np.ndarray:
-    """Per car and model noise factors (n, 2, 6, 6): the belief's L, across-heading part scaled.
+def axis_noise_factors(covariances: np.ndarray) -> np.ndarray:
+    """(2, 3, 3) lower-triangular L per model with L L^T = the model's per-axis noise, from its
+    full process noise (2, 6, 6), which must be kron(I2, Q_axis) (raises otherwise).
 
-    T = R(h) diag(1, lateral_noise) R(h)^T acts on each (position, velocity, acceleration) pair of
-    axes; the car's process noise is T Q T^T, factor kron(T, I3) L. With lateral_noise = 1 this is
-    the belief's own noise, unchanged, for every heading.
+    Cholesky of the block's leading part of full rank: CV's acceleration row is zero, so its L has
+    a zero last row, as step_cars assumes; a zero noise (sigma 0) gives a zero L.
     """
-    out = np.empty((headings.shape[0], *noise.shape))
-    for i, h in enumerate(headings):
-        c, s = math.cos(h), math.sin(h)
-        rotation = np.array([[c, -s], [s, c]])
-        t2 = rotation @ np.diag([1.0, lateral_noise]) @ rotation.T
-        t6 = np.kron(t2, np.eye(3))
-        for m in range(noise.shape[0]):
-            out[i, m] = t6 @ noise[m]
-    return np.ascontiguousarray(out)
+    out = np.zeros((2, 3, 3))
+    for m, covariance in enumerate(covariances):
+        block = covariance[:3, :3]
+        if not np.allclose(covariance, np.kron(np.eye(2), block), rtol=1e-12, atol=0.0):
+            raise ValueError("the process noise does not act on each axis alone")
+        rank = 2 if m == CV else 3
+        if np.any(block[rank:, :] != 0.0):
+            raise ValueError("CV's process noise has an acceleration part")
+        if np.any(block[:rank, :rank] != 0.0):
+            out[m, :rank, :rank] = np.linalg.cholesky(block[:rank, :rank])
+    return out
+
+
+def car_table_of(shapes: np.ndarray) -> np.ndarray:
+    """Model.car_table from each car's (heading, length, width): those, the heading's cos and sin,
+    and half the diagonal."""
+    heading, length, width = np.asarray(shapes, dtype=np.float64).reshape(-1, 3).T
+    return np.ascontiguousarray(np.column_stack([heading, length, width, np.cos(heading), np.sin(heading),
+                                                 0.5 * np.hypot(length, width)]))
 
 
 def model_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Model:
     """The planner's model of this decision: the belief's cars, the ego's path, the config."""
+    from intersect.belief import switching_matrix, transition_matrices
+
     world, reward, planner = config.world, config.reward, config.planner
-    transition, noise, switching = dynamics_arrays(config)
-    tracks = belief.tracks
-    car_table = np.array([[t.heading, t.length, t.width] for t in tracks], dtype=np.float64).reshape(len(tracks), 3)
+    dt = float(planner.period)
+    f_cv, q_cv, f_ca, q_ca = transition_matrices(dt, config.belief)
+    if not np.allclose(np.stack([f_cv, f_ca]), kinematic_transitions(dt), rtol=1e-12, atol=0.0):
+        raise ValueError("the belief's CV/CA transitions are not the kinematics step_cars applies")
+    switching = switching_matrix(dt, config.belief)
     accelerate, hold, brake, strong_brake = (int(i) for i in rollout_action_indices(config.actions))
     return Model(
         path=np.ascontiguousarray(np.column_stack([path.s, path.x, path.y, np.unwrap(path.heading)]), dtype=np.float64),
         actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
-        transition=transition,
-        noise_factor=car_noise_factors(noise, car_table[:, CAR_HEADING], planner.lateral_noise),
-        car_table=car_table,
+        axis_noise=axis_noise_factors(np.stack([q_cv, q_ca])),
+        lateral_noise=float(planner.lateral_noise),
+        car_table=car_table_of(np.array([[t.heading, t.length, t.width] for t in belief.tracks])),
         stay_cv=float(switching[CV, CV]),
         stay_ca=float(switching[CA, CA]),
         rollout_accelerate=accelerate, rollout_hold=hold, rollout_brake=brake, rollout_strong_brake=strong_brake,
-        dt=float(planner.period),
+        dt=dt,
         v_max=float(world.ego_max_speed),
         ego_length=float(belief.ego.length),
         ego_width=float(belief.ego.width),
+        ego_reach=0.5 * math.hypot(belief.ego.length, belief.ego.width),
         s_entry=float(path.s_entry),
         s_exit=float(path.s_exit),
         s_goal=float(path.s_goal if planner.crossing_at == "goal" else path.s_exit),
@@ -557,7 +612,7 @@ TTC_RULE = -1  # simulate's `action` when every step follows the rollout policy
 
 @njit(cache=True)
 def simulate(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, steps: int,
-             action: int, scratch: np.ndarray, corners: np.ndarray) -> tuple[EgoPose, float, float, bool]:
+             action: int, scratch: np.ndarray, rng: RngState) -> tuple[EgoPose, float, float, bool, RngState]:
     """Advance the sampled world up to `steps` steps (cars and their models in place), the ego from
     `pose` (`ego_pose` at its s) at speed ego_v: the first step under `action`, or under the TTC
     rule (ttc_rollout_action) like every later step when action is TTC_RULE.
@@ -568,41 +623,41 @@ def simulate(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, 
     before crossing: a step that does both is a collision), else the crossing reward once its front
     reaches s_goal; either ends the episode.
 
-    scratch: work_space(cars), corners: (2, 4, 2) work space. Returns (the ego's pose after the
-    last step, its speed, the discounted return with the first step's reward undiscounted,
-    terminal). The whole step is written out in this one loop, not handed to a helper per step:
-    numba counted references to every array of the model at each such call, which cost more than
-    the step's arithmetic (docs/planner.md, "Speed").
+    scratch: work_space(cars); rng: the generator's state (intersect.planner.rng). Returns (the
+    ego's pose after the last step, its speed, the discounted return with the first step's reward
+    undiscounted, terminal, the generator's state). The whole step is written out in this one loop,
+    not handed to a helper per step: numba counted references to every array of the model at each
+    such call, which cost more than the step's arithmetic (docs/planner.md, "Speed").
     """
     path, actions, car_table = model.path, model.actions, model.car_table
     dt, length, discount = model.dt, model.ego_length, model.discount
     total, weight, terminal = 0.0, 1.0, False
     for step in range(steps):
         a = action if step == 0 and action != TTC_RULE else ttc_rollout_action(model, cars, pose, ego_v)
-        # scratch rows 2.. hold each car's state before the step (columns 0-5) and its braking (6).
+        # scratch row i holds car i's state before the step (columns 0-5) and its braking (6).
         if model.yielding or model.no_reversing:
             for i in range(cars.shape[0]):  # element by element: a slice assignment would allocate
                 for r in range(STATE_SIZE):
-                    scratch[2 + i, r] = cars[i, r]
-                scratch[2 + i, STATE_SIZE] = 0.0
+                    scratch[i, r] = cars[i, r]
+                scratch[i, STATE_SIZE] = 0.0
         if model.yielding:
             for i in range(cars.shape[0]):
-                scratch[2 + i, STATE_SIZE] = yield_decel(model, cars[i], i, pose.x, pose.y, pose.heading)
+                scratch[i, STATE_SIZE] = yield_decel(model, cars, i, pose)
         s, ego_v = step_ego(pose.s, ego_v, actions[a, ACCEL], dt, model.v_max)
-        step_cars(model, cars, models, scratch)
+        rng = step_cars(model, cars, models, rng)
         if model.no_reversing:
             for i in range(cars.shape[0]):
-                stop_at_rest(cars[i], scratch[2 + i], car_table[i, CAR_HEADING], dt)
+                stop_at_rest(cars[i], scratch[i], car_table[i, CAR_HEADING], dt)
         if model.yielding:
             for i in range(cars.shape[0]):
-                if scratch[2 + i, STATE_SIZE] > 0.0:
+                if scratch[i, STATE_SIZE] > 0.0:
                     for r in range(STATE_SIZE):
-                        cars[i, r] = scratch[2 + i, r]
-                    brake_along_heading(cars[i], car_table[i, CAR_HEADING], scratch[2 + i, STATE_SIZE], dt)
+                        cars[i, r] = scratch[i, r]
+                    brake_along_heading(cars[i], car_table[i, CAR_HEADING], scratch[i, STATE_SIZE], dt)
         reward = actions[a, COST]
         if s != pose.s:
             pose = ego_pose(path, s, length)
-        if ego_collides(model, pose.x, pose.y, pose.heading, cars, corners):
+        if ego_collides(model, pose, cars):
             reward += model.collision
             terminal = True
         elif s >= model.s_goal:
@@ -612,24 +667,26 @@ def simulate(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, 
         if terminal:
             break
         weight *= discount
-    return pose, ego_v, total, terminal
+    return pose, ego_v, total, terminal, rng
 
 
 @njit(cache=True)
 def step_world(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, action: int,
-               scratch: np.ndarray, corners: np.ndarray) -> tuple[EgoPose, float, float, bool]:
-    """One step of the world under `action`: simulate's (pose, speed, reward, terminal)."""
-    return simulate(model, cars, models, pose, ego_v, 1, action, scratch, corners)
+               scratch: np.ndarray, rng: RngState) -> tuple[EgoPose, float, float, bool, RngState]:
+    """One step of the world under `action`: simulate's (pose, speed, reward, terminal, rng)."""
+    return simulate(model, cars, models, pose, ego_v, 1, action, scratch, rng)
 
 
 @njit(cache=True)
 def rollout(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, steps: int,
-            scratch: np.ndarray, corners: np.ndarray) -> float:
-    """Discounted return of `steps` steps of the TTC rule from this state (cars changed in place).
+            scratch: np.ndarray, rng: RngState) -> tuple[float, RngState]:
+    """Discounted return of `steps` steps of the TTC rule from this state (cars changed in place),
+    and the generator's state after them.
 
     The first step's reward is undiscounted; the caller discounts the whole rollout once.
     """
-    return simulate(model, cars, models, pose, ego_v, steps, TTC_RULE, scratch, corners)[2]
+    _, _, total, _, rng = simulate(model, cars, models, pose, ego_v, steps, TTC_RULE, scratch, rng)
+    return total, rng
 
 
 @njit(cache=True)
@@ -638,15 +695,15 @@ def bare_rollouts(model: Model, root: RootBelief, count: int, steps: int, seed: 
 
     Returns the mean return (so the work cannot be optimised away).
     """
-    np.random.seed(seed)
+    rng = seeded(seed)
     n = root.track_mean.shape[0]
     cars = np.empty((n, STATE_SIZE))
     models = np.empty(n, dtype=np.int64)
     scratch = work_space(n)
-    corners = np.empty((2, 4, 2))
     start = ego_pose(model.path, root.ego_s, model.ego_length)
     total = 0.0
     for _ in range(count):
-        sample_initial_state(root, cars, models)
-        total += rollout(model, cars, models, start, root.ego_v, steps, scratch, corners)
+        rng = sample_initial_state(root, cars, models, rng)
+        value, rng = rollout(model, cars, models, start, root.ego_v, steps, scratch, rng)
+        total += value
     return total / max(count, 1)

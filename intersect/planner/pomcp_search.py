@@ -58,6 +58,7 @@ from intersect.planner.model import (
     simulate,
     work_space,
 )
+from intersect.planner.rng import RngState, seeded, uniform
 
 EGO_S, EGO_V = 0, 1  # columns of Tree.node_ego
 
@@ -132,14 +133,15 @@ def add_child(tree: Tree, ha: int, depth: int, ego_s: float, ego_v: float, rewar
 
 
 @njit(cache=True, inline="always")
-def pick_child(tree: Tree, ha: int) -> int:
+def pick_child(tree: Tree, ha: int, rng: RngState) -> tuple[int, RngState]:
     """An existing child of ha, chosen in proportion to how often it was generated."""
-    pick = np.random.random() * tree.action_generated[ha]
+    u, rng = uniform(rng)
+    pick = u * tree.action_generated[ha]
     child = tree.action_first_child[ha]
     while True:
         pick -= tree.node_generated[child]
         if pick < 0.0 or tree.node_next_sibling[child] == NO_NODE:
-            return child
+            return child, rng
         child = tree.node_next_sibling[child]
 
 
@@ -159,7 +161,7 @@ def back_up(tree: Tree, nodes: np.ndarray, actions: np.ndarray, rewards: np.ndar
 
 @njit(cache=True)
 def select_action(node_visits: np.ndarray, action_visits: np.ndarray, action_value: np.ndarray, h: int,
-                  n_actions: int, exploration: float) -> int:
+                  n_actions: int, exploration: float, rng: RngState) -> tuple[int, RngState]:
     """UCB1 at node h with the node's own visit count; untried actions first, in random order.
 
     It takes the three arrays of the tree it reads, not the tree: numba reference-counts every
@@ -171,11 +173,12 @@ def select_action(node_visits: np.ndarray, action_visits: np.ndarray, action_val
         if action_visits[base + a] == 0:
             untried += 1
     if untried > 0:
-        pick = int(np.random.random() * untried)
+        u, rng = uniform(rng)
+        pick = int(u * untried)
         for a in range(n_actions):
             if action_visits[base + a] == 0:
                 if pick == 0:
-                    return a
+                    return a, rng
                 pick -= 1
     log_n = math.log(node_visits[h])
     best_a = 0
@@ -186,13 +189,13 @@ def select_action(node_visits: np.ndarray, action_visits: np.ndarray, action_val
         if score > best:
             best = score
             best_a = a
-    return best_a
+    return best_a, rng
 
 
 @njit(cache=True)
 def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
     """Grow a tree of `budget.queries` queries from the belief `root` (see the module docstring)."""
-    np.random.seed(budget.seed)
+    rng = seeded(budget.seed)
     n_actions = model.actions.shape[0]
     n_cars = root.track_mean.shape[0]
     depth = budget.depth
@@ -201,37 +204,36 @@ def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
     cars = np.empty((n_cars, STATE_SIZE))
     models = np.empty(n_cars, dtype=np.int64)
     scratch = work_space(n_cars)
-    corners = np.empty((2, 4, 2))
     path_nodes = np.empty(depth + 1, dtype=np.int64)
     path_actions = np.empty(depth + 1, dtype=np.int64)
     path_rewards = np.empty(depth + 1)
     start = ego_pose(model.path, root.ego_s, model.ego_length)
 
     for _ in range(budget.queries):
-        sample_initial_state(root, cars, models)
+        rng = sample_initial_state(root, cars, models, rng)
         s, v = root.ego_s, root.ego_v
         h = 0
         d = 0
         steps = 0
         leaf_value = 0.0
         while d < depth:
-            a = select_action(tree.node_visits, tree.action_visits, tree.action_value, h, n_actions,
-                              budget.exploration)
+            a, rng = select_action(tree.node_visits, tree.action_visits, tree.action_value, h, n_actions,
+                                   budget.exploration, rng)
             ha = h * n_actions + a
             path_nodes[steps] = h
             path_actions[steps] = ha
             if tree.action_children[ha] <= budget.obs_k * tree.action_visits[ha] ** budget.obs_alpha:
                 # widen: a new observation child from this state
                 pose = ego_pose(model.path, s, model.ego_length) if d > 0 else start
-                pose, v, reward, terminal = simulate(model, cars, models, pose, v, 1, a, scratch, corners)
+                pose, v, reward, terminal, rng = simulate(model, cars, models, pose, v, 1, a, scratch, rng)
                 child = add_child(tree, ha, d + 1, pose.s, v, reward, terminal, cars, models)
-                observe(model, cars, tree.node_observation[child])
+                rng = observe(model, cars, tree.node_observation[child], rng)
                 path_rewards[steps] = reward
                 steps += 1
                 if not terminal:
-                    leaf_value = rollout(model, cars, models, pose, v, depth - (d + 1), scratch, corners)
+                    leaf_value, rng = rollout(model, cars, models, pose, v, depth - (d + 1), scratch, rng)
                 break
-            child = pick_child(tree, ha)
+            child, rng = pick_child(tree, ha, rng)
             path_rewards[steps] = tree.node_reward[child]
             steps += 1
             if tree.node_terminal[child]:

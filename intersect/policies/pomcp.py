@@ -15,7 +15,7 @@ from intersect.planner.pomcp_search import SearchTree, run_search
 from intersect.policies.base import Decision
 from intersect.state import Belief, Observation
 
-SEED_BOUND = 2**32  # numba's generator takes a 32-bit seed
+SEED_BOUND = 2**32  # numba's generator (pomcpow's) takes a 32-bit seed; pomcp's seeds keep the same range
 
 
 def search_tree(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
