@@ -616,7 +616,7 @@ def observation_weight(scene: Scene, cars: np.ndarray, observation: np.ndarray) 
     return math.exp(-0.5 * total)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # called at every rollout step: no call, no reference counting
 def time_to_path(scene: Scene, cars: np.ndarray, ego_s: float, passing_blocks: bool) -> float:
     """The paper's TTC (model.ttc_rollout_action) on lane coordinates, counting only the cars whose
     lanes the ego's remaining path enters (the right turn never meets the far lane): the least time
