@@ -57,10 +57,10 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
     accelerations = np.asarray(config.actions, float)
     before_junction = belief.ego.s <= path.s_entry
     gap = config.pomcpow.entry_gap
-    waits = np.inf
+    nearest = np.inf  # s: the courtesy rule's entry_time (inf where the rule is off or does not apply)
     if gap > 0.0 and before_junction:
-        waits = entry_time(scene, means, float(belief.ego.s))
-    allowed = accelerations <= 0.0 if waits < gap else None
+        nearest = entry_time(scene, means, float(belief.ego.s))
+    allowed = accelerations <= 0.0 if nearest < gap else None
     best = root.best_action(accelerations, config.pomcpow.tie_margin, config.pomcpow.tie_tolerance,
                             before_junction, allowed)
     info = {
@@ -76,7 +76,7 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
         "action_index": best,
     }
     if gap > 0.0:
-        info["entry_time"] = waits if np.isfinite(waits) else None
+        info["entry_time"] = nearest if np.isfinite(nearest) else None
         info["entry_held"] = allowed is not None
     return Decision(accel=float(config.actions[best]), info=info)
 
