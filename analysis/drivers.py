@@ -14,14 +14,18 @@ The fit, on the training runs: coordinate descent from FIT_START over a grid of 
 parameter (`GRID`: their desired speeds; when drivers start to yield, by which rule, where they
 stop; how often they revise their speed; IDM's accel, decel, tau, min_gap and the hardest braking),
 minimising the mean position error at the horizon (2.5 s) of the mean of `FIT_SAMPLES` sampled
-predictions (the same draws for every candidate); then the spread (the acceleration noise, and with
+predictions (the same draws for every candidate); then the spread (the acceleration noise; with
 the "follow" rule the mixture of yielding: whether each driver yields at all, and the spread of
-where), chosen so that the normalised estimation error squared (NEES, along the lane) of the
-sampled prediction at the horizon is calibrated: its mean nearest the expected 1 and its median
-nearest chi-square's 0.455, both on a log scale, at no more than 5% of the mean error. The held-out
-runs are then scored: mean error at the horizon and NEES, beside the IMM's own CV/CA prediction of
-the same cases (intersect.belief.predict_tracks) and the shipped defaults, with the error broken
-down by kind of case and step ahead.
+where; and the surprises while the ego is on the junction), chosen so that the sampled prediction
+at the horizon is calibrated in every kind of training traffic (each run directory on its own):
+the mean of its normalised estimation error squared (NEES, along the lane) nearest the expected 1,
+and the share of true positions outside the samples' central 90% nearest 10%, both on a log scale,
+for the worst-calibrated run, at no more than 5% of the mean error. Neither test assumes a shape:
+the prediction is a mixture (drivers who yield and who pass, surprises), so a Gaussian's median
+NEES (0.455) is not its expected one; the median is reported. The held-out runs are then scored:
+mean error at the horizon, NEES and coverage, beside the IMM's own CV/CA prediction of the same
+cases (intersect.belief.predict_tracks) and the shipped defaults, with the error broken down by
+kind of case and step ahead.
 """
 
 from __future__ import annotations
@@ -78,16 +82,21 @@ GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for 
     "tau": (0.8, 1.0, 1.2),
     "min_gap": (1.5, 2.5, 3.5),
 }
-# The spread, chosen last for calibration: white noise on the accelerations, and the mixture of
-# yielding (whether each driver yields at all, and where), drawn per sampled state.
-NOISE_GRID = (0.05, 0.1, 0.2, 0.3, 0.5)
-SPREAD_GRID = (0.0, 0.5, 1.0, 2.0)
+# The spread, chosen last for calibration: white noise on the accelerations, the mixture of
+# yielding (whether each driver yields at all, and where), and the surprises (probability, noise)
+# while the ego is on the junction, drawn per sampled state.
+NOISE_GRID = (0.05, 0.1, 0.2)
+SPREAD_GRID = (0.0, 1.0, 2.0, 3.0)
 YIELD_GRID = (1.0, 0.97, 0.9)
-CALIBRATION_CASES = 8000  # a random subset of the training cases, enough for the NEES's median and tail
+SURPRISE_GRID = ((0.0, 0.0), (0.05, 4.0), (0.1, 2.0), (0.1, 4.0), (0.2, 4.0))
+CALIBRATION_CASES = 1000  # per training run (a random subset): enough for the NEES's mean and the 90% coverage
 ACCURACY_KEPT = 1.05  # the spread may cost at most 5% of the mean error of the grid's most accurate point
-CHI2_1_MEDIAN = 0.455  # the median of a chi-square variable with one degree of freedom: a calibrated NEES's
+COVERED = 0.9  # the central share of the samples whose coverage of the truth is tested
 FIT_SAMPLES = 12
-SCORE_SAMPLES = 30
+# Samples per prediction when scoring: a mixture's variance needs more than a Gaussian's (POMCP
+# right-turn held out, the model of docs/pomcpow.md: mean NEES 20.9 from 30 samples, 11.7 from
+# 120, 11.5 from 400: with few draws a rare mode is often missed and the variance underestimated)
+SCORE_SAMPLES = 120
 
 
 class DriverFitError(RunError):
@@ -107,6 +116,7 @@ class Case:
     true_xy: np.ndarray  # (HORIZON, 2) the car's true position at each step ahead
     imm_xy: np.ndarray  # (HORIZON, 2) the IMM's CV/CA prediction of it
     kind: str  # one of KINDS
+    run: str = ""  # the run directory the recording is in (calibration is per run: per kind of traffic)
 
 
 def case_kind(scene: Scene, index: int, means: np.ndarray, ego_s: np.ndarray, stood_for_ego: bool) -> str:
@@ -157,7 +167,7 @@ def episode_cases(path: Path, every: float = 0.5) -> list[Case]:
             stood_for_ego = not stood.get(track.id, set()).isdisjoint(steps)
             cases.append(Case(scene, i, means, factors, ego_s, ego_v,
                               np.array([seen[track.id] for seen in truth]), imm[track.id][:HORIZON],
-                              case_kind(scene, i, means, ego_s, stood_for_ego)))
+                              case_kind(scene, i, means, ego_s, stood_for_ego), str(path.parent.parent)))
     return cases
 
 
@@ -216,15 +226,20 @@ def mean_error(cases: Sequence[Case], drivers: DriverModelConfig, samples: int =
 
 def sampled_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
                    seed: int = 0) -> dict[str, Any]:
-    """Mean error of the sampled prediction's mean at the horizon, its NEES along the lane, and the
-    mean error per kind of case."""
+    """Mean error of the sampled prediction's mean at the horizon; its NEES along the lane (mean
+    and median); the share of true positions outside the samples' central COVERED (`outside_90`,
+    calibrated: 0.1); and the mean error per kind of case."""
     predicted = sampled_u(cases, drivers, samples, seed)
     error = errors(cases, predicted)[:, -1]
-    nees = np.array([(true_u(case)[-1] - u[:, -1].mean()) ** 2 / max(u[:, -1].var(ddof=1), 1e-6)
-                     for case, u in zip(cases, predicted, strict=True)])
+    truth = np.array([true_u(case)[-1] for case in cases])
+    final = [u[:, -1] for u in predicted]
+    nees = np.array([(t - u.mean()) ** 2 / max(u.var(ddof=1), 1e-6) for t, u in zip(truth, final, strict=True)])
+    tail = (1.0 - COVERED) / 2.0
+    outside = np.array([not np.quantile(u, tail) <= t <= np.quantile(u, 1.0 - tail)
+                        for t, u in zip(truth, final, strict=True)])
     kinds = np.array([case.kind for case in cases])
     return {"mean_error_m": float(error.mean()), "nees": float(nees.mean()), "nees_median": float(np.median(nees)),
-            "cases": len(cases),
+            "outside_90": float(outside.mean()), "cases": len(cases),
             "by_kind": {kind: {"cases": int((kinds == kind).sum()), "mean_error_m": float(error[kinds == kind].mean())}
                         for kind in KINDS if (kinds == kind).any()}}
 
@@ -257,30 +272,47 @@ def breakdown(cases: Sequence[Case], models: dict[str, DriverModelConfig], seed:
 
 
 def miscalibration(scores: dict[str, Any]) -> float:
-    """How far the NEES is from a calibrated one's: |log mean / 1| + |log median / CHI2_1_MEDIAN|."""
-    return abs(math.log(max(scores["nees"], 1e-9))) + abs(math.log(max(scores["nees_median"], 1e-9) / CHI2_1_MEDIAN))
+    """How far a prediction is from calibrated: |log mean NEES / 1| + |log outside_90 / 0.1| (a
+    share outside of 0 counts as one case outside: the log needs a floor)."""
+    floor = 1.0 / max(scores["cases"], 1)
+    return (abs(math.log(max(scores["nees"], 1e-9)))
+            + abs(math.log(max(scores["outside_90"], floor) / (1.0 - COVERED))))
+
+
+SPREAD_FIELDS = ("accel_noise", "yield_prob", "yield_spread", "surprise_prob", "surprise_noise")
 
 
 def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
-    """The model with the spread (accel_noise, and under the "follow" rule yield_spread and
-    yield_prob) of the grid whose NEES is least miscalibrated on CALIBRATION_CASES of the cases,
-    among the points no more than ACCURACY_KEPT times as wrong as the most accurate one (a wide
-    mixture shifts the predictions' mean too), and the scores of every point tried."""
-    chosen = np.random.default_rng(0).permutation(len(cases))[:CALIBRATION_CASES]
-    subset = [cases[n] for n in sorted(chosen)]
+    """The model with the spread (SPREAD_FIELDS: accel_noise, the surprises and, under the "follow"
+    rule, yield_prob and yield_spread) of the grid that is best calibrated in its worst-calibrated
+    training run, on CALIBRATION_CASES of each run's cases, among the points no more than
+    ACCURACY_KEPT times as wrong (over all those cases) as the most accurate one (a wide mixture
+    shifts the predictions' mean too); and the scores of every point tried."""
+    rng = np.random.default_rng(0)
+    runs: dict[str, list[Case]] = {}
+    for case in cases:
+        runs.setdefault(case.run, []).append(case)
+    subsets = {run: [of[n] for n in sorted(rng.permutation(len(of))[:CALIBRATION_CASES])] for run, of in runs.items()}
     mixtures = ([(p, spread) for p in YIELD_GRID for spread in SPREAD_GRID] if drivers.yield_rule == "follow"
                 else [(drivers.yield_prob, drivers.yield_spread)])
     tried = []
     for noise in NOISE_GRID:
         for prob, spread in mixtures:
-            scores = sampled_scores(subset, replace(drivers, accel_noise=noise, yield_prob=prob, yield_spread=spread))
-            tried.append({"accel_noise": noise, "yield_prob": prob, "yield_spread": spread,
-                          "miscalibration": miscalibration(scores),
-                          **{k: scores[k] for k in ("mean_error_m", "nees", "nees_median")}})
+            for surprise_prob, surprise_noise in SURPRISE_GRID:
+                spread_of = dict(zip(SPREAD_FIELDS, (noise, prob, spread, surprise_prob, surprise_noise), strict=True))
+                model = replace(drivers, **spread_of)
+                per_run = {run: sampled_scores(subset, model) for run, subset in subsets.items()}
+                weights = np.array([len(subset) for subset in subsets.values()])
+                tried.append({**spread_of,
+                              "miscalibration": max(miscalibration(scores) for scores in per_run.values()),
+                              "mean_error_m": float(np.average([s["mean_error_m"] for s in per_run.values()],
+                                                               weights=weights)),
+                              "runs": {run: {k: scores[k] for k in ("mean_error_m", "nees", "nees_median",
+                                                                      "outside_90")}
+                                       for run, scores in per_run.items()}})
     accurate = ACCURACY_KEPT * min(t["mean_error_m"] for t in tried)
     best = min((t for t in tried if t["mean_error_m"] <= accurate), key=lambda t: t["miscalibration"])
-    return replace(drivers, accel_noise=best["accel_noise"], yield_prob=best["yield_prob"],
-                   yield_spread=best["yield_spread"]), tried
+    return replace(drivers, **{k: best[k] for k in SPREAD_FIELDS}), tried
 
 
 def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> tuple[DriverModelConfig,
@@ -294,6 +326,19 @@ def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> t
             drivers = replace(drivers, **{name: best})
             trace.append({"parameter": name, "value": best, "mean_error_m": best_error})
     return drivers, trace
+
+
+def per_run_scores(cases: Sequence[Case], drivers: DriverModelConfig) -> list[dict[str, Any]]:
+    """The fitted model's scores in each run directory on its own, beside the IMM's (rows for a table)."""
+    runs: dict[str, list[Case]] = {}
+    for case in cases:
+        runs.setdefault(case.run, []).append(case)
+    rows = []
+    for run, of in runs.items():
+        scores = sampled_scores(of, drivers, seed=1)
+        rows.append({"run": run, "cases": len(of), "imm_mean_error_m": round(imm_error(of), 3),
+                     **{k: round(scores[k], 3) for k in ("mean_error_m", "nees", "nees_median", "outside_90")}})
+    return rows
 
 
 def fit(train: Sequence[Path], holdout: Sequence[Path] = (), rounds: int = 2,
@@ -312,6 +357,7 @@ def fit(train: Sequence[Path], holdout: Sequence[Path] = (), rounds: int = 2,
         out["holdout"] = {**sampled_scores(held, drivers, seed=1), "imm_mean_error_m": imm_error(held),
                           "defaults": sampled_scores(held, DriverModelConfig(), seed=1)}
         out["holdout_breakdown"] = breakdown(held, {"defaults": DriverModelConfig(), "fitted": drivers})
+        out["holdout_runs"] = per_run_scores(held, drivers)
     return out
 
 

@@ -155,16 +155,17 @@ def fit_model(
                  f"at {result['horizon_s']} s")
         sys.stdout.write(_table(heldout_rows(result), title))
         sys.stdout.write(_table(result["holdout_breakdown"], "held out, mean error by kind of case and time ahead (m)"))
+        sys.stdout.write(_table(result["holdout_runs"], "held out, the fitted model in each run (outside_90: "
+                                                       "share of truths outside the samples' central 90%)"))
 
 
 def heldout_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
     """The held-out table of `fit-model`: the IMM's CV/CA, the shipped defaults, the fitted model."""
     held = result["holdout"]
     rows: list[dict[str, Any]] = [{"model": "IMM CV/CA", "mean_error_m": held["imm_mean_error_m"], "nees": "-",
-                                   "nees_median": "-"}]
+                                   "nees_median": "-", "outside_90": "-"}]
     for name, scores in (("driver model, shipped defaults", held["defaults"]), ("driver model, fitted", held)):
-        rows.append({"model": name, "mean_error_m": scores["mean_error_m"], "nees": scores["nees"],
-                     "nees_median": scores["nees_median"]})
+        rows.append({"model": name, **{k: scores[k] for k in ("mean_error_m", "nees", "nees_median", "outside_90")}})
     return rows
 
 

@@ -200,6 +200,13 @@ class DriverModelConfig:
     # ("follow") a driver that could only stop where it yields by braking harder than this goes on
     # (SUMO: a driver past the point where it can still stop, or already on the junction); 0: none
     yield_decel_limit: float = 0.0  # m/s^2
+    # A scale mixture of the noise while the ego is on the junction (where SUMO's drivers are least
+    # predictable: whether and when each reacts to it): each sampled driver is, with probability
+    # `surprise_prob`, one whose acceleration noise is then `surprise_noise` instead of accel_noise;
+    # drawn per sampled state. Heavy tails for the rare large misses (a driver that starts, stops or
+    # goes on metres from where the model has it) that one Gaussian spread cannot cover.
+    surprise_prob: float = 0.0
+    surprise_noise: float = 0.0  # m/s^2 per step
 
 
 @dataclass(frozen=True)

@@ -133,6 +133,8 @@ LIMITS: dict[str, Range] = {
     "pomcpow.drivers.desired_speed": positive(100.0, "m/s"),
     "pomcpow.drivers.desired_speed_dev": at_least(0.0, 50.0, "m/s"),
     "pomcpow.drivers.accel_noise": at_least(0.0, 20.0, "m/s^2"),
+    "pomcpow.drivers.surprise_prob": PROBABILITY,
+    "pomcpow.drivers.surprise_noise": at_least(0.0, 20.0, "m/s^2"),
     "pomcpow.drivers.commit_offset": Range(-50.0, 50.0, unit="m"),
     "pomcpow.drivers.conflict_offset": Range(-50.0, 50.0, unit="m"),
     "pomcpow.drivers.yield_margin": Range(-10.0, 100.0, unit="s"),

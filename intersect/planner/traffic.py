@@ -13,7 +13,8 @@ desired speed v0 drawn per particle; every planner step each driver picks its ID
   the ego's REMAINING path enters the lane, standing, `conflict_offset` metres nearer: SUMO's
   drivers yield to a foe already on the junction;
 
-plus white noise of `accel_noise` m/s^2, clamped to [-max_decel, accel]. The ego moves along its
+plus white noise of `accel_noise` m/s^2 (`surprise_noise` for the sampled surprises while the ego
+is on the junction), clamped to [-max_decel, accel]. The ego moves along its
 path by Eq. (1). Collisions are tested `substeps` times per step on the oriented rectangles (the
 world's 0.05 s at the defaults), so nothing passes through the ego between planner steps.
 
@@ -22,7 +23,7 @@ arrays on purpose: numba reference-counts every array of a struct at every call 
 and with the twenty arrays of a first version that counting was most of a step's cost. So the
 ego's poses along its path are one table on a uniform arc-length grid (`ego_table`), where it lies
 in each car's lane is one table on the same grid (`lanes`), and each car's constants one row of
-`cars`. A particle is the ego's (s, v) and a (cars, 4) array of [u, v, a, v0].
+`cars`. A particle is the ego's (s, v) and a (cars, CAR_SIZE) array of [u, v, a, v0, ...].
 """
 
 from __future__ import annotations
@@ -40,9 +41,11 @@ from intersect.planner.model import action_costs, rollout_action_indices, step_e
 from intersect.state import Belief
 
 # a car's columns in a particle: PHASE, steps until its driver next revises its acceleration;
-# SHIFT, how much further on than the model's conflict this driver yields to the ego (inf: it does not)
-U, V, A, V0, PHASE, SHIFT = range(6)
-CAR_SIZE = 6
+# SHIFT, how much further on than the model's conflict this driver yields to the ego (inf: it does not);
+# NOISE, the sd of the noise on its acceleration while the ego is on the junction (surprise_noise for
+# a surprise, else accel_noise)
+U, V, A, V0, PHASE, SHIFT, NOISE = range(7)
+CAR_SIZE = 7
 # columns of Scene.cars
 COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR, ENTER = range(9)
 # columns of Scene.ego_table, per grid point (the ego's front at that arc length)
@@ -75,6 +78,8 @@ class Scene(NamedTuple):
     idm_delta: float
     max_decel: float
     accel_noise: float
+    surprise_prob: float  # a sampled driver's probability of being a surprise (NOISE surprise_noise)
+    surprise_noise: float
     dt: float
     substeps: int
     v_max: float
@@ -204,7 +209,9 @@ def driver_fields(drivers: DriverModelConfig, s_entry: float) -> dict[str, float
     return {
         "idm_accel": drivers.accel, "idm_decel": drivers.decel, "idm_tau": drivers.tau,
         "idm_min_gap": drivers.min_gap, "idm_delta": drivers.delta, "max_decel": drivers.max_decel,
-        "accel_noise": drivers.accel_noise, "s_commit": float(s_entry + drivers.commit_offset),
+        "accel_noise": drivers.accel_noise,
+        "surprise_prob": float(drivers.surprise_prob), "surprise_noise": float(drivers.surprise_noise),
+        "s_commit": float(s_entry + drivers.commit_offset),
         "conflict_offset": float(drivers.conflict_offset), "yield_margin": float(drivers.yield_margin),
         "yield_follow": drivers.yield_rule == "follow", "clear_offset": float(drivers.clear_offset),
         "merge_offset": float(drivers.merge_offset), "yield_prob": float(drivers.yield_prob),
@@ -423,7 +430,7 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
                 cars[i, PHASE] -= 1.0
                 continue  # between revisions: the acceleration chosen last time
             cars[i, PHASE] = scene.reaction_steps - 1
-        accel += scene.accel_noise * np.random.standard_normal()
+        accel += (cars[i, NOISE] if committed else scene.accel_noise) * np.random.standard_normal()
         cars[i, A] = min(max(accel, -scene.max_decel), scene.idm_accel)
     return scene.politeness * imposed + scene.braking_cost * braking + scene.waiting_cost * waiting
 
@@ -574,11 +581,13 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
     model adds: a cruising follower's desired speed from IDM's equilibrium (a draw of the spread
     where none fits, or for a free car far slower than drivers go), the cap on desired speeds,
     each driver's steps to its next revision (uniform), whether it yields to the ego at all and
-    where (SHIFT). At the model's defaults nothing is added and nothing more is drawn."""
+    where (SHIFT), whether it is a surprise (NOISE). At the model's defaults nothing is added and
+    nothing more is drawn."""
     sample_cars(means, factors, desired[0], desired[1], out)
     for i in range(means.shape[0]):
         out[i, PHASE] = 0.0
         out[i, SHIFT] = 0.0
+        out[i, NOISE] = scene.accel_noise
         if scene.cruise_equilibrium and abs(means[i, 2]) < 0.3:
             # a follower wants what keeps it at its gap; a free car far slower than drivers go is
             # waiting (for the ego), not cruising: it wants a driver's speed (drawn, as one not seen)
@@ -595,6 +604,8 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
             out[i, SHIFT] = scene.yield_spread * np.random.standard_normal()
         if scene.yield_prob < 1.0 and np.random.random() >= scene.yield_prob:
             out[i, SHIFT] = math.inf
+        if scene.surprise_prob > 0.0 and np.random.random() < scene.surprise_prob:
+            out[i, NOISE] = scene.surprise_noise
 
 
 @njit(cache=True)
