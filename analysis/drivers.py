@@ -59,14 +59,16 @@ NEAR = 60.0  # m: cars farther from the junction's centre at the decision are no
 FOLLOWING = 50.0  # m: a car with its leader nearer than this (front to rear) is following
 KINDS = ("ego", "following", "free")
 # Where the descent starts: SUMO's own structure (its drivers' desired speeds capped at the
-# vType's maxSpeed, a follower's desired speed above its own, the junction leader rule of
-# MSVehicle::adaptToJunctionLeader, braking up to the emergency 9 m/s^2 for it) at the shipped IDM
-# values; the grid may take any of it back.
-FIT_START = DriverModelConfig(desired_cap=13.88, cruise_desired="equilibrium", yield_rule="follow",
+# vType's maxSpeed, a follower's desired speed above its own and a standing one's a driver's, the
+# junction leader rule of MSVehicle::adaptToJunctionLeader, braking up to the emergency 9 m/s^2 for
+# it) at the shipped IDM values; the grid may take any of it back.
+FIT_START = DriverModelConfig(desired_cap=13.88, cruise_desired="equilibrium", standing_desired="drawn",
+                              yield_rule="follow",
                               conflict_offset=-2.0, clear_offset=3.0, merge_offset=4.0, max_decel=9.0,
                               yield_decel_limit=9.0)
 GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for each parameter
     "cruise_desired": ("own", "equilibrium"),
+    "standing_desired": ("equilibrium", "drawn"),
     "desired_cap": (0.0, 13.88),
     "yield_rule": ("margin", "follow"),
     "clear_offset": (0.0, 1.0, 2.0, 3.0, 4.0, 5.0),

@@ -184,6 +184,10 @@ class DriverModelConfig:
     # A cruising car's desired speed: its own ("own"), or, behind a leader, the one at which IDM
     # keeps it cruising at that gap ("equilibrium": a follower held back by its leader wants more).
     cruise_desired: Literal["own", "equilibrium"] = "own"
+    # ("equilibrium") the desired speed of a car standing behind a leader that has moved off:
+    # IDM's equilibrium ("equilibrium": at a standstill, none, so it stays), or a driver's, drawn
+    # ("drawn": it waits for something else, the ego, and goes once that has gone)
+    standing_desired: Literal["equilibrium", "drawn"] = "equilibrium"
     reaction_steps: int = 1  # planner steps between a driver's revisions of its acceleration (SUMO: 0.5 s)
     # How a driver yields to the ego on the junction: "margin", as above; "follow", SUMO's junction
     # leader (traffic.junction_yield): behind the ego seen as a leader on the driver's lane, as far

@@ -78,6 +78,14 @@ def test_fit_model_writes_a_model_that_run_accepts(runs: tuple[list[Path], list[
     assert model["train"]["cases"] > 0 and model["holdout"]["cases"] > 0
     assert model["holdout"]["mean_error_m"] < model["holdout"]["imm_mean_error_m"]
     assert {row["kind"] for row in model["holdout_breakdown"]} >= {"ego", "all"}
+    # calibrated per run: every point tried is scored in each training run; held out, each run on its own
+    assert all(set(point["runs"]) == {str(d) for d in runs[0]} for point in model["calibration"])
+    assert [row["run"] for row in model["holdout_runs"]] == [str(d) for d in runs[1]]
+    # the chosen spread covers the held-out truths better than none at all
+    drivers = DriverModelConfig(**model["drivers"])
+    held = load_cases(episodes_of(runs[1]))
+    spreadless = replace(drivers, accel_noise=0.0, yield_prob=1.0, yield_spread=0.0, surprise_prob=0.0)
+    assert model["holdout"]["outside_90"] < sampled_scores(held, spreadless, seed=1)["outside_90"]
     overrides = load_toml(out)
     assert overrides and all(key.startswith("pomcpow.drivers.") for key in overrides)
     fitted = with_overrides(EpisodeConfig(policy="pomcpow"), overrides).validate()

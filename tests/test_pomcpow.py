@@ -202,7 +202,8 @@ def imagined(belief: Belief, path: EgoPath, config: EpisodeConfig, ego_s: np.nda
 def test_a_cruising_follower_keeps_its_gap_when_its_desired_speed_comes_from_equilibrium(
         config: EpisodeConfig) -> None:
     """A follower cruising at its leader's speed 20 m behind it: with its own speed as its desired
-    speed IDM brakes it (the shipped model's error on queues); with IDM's equilibrium it cruises on."""
+    speed IDM brakes it (the shipped model's error on queues); with IDM's equilibrium it cruises on.
+    A standing car, free or behind a leader that has moved off, waits and then goes."""
     right = turn_path("right")
     belief = belief_with(right, config, car_track("lead", -80.0, "east", 11.0, accel_sigma=0.05),
                          car_track("follow", -105.0, "east", 11.0, accel_sigma=0.05))
@@ -215,6 +216,13 @@ def test_a_cruising_follower_keeps_its_gap_when_its_desired_speed_comes_from_equ
     waiting = belief_with(right, config, car_track("wait", -60.0, "east", 0.0, accel_sigma=0.05))
     assert imagined(waiting, right, sumo_like(config, cruise_desired="own"), still, still)[0, -1, 0] < -60.0 + 1.5
     assert imagined(waiting, right, sumo_like(config), still, still)[0, -1, 0] > -60.0 + 5.0
+    # so is a follower standing well behind a leader that has moved off (standing_desired "drawn");
+    # with IDM's equilibrium (at a standstill: none) it stays
+    queue = belief_with(right, config, car_track("lead", -20.0, "east", 11.0, accel_sigma=0.05),
+                        car_track("wait", -60.0, "east", 0.0, accel_sigma=0.05))
+    held = imagined(queue, right, sumo_like(config, standing_desired="equilibrium"), still, still)[0, -1, 1]
+    assert held < -60.0 + 1.5
+    assert imagined(queue, right, sumo_like(config), still, still)[0, -1, 1] > -60.0 + 5.0
 
 
 def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:
@@ -298,6 +306,24 @@ def test_drivers_yield_by_the_follow_rule_and_its_mixture(config: EpisodeConfig)
     assert blind[-1] > -30.0 + 10.0 * 3.0 - 0.5
     spread = imagined(belief, left, sumo_like(config, yield_spread=1.0), standing_s, standing_v, samples=40)
     assert 0.3 < spread[:, -1, 0].std() < 3.0
+
+
+def test_surprises_spread_the_drivers_only_while_the_ego_is_on_the_junction(config: EpisodeConfig) -> None:
+    """Left turn, an eastbound car 60 m out at 10 m/s, no noise but the surprises': with the ego at
+    the stop line every sample is the noise-free prediction; with it standing on the junction about
+    half the drivers (surprise_prob 0.5) are surprises, spread, and the rest the noise-free one."""
+    left = turn_path("left")
+    belief = belief_with(left, config, car_track("e", -60.0, "east", 10.0))
+    surprising = sumo_like(config, surprise_prob=0.5, surprise_noise=2.0)
+    for s, on_junction in ((0.0, False), (3.0, True)):
+        ego_s, ego_v = np.full(11, s), np.zeros(11)
+        quiet = imagined(belief, left, sumo_like(config), ego_s, ego_v)[0, -1, 0]
+        final = imagined(belief, left, surprising, ego_s, ego_v, samples=200)[:, -1, 0]
+        surprised = np.abs(final - quiet) > 1e-9
+        if on_junction:
+            assert 0.35 < surprised.mean() < 0.65 and final[surprised].std() > 0.3
+        else:
+            assert not surprised.any()
 
 
 def test_drivers_revise_their_acceleration_every_reaction_steps(config: EpisodeConfig) -> None:

@@ -54,6 +54,7 @@ BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: 
 SAME_LANE_COS = 0.9  # cos of the largest heading difference of two cars in one lane
 FOLLOW_COS = 0.7  # the ego's body counts as a moving leader when aligned with the lane this well
 NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
+STANDING = 0.5  # m/s: a car slower than this stands (DriverModelConfig.standing_desired)
 GRID = 0.1  # m between the tables' arc lengths
 
 
@@ -100,6 +101,7 @@ class Scene(NamedTuple):
     yield_decel_limit: float  # m/s^2: a driver that cannot stop where it yields braking this hard goes on (0: none)
     desired_cap: float  # m/s (0: none)
     cruise_equilibrium: bool  # a cruising follower's desired speed from IDM's equilibrium
+    standing_drawn: bool  # ... but a standing one's drawn (DriverModelConfig.standing_desired "drawn")
     reaction_steps: int
     collision: float
     crossing: float
@@ -218,6 +220,7 @@ def driver_fields(drivers: DriverModelConfig, s_entry: float) -> dict[str, float
         "yield_spread": float(drivers.yield_spread), "yield_decel_limit": float(drivers.yield_decel_limit),
         "desired_cap": float(drivers.desired_cap),
         "cruise_equilibrium": drivers.cruise_desired == "equilibrium",
+        "standing_drawn": drivers.standing_desired == "drawn",
         "reaction_steps": int(drivers.reaction_steps)}
 
 
@@ -590,8 +593,12 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
         out[i, NOISE] = scene.accel_noise
         if scene.cruise_equilibrium and abs(means[i, 2]) < 0.3:
             # a follower wants what keeps it at its gap; a free car far slower than drivers go is
-            # waiting (for the ego), not cruising: it wants a driver's speed (drawn, as one not seen)
+            # waiting (for the ego), not cruising: it wants a driver's speed (drawn, as one not seen);
+            # with standing_drawn so does a standing follower (at a standstill IDM's equilibrium
+            # holds at any gap, so the equilibrium desired speed says nothing)
             v0 = equilibrium_desired(scene, out, i) if scene.cars[i, LEADER] >= 0 else math.inf
+            if scene.standing_drawn and out[i, V] < STANDING:
+                v0 = math.inf
             if v0 == math.inf and (scene.cars[i, LEADER] >= 0 or out[i, V] < desired[0] - 3.0 * desired[1]):
                 v0 = desired[0] + desired[1] * np.random.standard_normal()
             if v0 < math.inf:
