@@ -20,7 +20,9 @@ where; and the surprises while the ego is on the junction), chosen so that the s
 at the horizon is calibrated in every kind of training traffic (each run directory on its own):
 the mean of its normalised estimation error squared (NEES, along the lane) nearest the expected 1,
 and the share of true positions outside the samples' central 90% nearest 10%, both on a log scale,
-for the worst-calibrated run, at no more than 5% of the mean error. Neither test assumes a shape:
+for the worst-calibrated run, among the spreads whose mean error in every run stays within the
+bound the prediction is held to (0.5 m at 2.5 s) or within 5% of that run's best, whichever is
+looser (a wide mixture shifts the predictions' mean too). Neither test assumes a shape:
 the prediction is a mixture (drivers who yield and who pass, surprises), so a Gaussian's median
 NEES (0.455) is not its expected one; the median is reported. The held-out runs are then scored:
 mean error at the horizon, NEES and coverage, beside the IMM's own CV/CA prediction of the same
@@ -91,8 +93,9 @@ NOISE_GRID = (0.05, 0.1, 0.2)
 SPREAD_GRID = (0.0, 1.0, 2.0, 3.0)
 YIELD_GRID = (1.0, 0.97, 0.9)
 SURPRISE_GRID = ((0.0, 0.0), (0.05, 4.0), (0.1, 2.0), (0.1, 4.0), (0.2, 4.0))
-CALIBRATION_CASES = 1000  # per training run (a random subset): enough for the NEES's mean and the 90% coverage
-ACCURACY_KEPT = 1.05  # the spread may cost at most 5% of the mean error of the grid's most accurate point
+CALIBRATION_CASES = 2000  # per training run (a random subset): the NEES's mean needs its tail
+ERROR_BOUND = 0.5  # m at the horizon: the spread may cost accuracy in a run up to this bound ...
+ACCURACY_KEPT = 1.05  # ... or up to 5% over the run's most accurate point, whichever is looser
 COVERED = 0.9  # the central share of the samples whose coverage of the truth is tested
 FIT_SAMPLES = 12
 # Samples per prediction when scoring: a mixture's variance needs more than a Gaussian's (POMCP
@@ -287,9 +290,9 @@ SPREAD_FIELDS = ("accel_noise", "yield_prob", "yield_spread", "surprise_prob", "
 def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
     """The model with the spread (SPREAD_FIELDS: accel_noise, the surprises and, under the "follow"
     rule, yield_prob and yield_spread) of the grid that is best calibrated in its worst-calibrated
-    training run, on CALIBRATION_CASES of each run's cases, among the points no more than
-    ACCURACY_KEPT times as wrong (over all those cases) as the most accurate one (a wide mixture
-    shifts the predictions' mean too); and the scores of every point tried."""
+    training run, on CALIBRATION_CASES of each run's cases, among the points whose mean error in
+    every run is within ERROR_BOUND or ACCURACY_KEPT times the run's best (the looser; if no point
+    is, within ACCURACY_KEPT times the best over all runs); and the scores of every point tried."""
     rng = np.random.default_rng(0)
     runs: dict[str, list[Case]] = {}
     for case in cases:
@@ -312,8 +315,11 @@ def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[Drive
                               "runs": {run: {k: scores[k] for k in ("mean_error_m", "nees", "nees_median",
                                                                       "outside_90")}
                                        for run, scores in per_run.items()}})
-    accurate = ACCURACY_KEPT * min(t["mean_error_m"] for t in tried)
-    best = min((t for t in tried if t["mean_error_m"] <= accurate), key=lambda t: t["miscalibration"])
+    bound = {run: max(ERROR_BOUND, ACCURACY_KEPT * min(t["runs"][run]["mean_error_m"] for t in tried))
+             for run in subsets}
+    accurate = ([t for t in tried if all(t["runs"][run]["mean_error_m"] <= bound[run] for run in subsets)]
+                or [t for t in tried if t["mean_error_m"] <= ACCURACY_KEPT * min(u["mean_error_m"] for u in tried)])
+    best = min(accurate, key=lambda t: t["miscalibration"])
     return replace(drivers, **{k: best[k] for k in SPREAD_FIELDS}), tried
 
 
