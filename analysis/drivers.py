@@ -122,6 +122,7 @@ class Case:
     imm_xy: np.ndarray  # (HORIZON, 2) the IMM's CV/CA prediction of it
     kind: str  # one of KINDS
     run: str = ""  # the run directory the recording is in (calibration is per run: per kind of traffic)
+    episode: str = ""  # the recording's file name in its run
 
 
 def case_kind(scene: Scene, index: int, means: np.ndarray, ego_s: np.ndarray, stood_for_ego: bool) -> str:
@@ -172,7 +173,7 @@ def episode_cases(path: Path, every: float = 0.5) -> list[Case]:
             stood_for_ego = not stood.get(track.id, set()).isdisjoint(steps)
             cases.append(Case(scene, i, means, factors, ego_s, ego_v,
                               np.array([seen[track.id] for seen in truth]), imm[track.id][:HORIZON],
-                              case_kind(scene, i, means, ego_s, stood_for_ego), str(path.parent.parent)))
+                              case_kind(scene, i, means, ego_s, stood_for_ego), str(path.parent.parent), path.name))
     return cases
 
 
@@ -229,24 +230,49 @@ def mean_error(cases: Sequence[Case], drivers: DriverModelConfig, samples: int =
     return float(errors(cases, sampled_u(cases, drivers, samples, seed))[:, -1].mean())
 
 
+def case_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
+                seed: int = 0) -> dict[str, np.ndarray]:
+    """Per case, at the horizon: the error of the sampled prediction's mean, its NEES along the lane,
+    and whether the true position lies outside the samples' central COVERED."""
+    predicted = sampled_u(cases, drivers, samples, seed)
+    truth = np.array([true_u(case)[-1] for case in cases])
+    final = [u[:, -1] for u in predicted]
+    tail = (1.0 - COVERED) / 2.0
+    return {"error": errors(cases, predicted)[:, -1],
+            "nees": np.array([(t - u.mean()) ** 2 / max(u.var(ddof=1), 1e-6)
+                              for t, u in zip(truth, final, strict=True)]),
+            "outside": np.array([not np.quantile(u, tail) <= t <= np.quantile(u, 1.0 - tail)
+                                 for t, u in zip(truth, final, strict=True)])}
+
+
 def sampled_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
                    seed: int = 0) -> dict[str, Any]:
     """Mean error of the sampled prediction's mean at the horizon; its NEES along the lane (mean
     and median); the share of true positions outside the samples' central COVERED (`outside_90`,
     calibrated: 0.1); and the mean error per kind of case."""
-    predicted = sampled_u(cases, drivers, samples, seed)
-    error = errors(cases, predicted)[:, -1]
-    truth = np.array([true_u(case)[-1] for case in cases])
-    final = [u[:, -1] for u in predicted]
-    nees = np.array([(t - u.mean()) ** 2 / max(u.var(ddof=1), 1e-6) for t, u in zip(truth, final, strict=True)])
-    tail = (1.0 - COVERED) / 2.0
-    outside = np.array([not np.quantile(u, tail) <= t <= np.quantile(u, 1.0 - tail)
-                        for t, u in zip(truth, final, strict=True)])
+    scores = case_scores(cases, drivers, samples, seed)
+    error, nees = scores["error"], scores["nees"]
     kinds = np.array([case.kind for case in cases])
     return {"mean_error_m": float(error.mean()), "nees": float(nees.mean()), "nees_median": float(np.median(nees)),
-            "outside_90": float(outside.mean()), "cases": len(cases),
+            "outside_90": float(scores["outside"].mean()), "cases": len(cases),
             "by_kind": {kind: {"cases": int((kinds == kind).sum()), "mean_error_m": float(error[kinds == kind].mean())}
                         for kind in KINDS if (kinds == kind).any()}}
+
+
+def episode_interval(cases: Sequence[Case], values: np.ndarray, seed: int = 0, resamples: int = 2000,
+                     level: float = 0.95) -> tuple[float, float]:
+    """A bootstrap interval of the mean of per-case values, resampling episodes (a recording's
+    cases share its traffic and are not independent). By hand: a cluster bootstrap of a ratio,
+    which scipy.stats.bootstrap (one observation per draw) does not do."""
+    episodes: dict[tuple[str, str], list[int]] = {}
+    for n, case in enumerate(cases):
+        episodes.setdefault((case.run, case.episode), []).append(n)
+    sums = np.array([values[rows].sum() for rows in episodes.values()])
+    counts = np.array([len(rows) for rows in episodes.values()])
+    draws = np.random.default_rng(seed).integers(0, len(sums), (resamples, len(sums)))
+    means = sums[draws].sum(axis=1) / counts[draws].sum(axis=1)
+    low, high = np.quantile(means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return float(low), float(high)
 
 
 def imm_errors(cases: Sequence[Case]) -> np.ndarray:
@@ -337,15 +363,20 @@ def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> t
 
 
 def per_run_scores(cases: Sequence[Case], drivers: DriverModelConfig) -> list[dict[str, Any]]:
-    """The fitted model's scores in each run directory on its own, beside the IMM's (rows for a table)."""
+    """The model's scores in each run directory on its own, beside the IMM's, with the NEES mean's
+    95% interval over the run's episodes (rows for a table)."""
     runs: dict[str, list[Case]] = {}
     for case in cases:
         runs.setdefault(case.run, []).append(case)
     rows = []
     for run, of in runs.items():
-        scores = sampled_scores(of, drivers, seed=1)
+        scores = case_scores(of, drivers, seed=1)
+        low, high = episode_interval(of, scores["nees"])
         rows.append({"run": run, "cases": len(of), "imm_mean_error_m": round(imm_error(of), 3),
-                     **{k: round(scores[k], 3) for k in ("mean_error_m", "nees", "nees_median", "outside_90")}})
+                     "mean_error_m": round(float(scores["error"].mean()), 3),
+                     "nees": round(float(scores["nees"].mean()), 3), "nees_95": [round(low, 3), round(high, 3)],
+                     "nees_median": round(float(np.median(scores["nees"])), 3),
+                     "outside_90": round(float(scores["outside"].mean()), 3)})
     return rows
 
 

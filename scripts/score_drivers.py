@@ -1,6 +1,7 @@
 """Score driver models on held-out recordings: the shipped defaults, a fitted model (JSON from
 `intersect fit-model`) and the IMM's own CV/CA prediction, on the same cases (analysis.drivers),
-over all the directories together and, with --per-dir, for each one.
+over all the directories together and, with --per-dir, for each one (with the fitted model's NEES
+interval over each run's episodes).
 
 Usage: python scripts/score_drivers.py MODEL.json DIR... [--limit N] [--per-dir]   (N episodes per directory)
 """
@@ -13,7 +14,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from analysis.drivers import Case, imm_error, load_cases, sampled_scores
+from analysis.drivers import Case, imm_error, load_cases, per_run_scores, sampled_scores
 from intersect.config import DriverModelConfig
 
 
@@ -39,6 +40,7 @@ def main() -> None:
                                               for d in args.dirs), **scores(cases, fitted)}
     if args.per_dir:
         report["per_dir"] = {str(d): scores(per_dir[d], fitted) for d in args.dirs}
+        report["fitted_per_run"] = per_run_scores(cases, fitted)
     print(json.dumps(report))
 
 

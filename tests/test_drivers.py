@@ -7,12 +7,13 @@ import json
 from dataclasses import fields, replace
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 import pytest
 from typer.testing import CliRunner
 
 from analysis.aggregate import group_columns, with_defaults
-from analysis.drivers import FIT_START, descend, imm_error, load_cases, mean_error, sampled_scores
+from analysis.drivers import FIT_START, descend, episode_interval, imm_error, load_cases, mean_error, sampled_scores
 from cli.main import app
 from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, to_dict, with_overrides
 from recordings.run import RunDirectory
@@ -49,6 +50,19 @@ def test_the_fitted_driver_model_beats_cv_ca_on_held_out_reactive_traffic(
     assert mean_error(held, fitted) < mean_error(held, DriverModelConfig())
     ego = [case for case in held if case.kind == "ego"]
     assert sampled_scores(ego, fitted)["mean_error_m"] < imm_error(ego)
+
+
+def test_the_nees_interval_resamples_episodes_not_cases(runs: tuple[list[Path], list[Path]]) -> None:
+    """episode_interval on the held-out cases: a value constant over cases has no spread; one that
+    differs only between episodes spreads as its episodes do, however many cases each holds."""
+    held = load_cases(episodes_of(runs[1]))
+    assert episode_interval(held, np.ones(len(held))) == (1.0, 1.0)
+    episodes = sorted({(case.run, case.episode) for case in held})
+    assert len(episodes) == 2
+    by_episode = np.array([float(episodes.index((case.run, case.episode))) for case in held])
+    low, high = episode_interval(held, by_episode)
+    share = by_episode.mean()  # the cases' share in the second episode
+    assert low < share < high and low <= 0.05 * share + 1e-9 and high >= 1.0 - 0.05 * (1.0 - share) - 1e-9
 
 
 def test_every_driver_field_is_recorded_and_an_older_recording_reads_as_the_default() -> None:
