@@ -232,13 +232,16 @@ def mean_error(cases: Sequence[Case], drivers: DriverModelConfig, samples: int =
 
 def case_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
                 seed: int = 0) -> dict[str, np.ndarray]:
-    """Per case, at the horizon: the error of the sampled prediction's mean, its NEES along the lane,
-    and whether the true position lies outside the samples' central COVERED."""
+    """Per case, at the horizon: the error of the sampled prediction's mean, its miss along the lane
+    (truth less mean) and spread (sd), its NEES, and whether the true position lies outside the
+    samples' central COVERED."""
     predicted = sampled_u(cases, drivers, samples, seed)
     truth = np.array([true_u(case)[-1] for case in cases])
     final = [u[:, -1] for u in predicted]
     tail = (1.0 - COVERED) / 2.0
     return {"error": errors(cases, predicted)[:, -1],
+            "miss": np.array([t - u.mean() for t, u in zip(truth, final, strict=True)]),
+            "spread": np.array([u.std(ddof=1) for u in final]),
             "nees": np.array([(t - u.mean()) ** 2 / max(u.var(ddof=1), 1e-6)
                               for t, u in zip(truth, final, strict=True)]),
             "outside": np.array([not np.quantile(u, tail) <= t <= np.quantile(u, 1.0 - tail)
