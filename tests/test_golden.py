@@ -66,9 +66,11 @@ def test_the_content_digest_sees_content_and_ignores_the_clock(produced: dict[st
     assert mcap_content(tmp_path / "moved.mcap") != original
 
 
-def test_a_key_left_out_of_the_content_is_one_added_to_the_config(produced_at: Path, tmp_path: Path) -> None:
+def test_a_key_left_out_of_the_content_is_one_added_to_the_config(produced: dict[str, str], produced_at: Path,
+                                                                  tmp_path: Path) -> None:
     """`--check KEY`: a recording whose config gained a field reads as the same content once that
-    key is left out, and as different content otherwise."""
+    key is left out, and as different content otherwise. (`produced` records the episodes: under
+    xdist this test may be the first of its module on a worker.)"""
     episode = produced_at / "ttc-left" / "episodes" / "ep-00000.mcap"
     with open(episode, "rb") as f:
         config = json.loads(next(dict(m.metadata) for m in make_reader(f).iter_metadata()
