@@ -3,7 +3,8 @@
 over all the directories together and, with --per-dir, for each one (with the fitted model's NEES
 interval over each run's episodes).
 
-Usage: python scripts/score_drivers.py MODEL.json DIR... [--limit N] [--per-dir]   (N episodes per directory)
+Usage: python scripts/score_drivers.py MODEL.json DIR... [--limit N] [--per-dir] [--samples K]
+(N episodes per directory, K draws per prediction)
 """
 
 from __future__ import annotations
@@ -14,14 +15,14 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from analysis.drivers import Case, imm_error, load_cases, per_run_scores, sampled_scores
+from analysis.drivers import SCORE_SAMPLES, Case, imm_error, load_cases, per_run_scores, sampled_scores
 from intersect.config import DriverModelConfig
 
 
-def scores(cases: list[Case], fitted: DriverModelConfig) -> dict[str, Any]:
+def scores(cases: list[Case], fitted: DriverModelConfig, samples: int = SCORE_SAMPLES) -> dict[str, Any]:
     return {"cases": len(cases), "imm_mean_error_m": imm_error(cases),
-            "defaults": sampled_scores(cases, DriverModelConfig(), seed=1),
-            "fitted": sampled_scores(cases, fitted, seed=1)}
+            "defaults": sampled_scores(cases, DriverModelConfig(), samples, seed=1),
+            "fitted": sampled_scores(cases, fitted, samples, seed=1)}
 
 
 def main() -> None:
@@ -30,6 +31,7 @@ def main() -> None:
     parser.add_argument("dirs", type=Path, nargs="+")
     parser.add_argument("--limit", type=int, default=100)
     parser.add_argument("--per-dir", action="store_true", help="Also score each directory on its own")
+    parser.add_argument("--samples", type=int, default=SCORE_SAMPLES, help="Draws per prediction")
     args = parser.parse_args()
     names = {f.name for f in fields(DriverModelConfig)}
     fitted = DriverModelConfig(**{k: v for k, v in json.loads(args.model.read_text())["drivers"].items()
@@ -37,9 +39,9 @@ def main() -> None:
     per_dir = {d: load_cases(sorted((d / "episodes").glob("*.mcap"))[:args.limit]) for d in args.dirs}
     cases = [case for d in args.dirs for case in per_dir[d]]
     report: dict[str, Any] = {"episodes": sum(min(len(list((d / "episodes").glob("*.mcap"))), args.limit)
-                                              for d in args.dirs), **scores(cases, fitted)}
+                                              for d in args.dirs), **scores(cases, fitted, args.samples)}
     if args.per_dir:
-        report["per_dir"] = {str(d): scores(per_dir[d], fitted) for d in args.dirs}
+        report["per_dir"] = {str(d): scores(per_dir[d], fitted, args.samples) for d in args.dirs}
         report["fitted_per_run"] = per_run_scores(cases, fitted)
     print(json.dumps(report))
 
