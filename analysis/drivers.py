@@ -93,6 +93,7 @@ NOISE_GRID = (0.05, 0.1, 0.2)
 SPREAD_GRID = (0.0, 1.0, 2.0, 3.0)
 YIELD_GRID = (1.0, 0.97, 0.9)
 SURPRISE_GRID = ((0.0, 0.0), (0.05, 4.0), (0.1, 2.0), (0.1, 4.0), (0.2, 4.0))
+SPREAD_FIELDS = ("accel_noise", "yield_prob", "yield_spread", "surprise_prob", "surprise_noise")
 CALIBRATION_CASES = 2000  # per training run (a random subset): the NEES's mean needs its tail
 ERROR_BOUND = 0.5  # m at the horizon: the spread may cost accuracy in a run up to this bound ...
 ACCURACY_KEPT = 1.05  # ... or up to 5% over the run's most accurate point, whichever is looser
@@ -121,8 +122,8 @@ class Case:
     true_xy: np.ndarray  # (HORIZON, 2) the car's true position at each step ahead
     imm_xy: np.ndarray  # (HORIZON, 2) the IMM's CV/CA prediction of it
     kind: str  # one of KINDS
-    run: str = ""  # the run directory the recording is in (calibration is per run: per kind of traffic)
-    episode: str = ""  # the recording's file name in its run
+    run: str  # the run directory the recording is in (calibration is per run: per kind of traffic)
+    episode: str  # the recording's file name in its run
 
 
 def case_kind(scene: Scene, index: int, means: np.ndarray, ego_s: np.ndarray, stood_for_ego: bool) -> str:
@@ -238,14 +239,12 @@ def case_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int 
     predicted = sampled_u(cases, drivers, samples, seed)
     truth = np.array([true_u(case)[-1] for case in cases])
     final = [u[:, -1] for u in predicted]
+    miss = truth - np.array([u.mean() for u in final])
+    variance = np.array([u.var(ddof=1) for u in final])
     tail = (1.0 - COVERED) / 2.0
-    return {"error": errors(cases, predicted)[:, -1],
-            "miss": np.array([t - u.mean() for t, u in zip(truth, final, strict=True)]),
-            "spread": np.array([u.std(ddof=1) for u in final]),
-            "nees": np.array([(t - u.mean()) ** 2 / max(u.var(ddof=1), 1e-6)
-                              for t, u in zip(truth, final, strict=True)]),
-            "outside": np.array([not np.quantile(u, tail) <= t <= np.quantile(u, 1.0 - tail)
-                                 for t, u in zip(truth, final, strict=True)])}
+    low, high = np.array([np.quantile(u, [tail, 1.0 - tail]) for u in final]).T
+    return {"error": errors(cases, predicted)[:, -1], "miss": miss, "spread": np.sqrt(variance),
+            "nees": miss ** 2 / np.maximum(variance, 1e-6), "outside": (truth < low) | (truth > high)}
 
 
 def sampled_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
@@ -313,7 +312,12 @@ def miscalibration(scores: dict[str, Any]) -> float:
             + abs(math.log(max(scores["outside_90"], floor) / (1.0 - COVERED))))
 
 
-SPREAD_FIELDS = ("accel_noise", "yield_prob", "yield_spread", "surprise_prob", "surprise_noise")
+def by_run(cases: Sequence[Case]) -> dict[str, list[Case]]:
+    """The cases of each run directory, in order."""
+    runs: dict[str, list[Case]] = {}
+    for case in cases:
+        runs.setdefault(case.run, []).append(case)
+    return runs
 
 
 def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
@@ -323,10 +327,9 @@ def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[Drive
     every run is within ERROR_BOUND or ACCURACY_KEPT times the run's best (the looser; if no point
     is, within ACCURACY_KEPT times the best over all runs); and the scores of every point tried."""
     rng = np.random.default_rng(0)
-    runs: dict[str, list[Case]] = {}
-    for case in cases:
-        runs.setdefault(case.run, []).append(case)
-    subsets = {run: [of[n] for n in sorted(rng.permutation(len(of))[:CALIBRATION_CASES])] for run, of in runs.items()}
+    subsets = {run: [of[n] for n in sorted(rng.permutation(len(of))[:CALIBRATION_CASES])]
+               for run, of in by_run(cases).items()}
+    weights = np.array([len(subset) for subset in subsets.values()])
     mixtures = ([(p, spread) for p in YIELD_GRID for spread in SPREAD_GRID] if drivers.yield_rule == "follow"
                 else [(drivers.yield_prob, drivers.yield_spread)])
     tried = []
@@ -336,7 +339,6 @@ def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[Drive
                 spread_of = dict(zip(SPREAD_FIELDS, (noise, prob, spread, surprise_prob, surprise_noise), strict=True))
                 model = replace(drivers, **spread_of)
                 per_run = {run: sampled_scores(subset, model) for run, subset in subsets.items()}
-                weights = np.array([len(subset) for subset in subsets.values()])
                 tried.append({**spread_of,
                               "miscalibration": max(miscalibration(scores) for scores in per_run.values()),
                               "mean_error_m": float(np.average([s["mean_error_m"] for s in per_run.values()],
@@ -368,11 +370,8 @@ def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> t
 def per_run_scores(cases: Sequence[Case], drivers: DriverModelConfig) -> list[dict[str, Any]]:
     """The model's scores in each run directory on its own, beside the IMM's, with the NEES mean's
     95% interval over the run's episodes (rows for a table)."""
-    runs: dict[str, list[Case]] = {}
-    for case in cases:
-        runs.setdefault(case.run, []).append(case)
     rows = []
-    for run, of in runs.items():
+    for run, of in by_run(cases).items():
         scores = case_scores(of, drivers, seed=1)
         low, high = episode_interval(of, scores["nees"])
         rows.append({"run": run, "cases": len(of), "imm_mean_error_m": round(imm_error(of), 3),

@@ -8,14 +8,12 @@ Usage: python scripts/nees_tail.py MODEL.json DIR [--limit N] [--top K]   (N epi
 from __future__ import annotations
 
 import argparse
-import json
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 
 from analysis.drivers import case_scores, load_cases
-from intersect.config import DriverModelConfig
+from intersect.config import EpisodeConfig, load_toml, with_overrides
 
 
 def main() -> None:
@@ -25,9 +23,7 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=100)
     parser.add_argument("--top", type=int, default=12)
     args = parser.parse_args()
-    names = {f.name for f in fields(DriverModelConfig)}
-    drivers = DriverModelConfig(**{k: v for k, v in json.loads(args.model.read_text())["drivers"].items()
-                                   if k in names})
+    drivers = with_overrides(EpisodeConfig(), load_toml(args.model)).pomcpow.drivers
     cases = load_cases(sorted((args.dir / "episodes").glob("*.mcap"))[:args.limit])
     scores = case_scores(cases, drivers, seed=1)
     nees = scores["nees"]

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 from analysis.drivers import SCORE_SAMPLES, Case, imm_error, load_cases, per_run_scores, sampled_scores
-from intersect.config import DriverModelConfig
+from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, with_overrides
 
 
 def scores(cases: list[Case], fitted: DriverModelConfig, samples: int = SCORE_SAMPLES) -> dict[str, Any]:
@@ -33,9 +32,7 @@ def main() -> None:
     parser.add_argument("--per-dir", action="store_true", help="Also score each directory on its own")
     parser.add_argument("--samples", type=int, default=SCORE_SAMPLES, help="Draws per prediction")
     args = parser.parse_args()
-    names = {f.name for f in fields(DriverModelConfig)}
-    fitted = DriverModelConfig(**{k: v for k, v in json.loads(args.model.read_text())["drivers"].items()
-                                  if k in names})
+    fitted = with_overrides(EpisodeConfig(), load_toml(args.model)).pomcpow.drivers
     per_dir = {d: load_cases(sorted((d / "episodes").glob("*.mcap"))[:args.limit]) for d in args.dirs}
     cases = [case for d in args.dirs for case in per_dir[d]]
     report: dict[str, Any] = {"episodes": sum(min(len(list((d / "episodes").glob("*.mcap"))), args.limit)
