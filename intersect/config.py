@@ -45,7 +45,36 @@ class IDMConfig:
     length: float = 5.0  # m
     width: float = 1.8  # m
     reaction_time: float = 0.5  # s: SUMO actionStepLength, how often a driver revises its speed
-    ignore_junction_foe_prob: float = 0.0  # SUMO jmIgnoreJunctionFoeProb: blind to cars in the junction
+    # SUMO jmIgnoreJunctionFoeProb of every driver of the "idm" type: at each look, the probability
+    # of not seeing a car already on the junction. Kept for old recordings and configs; a mix of
+    # driver kinds is `world.kinds` (docs/drivers.md).
+    ignore_junction_foe_prob: float = 0.0
+
+
+KINDS: tuple[str, ...] = ("yielding", "blind", "distracted")  # driver kinds, in the order of every kind array
+
+
+@dataclass(frozen=True)
+class DriverKindsConfig:
+    """Beyond the paper: the mix of driver kinds on the main road (docs/drivers.md). Each arriving
+    driver's kind is drawn by SUMO (a vTypeDistribution, from the episode's SUMO seed): `yielding`
+    brakes for a car already on the junction (SUMO's default), `blind` never sees it
+    (jmIgnoreJunctionFoeProb = 1), `distracted` overlooks it at each look with probability
+    `distracted_ignore` (jmIgnoreJunctionFoeProb = distracted_ignore, SUMO draws it every action
+    step), so it yields, but late. The rest of the drivers yield. All zero: today's world exactly."""
+
+    blind: float = 0.0  # share of blind drivers
+    distracted: float = 0.0  # share of distracted drivers
+    distracted_ignore: float = 0.5  # a distracted driver's jmIgnoreJunctionFoeProb
+
+    def shares(self) -> tuple[float, ...]:
+        """The prior over KINDS: (yielding, blind, distracted)."""
+        return (1.0 - self.blind - self.distracted, self.blind, self.distracted)
+
+    @property
+    def mixed(self) -> bool:
+        """Whether any driver is of another kind than yielding (else the world is today's)."""
+        return self.blind > 0.0 or self.distracted > 0.0
 
 
 @dataclass(frozen=True)
@@ -65,6 +94,7 @@ class WorldConfig:
     ego_width: float = 1.8  # m
     ego_max_speed: float = 13.88  # m/s, ego speed is kept in [0, ego_max_speed]
     idm: IDMConfig = field(default_factory=IDMConfig)
+    kinds: DriverKindsConfig = field(default_factory=DriverKindsConfig)
 
 
 @dataclass(frozen=True)
@@ -94,6 +124,11 @@ class BeliefConfig:
     # does (a car braking at 4 m/s^2 from 10 m/s is "predicted" 20 m behind where it stops, 3.75 s
     # on). The IMM filter itself stays linear. False = the paper's linear CV/CA model.
     no_reversing: bool = False
+    # Beyond the paper: the belief over each driver's kind (intersect.kinds, docs/drivers.md), kept
+    # while the world's mix has drivers of another kind than yielding; prior: world.kinds' shares.
+    # Bayes on each car's measured acceleration against what each kind would do given the ego.
+    kind_sigma_a: float = 1.0  # m/s^2: spread of a driver's acceleration about its kind's model
+    kind_forgetting: float = 0.02  # per decision, the share of the posterior pulled back to the prior
 
 
 @dataclass(frozen=True)
@@ -259,6 +294,10 @@ class PomcpowConfig:
     tie_tolerance: float = 1.0
     # value beyond the horizon: the crossing reward, discounted to when full acceleration reaches it
     leaf_value: Literal["progress", "none"] = "progress"
+    # Beyond the paper (docs/drivers.md): each particle's drivers are of the kind drawn from their
+    # track's kind posterior (a blind driver does not yield to the ego). False: every driver yields
+    # (the ablation). Without a kind posterior (an all-yielding world) it makes no difference.
+    kind_belief: bool = True
     drivers: DriverModelConfig = field(default_factory=DriverModelConfig)
 
 

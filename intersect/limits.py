@@ -78,6 +78,9 @@ LIMITS: dict[str, Range] = {
     "world.idm.width": Range(0.5, 5.0, unit="m"),
     "world.idm.reaction_time": positive(10.0, "s"),
     "world.idm.ignore_junction_foe_prob": PROBABILITY,
+    "world.kinds.blind": PROBABILITY,
+    "world.kinds.distracted": PROBABILITY,
+    "world.kinds.distracted_ignore": PROBABILITY,
     "sensor.sigma_p": at_least(0.0, 100.0, "m"),
     "sensor.sigma_v": at_least(0.0, 100.0, "m/s"),
     "sensor.range": positive(10000.0, "m"),
@@ -89,6 +92,8 @@ LIMITS: dict[str, Range] = {
     "belief.sigma_v_cross": positive(100.0, "m/s"),
     "belief.horizons": at_least(1, 200, "steps"),
     "belief.prediction_dt": Range(0.01, 10.0, unit="s"),
+    "belief.kind_sigma_a": positive(100.0, "m/s^2"),
+    "belief.kind_forgetting": PROBABILITY,
     "ttc.threshold": positive(100.0, "s"),
     "ttc.consecutive": at_least(1, 1000, "decisions"),
     "ttc.period": positive(10.0, "s"),
@@ -228,7 +233,14 @@ def _decelerations(config: Any) -> Iterator[str]:
                "the emergency deceleration must be at least the comfortable one")
 
 
-RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _policy_period, _actions, _decelerations]
+def _kinds(config: Any) -> Iterator[str]:
+    kinds = config.world.kinds
+    if kinds.blind + kinds.distracted > 1.0 + 1e-9:
+        yield (f"world.kinds.blind={kinds.blind} and world.kinds.distracted={kinds.distracted} add up to more "
+               "than 1: the shares of the kinds (the rest yield) must sum to at most 1")
+
+
+RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _policy_period, _actions, _decelerations, _kinds]
 
 
 def problems(config: Any) -> Iterator[str]:

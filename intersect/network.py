@@ -14,7 +14,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from intersect.config import WorldConfig
+from intersect.config import KINDS, WorldConfig
 
 # Routes: main-road traffic goes straight through; the ego turns.
 ROUTES = {
@@ -86,26 +86,45 @@ def build_network(world: WorldConfig) -> Path:
     return target
 
 
+def _idm_vtype(world: WorldConfig, type_id: str, ignore_junction_foe: float) -> str:
+    idm = world.idm
+    return (f'  <vType id="{type_id}" carFollowModel="IDM" accel="{idm.accel}" decel="{idm.decel}" '
+            f'emergencyDecel="{idm.emergency_decel}" tau="{idm.tau}" minGap="{idm.min_gap}" '
+            f'delta="{idm.delta}" sigma="{idm.sigma}" speedFactor="{idm.speed_factor}" '
+            f'speedDev="{idm.speed_dev}" length="{idm.length}" width="{idm.width}" '
+            f'maxSpeed="{world.speed_limit}" actionStepLength="{idm.reaction_time}" '
+            f'jmIgnoreJunctionFoeProb="{ignore_junction_foe}"/>')
+
+
+def driver_types(world: WorldConfig) -> tuple[list[str], str]:
+    """The main-road drivers' vTypes and the type the flows draw from: one "idm" type in today's
+    world; with a mix of kinds (world.kinds) one vType per kind with a share, named by its kind,
+    and a vTypeDistribution "drivers" over them (SUMO draws each vehicle's type on insertion)."""
+    kinds = world.kinds
+    if not kinds.mixed:
+        return [_idm_vtype(world, "idm", world.idm.ignore_junction_foe_prob)], "idm"
+    ignore = {"yielding": world.idm.ignore_junction_foe_prob, "blind": 1.0, "distracted": kinds.distracted_ignore}
+    present = [(kind, share) for kind, share in zip(KINDS, kinds.shares(), strict=True) if share > 0.0]
+    rows = [_idm_vtype(world, kind, ignore[kind]) for kind, _ in present]
+    rows.append(f'  <vTypeDistribution id="drivers" vTypes="{" ".join(k for k, _ in present)}" '
+                f'probabilities="{" ".join(repr(float(p)) for _, p in present)}"/>')
+    return rows, "drivers"
+
+
 def routes_xml(world: WorldConfig) -> str:
     """Vehicle types and the two main-road flows; the ego is added at run time.
 
     `world.density` is the probability that a vehicle enters the main road per second in total,
     split evenly over the two directions (the paper: "a vehicle going through the intersection")."""
-    idm = world.idm
-    rows = ['<routes>',
-            f'  <vType id="idm" carFollowModel="IDM" accel="{idm.accel}" decel="{idm.decel}" '
-            f'emergencyDecel="{idm.emergency_decel}" tau="{idm.tau}" minGap="{idm.min_gap}" '
-            f'delta="{idm.delta}" sigma="{idm.sigma}" speedFactor="{idm.speed_factor}" '
-            f'speedDev="{idm.speed_dev}" length="{idm.length}" width="{idm.width}" '
-            f'maxSpeed="{world.speed_limit}" actionStepLength="{idm.reaction_time}" '
-            f'jmIgnoreJunctionFoeProb="{idm.ignore_junction_foe_prob}"/>',
+    types, flow_type = driver_types(world)
+    rows = ['<routes>', *types,
             f'  <vType id="ego" length="{world.ego_length}" width="{world.ego_width}" '
             f'maxSpeed="{world.ego_max_speed}" accel="10" decel="10" emergencyDecel="10" '
             f'minGap="0" color="1,0,0"/>']
     for name, edges in ROUTES.items():
         rows.append(f'  <route id="{name}" edges="{" ".join(edges)}"/>')
     for name in ("eastbound", "westbound"):
-        rows.append(f'  <flow id="{name}" type="idm" route="{name}" begin="0" end="1000000" '
+        rows.append(f'  <flow id="{name}" type="{flow_type}" route="{name}" begin="0" end="1000000" '
                     f'probability="{world.density / 2}" departSpeed="desired" departLane="best"/>')
     rows.append('</routes>')
     return "\n".join(rows) + "\n"

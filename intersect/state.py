@@ -23,6 +23,7 @@ class CarState:
     accel: float
     length: float
     width: float
+    kind: str | None = None  # the driver's true kind (config.KINDS) in a world with a mix of kinds, else None
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,9 @@ class Track:
     length: float
     width: float
     age: int = 0  # updates since the track started
+    # Pr(kind) per config.KINDS, the belief over the driver's kind (intersect.kinds); None where the
+    # world has one kind only (every driver yields)
+    kinds: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -63,6 +63,7 @@ class SumoWorld:
         self.step_index = 0
         self.t0 = self.sumo.simulation.getTime()
         self.ego_accel = 0.0
+        self._kinds: dict[str, str] | None = {} if config.world.kinds.mixed else None
 
     def _warm_up(self) -> None:
         steps = int(round(self.config.world.warmup / self.dt))
@@ -132,11 +133,20 @@ class SumoWorld:
                                speed=v.getSpeed(vid), accel=self.ego_accel, length=length, width=width)
             else:
                 cars.append(CarState(vid, cx, cy, heading, v.getSpeed(vid), v.getAcceleration(vid),
-                                     length, width))
+                                     length, width, self._kind(vid)))
         if ego is None:
             raise RuntimeError("the ego left the SUMO simulation unexpectedly")
         t = round(self.sumo.simulation.getTime() - self.t0, 9)
         return WorldState(t=t, step=self.step_index, ego=ego, cars=tuple(cars))
+
+    def _kind(self, vid: str) -> str | None:
+        """The driver's true kind: its vType's id in a world with a mix of kinds (network.driver_types)."""
+        if self._kinds is None:
+            return None
+        kind = self._kinds.get(vid)
+        if kind is None:
+            kind = self._kinds[vid] = self.sumo.vehicle.getTypeID(vid)
+        return kind
 
     def close(self) -> None:
         try:

@@ -19,6 +19,7 @@ import numpy as np
 import orjson
 
 from intersect.belief import PredictionError
+from intersect.config import KINDS
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.policies.base import Decision
 from intersect.state import Belief, CarState, EgoState, Measurement, Observation, Track, WorldState
@@ -45,6 +46,21 @@ def rounded(rows: list[tuple[float, ...]], width: int, decimals: int = 4) -> lis
     return np.round(np.array(rows, float).reshape(-1, width), decimals).tolist()
 
 
+def _car_message(car: CarState, row: list[float]) -> dict[str, Any]:
+    """A car of /truth; its driver's true kind only in a world with a mix of kinds (absent: yielding)."""
+    message = dict(zip(_CAR_KEYS, (car.id, *row), strict=True))
+    if car.kind is not None:
+        message["kind"] = car.kind
+    return message
+
+
+def _kind_fields(track: Track) -> dict[str, Any]:
+    """A /belief track's kind posterior, {kind: probability}, where the belief keeps one."""
+    if track.kinds is None:
+        return {}
+    return {"kinds": {kind: float(p) for kind, p in zip(KINDS, track.kinds, strict=True)}}
+
+
 def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any]]]:
     """The messages of one step, topic by topic: the one place a StepRecord becomes data. Positions
     and speeds of the DECIMALS topics arrive rounded already (one numpy call per step, not a walk)."""
@@ -55,7 +71,7 @@ def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any
     car_rows = rounded([_car_values(c) for c in cars], len(BOX_FIELDS))
     out: list[tuple[str, dict[str, Any]]] = [("/truth", {
         **rstamp, "ego": dict(zip(_EGO_KEYS, rounded([_ego_values(truth.ego)], len(_EGO_KEYS))[0], strict=True)),
-        "cars": [dict(zip(_CAR_KEYS, (c.id, *row), strict=True)) for c, row in zip(cars, car_rows, strict=True)]})]
+        "cars": [_car_message(c, row) for c, row in zip(cars, car_rows, strict=True)]})]
     if rec.observation is not None:
         ms = rec.observation.measurements
         rows = rounded([_measurement_values(m) for m in ms], len(_MEASUREMENT_KEYS) - 1)
@@ -68,7 +84,7 @@ def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any
             "length": ego.length, "width": ego.width}, "tracks": [
             {"id": k.id, "mean": np.asarray(k.mean, float), "cov": np.asarray(k.cov, float).ravel(),
              "mu_cv": float(k.mu[0]), "mu_ca": float(k.mu[1]), "heading": k.heading, "length": k.length,
-             "width": k.width, "age": k.age} for k in rec.belief.tracks]}))
+             "width": k.width, "age": k.age, **_kind_fields(k)} for k in rec.belief.tracks]}))
     if rec.predictions is not None:
         out.append(("/prediction", {**rstamp, "decision": rec.decision_index, "dt": None, "tracks": [
             {"id": tid, "x": xy[0], "y": xy[1]}
@@ -201,7 +217,8 @@ def decode_ego(e: dict[str, Any]) -> EgoState:
 
 
 def decode_car(c: dict[str, Any]) -> CarState:
-    return CarState(c["id"], c["x"], c["y"], c["heading"], c["speed"], c["accel"], c["length"], c["width"])
+    return CarState(c["id"], c["x"], c["y"], c["heading"], c["speed"], c["accel"], c["length"], c["width"],
+                    c.get("kind"))
 
 
 def decode_truth(row: dict[str, Any]) -> WorldState:
@@ -219,7 +236,14 @@ def decode_observation(o: dict[str, Any], ego: EgoState) -> Observation:
 def decode_track(record: dict[str, Any]) -> Track:
     return Track(record["id"], np.asarray(record["mean"], float), np.asarray(record["cov"], float).reshape(6, 6),
                  np.array([record["mu_cv"], record["mu_ca"]], float), record["heading"], record["length"],
-                 record["width"], record["age"])
+                 record["width"], record["age"], decode_kinds(record.get("kinds")))
+
+
+def decode_kinds(kinds: dict[str, float] | None) -> np.ndarray | None:
+    """A track's recorded kind posterior as an array over KINDS (None: the belief kept none)."""
+    if kinds is None:
+        return None
+    return np.array([kinds.get(kind, 0.0) for kind in KINDS], float)
 
 
 def decode_belief(b: dict[str, Any], ego: EgoState | None = None) -> Belief:

@@ -30,14 +30,19 @@ def _arr(items: dict[str, Any]) -> dict[str, Any]:
 
 BOX = {"x": NUM, "y": NUM, "heading": NUM, "speed": NUM, "accel": NUM, "length": NUM, "width": NUM}
 STAMP = {"t": NUM, "step": INT}
+# a track's belief over its driver's kind, only where the world has a mix of kinds (docs/drivers.md)
+KIND_PROBABILITIES = _obj({"yielding": NUM, "blind": NUM, "distracted": NUM}, [])
 
 SCHEMAS: dict[str, dict[str, Any]] = {
-    "/truth": _obj({**STAMP, "ego": _obj({"s": NUM, **BOX}), "cars": _arr(_obj({"id": STR, **BOX}))}),
+    # a car's "kind" (its driver's true kind) only in a world with a mix of kinds
+    "/truth": _obj({**STAMP, "ego": _obj({"s": NUM, **BOX}), "cars": _arr(_obj(
+        {"id": STR, **BOX, "kind": STR}, ["id", *BOX]))}),
     "/observation": _obj({**STAMP, "measurements": _arr(_obj(
         {"id": STR, "x": NUM, "y": NUM, "heading": NUM, "speed": NUM, "length": NUM, "width": NUM}))}),
     "/belief": _obj({**STAMP, "decision": INT, "ego": _obj({"s": NUM, **BOX}), "tracks": _arr(_obj(
         {"id": STR, "mean": _arr(NUM), "cov": _arr(NUM), "mu_cv": NUM, "mu_ca": NUM, "heading": NUM,
-         "length": NUM, "width": NUM, "age": INT}))}),
+         "length": NUM, "width": NUM, "age": INT, "kinds": KIND_PROBABILITIES},
+        ["id", "mean", "cov", "mu_cv", "mu_ca", "heading", "length", "width", "age"]))}),
     "/prediction": _obj({**STAMP, "decision": INT, "dt": NUM, "tracks": _arr(_obj(
         {"id": STR, "x": _arr(NUM), "y": _arr(NUM)}))}),
     "/prediction_error": _obj({**STAMP, "errors": _arr(_obj(

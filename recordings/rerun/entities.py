@@ -14,7 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from intersect.config import KINDS
 from intersect.episode import Event, StepRecord
+from intersect.state import CarState
 from recordings.interactions import Interaction
 from recordings.rerun.buffer import Batches, EpisodeBuffer, Series
 from recordings.rerun.shapes import (
@@ -105,9 +107,14 @@ def add_cars(b: EpisodeBuffer, kept: KeptSteps, steps: list[int], times: list[fl
                 if car.id in kinds:
                     car_colours[start + offset] = KIND_COLOUR[kinds[car.id]]
         start += count
-    b.cars = Batches.joined(steps, times, car_lengths, strips=box_strips(boxes), labels=[c.id for c in cars],
+    b.cars = Batches.joined(steps, times, car_lengths, strips=box_strips(boxes), labels=[car_label(c) for c in cars],
                             colors=car_colours)
     return Bodies(boxes, np.array([c.speed for c in cars], float), car_colours, car_lengths)
+
+
+def car_label(car: CarState) -> str:
+    """A car's label: its id, and its driver's true kind where the world has a mix of kinds."""
+    return car.id if car.kind is None else f"{car.id} ({car.kind})"
 
 
 def add_bodies(b: EpisodeBuffer, steps: list[int], times: list[float], ego: Bodies, cars: Bodies) -> None:
@@ -162,6 +169,8 @@ def add_tracks(b: EpisodeBuffer, records: list[StepRecord]) -> None:
     for r in seen:
         for k in r.belief.tracks:  # type: ignore[union-attr]
             b.series[f"mu_ca/{k.id}"].add(r.truth.step, r.truth.t, float(k.mu[1]))
+            if k.kinds is not None:  # the kind belief, beside mu_CA in its view
+                b.series[f"mu_ca/p_blind/{k.id}"].add(r.truth.step, r.truth.t, float(k.kinds[KINDS.index("blind")]))
 
 
 def add_predictions(b: EpisodeBuffer, records: list[StepRecord], horizons: int) -> None:
