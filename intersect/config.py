@@ -129,6 +129,9 @@ class BeliefConfig:
     # Bayes on each car's measured acceleration against what each kind would do given the ego.
     kind_sigma_a: float = 1.0  # m/s^2: spread of a driver's acceleration about its kind's model
     kind_forgetting: float = 0.02  # per decision, the share of the posterior pulled back to the prior
+    # s: a step tells the kinds apart only once they have differed this long (a driver reacts to the
+    # ego on its next look: SUMO's drivers revise their speed every world.idm.reaction_time)
+    kind_reaction: float = 0.5
 
 
 @dataclass(frozen=True)

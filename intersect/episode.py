@@ -18,6 +18,7 @@ import numpy as np
 from intersect.belief import BeliefTracker, PredictionError, PredictionLedger, predict_tracks
 from intersect.config import EpisodeConfig, to_dict
 from intersect.geometry import EgoPath
+from intersect.kinds import KindTracker
 from intersect.policies import Decision, Policy, make_policy
 from intersect.policies.registry import settle
 from intersect.seeds import EpisodeSeeds
@@ -165,6 +166,8 @@ class EpisodeStepper:
         self.path = self.world.path
         self.sensor = Sensor(config.sensor, np.random.default_rng(self.seeds.sensor))
         self.tracker = BeliefTracker(config.belief, config.sensor)
+        # the belief over each driver's kind, where the world has more than one kind
+        self.kinds = KindTracker(config, self.path) if config.world.kinds.mixed else None
         self.ledger = PredictionLedger(config.belief.prediction_dt)
         self.n_decisions = 0
         self.result: EpisodeResult | None = None
@@ -209,6 +212,8 @@ class EpisodeStepper:
             if truth.step % self.every == 0:
                 observation = self.sensor.measure(truth)
                 belief = self.tracker.update(observation, self.period)
+                if self.kinds is not None:
+                    belief = self.kinds.update(belief, observation, self.period)
                 predictions = None
                 if _on_grid(truth.t, self.config.belief.prediction_dt):
                     predictions = predict_tracks(belief, self.config.belief)

@@ -94,6 +94,7 @@ LIMITS: dict[str, Range] = {
     "belief.prediction_dt": Range(0.01, 10.0, unit="s"),
     "belief.kind_sigma_a": positive(100.0, "m/s^2"),
     "belief.kind_forgetting": PROBABILITY,
+    "belief.kind_reaction": at_least(0.0, 10.0, "s"),
     "ttc.threshold": positive(100.0, "s"),
     "ttc.consecutive": at_least(1, 1000, "decisions"),
     "ttc.period": positive(10.0, "s"),

@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
-from intersect.config import EpisodeConfig, with_overrides
+from intersect.config import KINDS, EpisodeConfig, with_overrides
+from intersect.geometry import EgoPath
+from intersect.kinds import KindTracker, bayes_step, kind_likelihoods
 from intersect.network import routes_xml
+from intersect.planner.synthetic import car_track, ego_at, turn_path
+from intersect.policies.pomcpow import plan
+from intersect.state import Belief, Measurement, Observation
 from intersect.world import SumoWorld
 
 
@@ -96,3 +103,99 @@ def test_kinds_are_drawn_by_share_from_the_seed() -> None:
 def test_shares_over_one_are_refused() -> None:
     with pytest.raises(Exception, match="add up to more than 1"):
         with_overrides(EpisodeConfig(), {"world.kinds.blind": 0.7, "world.kinds.distracted": 0.5})
+
+
+# ----------------------------------------------------------------------------------------------
+# The belief over kinds
+# ----------------------------------------------------------------------------------------------
+
+DT = 0.25
+
+
+def _observed(path: EgoPath, config: EpisodeConfig, x: float, speed: float, t: float) -> tuple[Belief, Observation]:
+    """An eastbound car at x (m) and speed, the ego standing 3 m into the junction across its lane."""
+    track = car_track("e", x, "east", speed, accel=0.0)
+    ego = ego_at(path, 3.0, 0.0, config.world.ego_length, config.world.ego_width)
+    belief = Belief(t=t, ego=ego, tracks=(track,))
+    measurement = Measurement("e", x, track.mean[3], 0.0, speed, 5.0, 1.8)
+    return belief, Observation(t, 0, ego, (measurement,))
+
+
+def _posterior_after(driver: str, config: EpisodeConfig, steps: int = 10) -> np.ndarray:
+    """The kind posterior of a synthetic driver that approaches the ego from 45 m at 12 m/s: a
+    yielding one brakes at 2.5 m/s^2 every step, a blind one keeps its speed, a distracted one
+    brakes at every other step."""
+    path = turn_path("left")
+    tracker = KindTracker(config, path)
+    x, v = -45.0, 12.0
+    posterior = tracker.prior
+    for k in range(steps):
+        belief, observation = _observed(path, config, x, v, k * DT)
+        posterior = tracker.update(belief, observation, DT).tracks[0].kinds
+        braking = driver == "yielding" or (driver == "distracted" and k % 2 == 0)
+        a = -2.5 if braking else 0.0
+        x, v = x + v * DT + 0.5 * a * DT**2, v + a * DT
+    return posterior
+
+
+@pytest.mark.parametrize("driver", KINDS)
+def test_posterior_moves_towards_the_drivers_kind(driver: str) -> None:
+    config = with_overrides(EpisodeConfig(scenario="left"), {"world.kinds.blind": 0.3,
+                                                            "world.kinds.distracted": 0.2})
+    prior = np.array(config.world.kinds.shares())
+    posterior = _posterior_after(driver, config)
+    index = KINDS.index(driver)
+    assert posterior.sum() == pytest.approx(1.0)
+    assert posterior[index] > prior[index] + 0.2, (driver, posterior)
+    assert int(np.argmax(posterior)) == index, (driver, posterior)
+
+
+def test_posterior_stays_at_the_prior_while_the_ego_waits_at_the_stop_line() -> None:
+    """Before the ego enters, every kind does the same: no evidence either way."""
+    config = with_overrides(EpisodeConfig(scenario="left"), {"world.kinds.blind": 0.5})
+    path = turn_path("left")
+    tracker = KindTracker(config, path)
+    ego = ego_at(path, 0.0, 0.0, config.world.ego_length, config.world.ego_width)
+    x, v = -60.0, 12.0
+    for k in range(8):
+        track = car_track("e", x, "east", v)
+        observation = Observation(k * DT, 0, ego, (Measurement("e", x, track.mean[3], 0.0, v, 5.0, 1.8),))
+        kinds = tracker.update(Belief(k * DT, ego, (track,)), observation, DT).tracks[0].kinds
+        x += v * DT
+    assert kinds is not None
+    assert np.allclose(kinds, config.world.kinds.shares(), atol=1e-6)
+
+
+def test_likelihoods_and_bayes_step() -> None:
+    like = kind_likelihoods(-3.0, np.array([-3.0, 0.0]), 1.0, 0.5)
+    assert like[0] > like[2] > like[1]
+    assert like[2] == pytest.approx(0.5 * like[0] + 0.5 * like[1])
+    prior = np.array([0.5, 0.5, 0.0])
+    step = bayes_step(prior, like, prior, 0.1)
+    assert step.sum() == pytest.approx(1.0) and step[0] > 0.5 and step[1] >= 0.1 * 0.5
+
+
+# ----------------------------------------------------------------------------------------------
+# pomcpow over the kinds
+# ----------------------------------------------------------------------------------------------
+
+ACCELERATE = 3  # the default actions (-4, -2, 0, 2)
+
+
+def _goes(kinds: np.ndarray | None, config: EpisodeConfig, seeds: int = 8) -> int:
+    """Of `seeds` decisions at the stop line of the left turn, an eastbound car 50 m out at 13 m/s
+    (3.8 s from the ego's path), how many accelerate."""
+    path = turn_path("left")
+    track = replace(car_track("e", -50.0, "east", 13.0, mu_cv=0.9), kinds=kinds)
+    belief = Belief(0.0, ego_at(path, 0.0, 0.0), (track,))
+    return sum(plan(belief, path, config, seed).info["action_index"] == ACCELERATE for seed in range(seeds))
+
+
+def test_planner_waits_for_a_driver_its_belief_says_is_blind() -> None:
+    """A driver that yields lets the ego turn in ahead of it; one the posterior says is blind would
+    hit it: the planner with the kind belief waits, the ablation (every driver yields) goes."""
+    config = with_overrides(EpisodeConfig(policy="pomcpow", scenario="left"), {"world.kinds.blind": 0.5})
+    blind = np.array([0.0, 1.0, 0.0])
+    assert _goes(np.array([1.0, 0.0, 0.0]), config) >= 7
+    assert _goes(blind, config) <= 1
+    assert _goes(blind, with_overrides(config, {"pomcpow.kind_belief": False})) >= 7

@@ -43,11 +43,14 @@ from intersect.state import Belief
 # a car's columns in a particle: PHASE, steps until its driver next revises its acceleration;
 # SHIFT, how much further on than the model's conflict this driver yields to the ego (inf: it does not);
 # NOISE, the sd of the noise on its acceleration while the ego is on the junction (surprise_noise for
-# a surprise, else accel_noise)
-U, V, A, V0, PHASE, SHIFT, NOISE = range(7)
-CAR_SIZE = 7
-# columns of Scene.cars
-COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR, ENTER = range(9)
+# a surprise, else accel_noise); KIND, the driver's kind (YIELDING, BLIND, DISTRACTED: config.KINDS),
+# drawn per particle from its track's kind posterior
+U, V, A, V0, PHASE, SHIFT, NOISE, KIND = range(8)
+CAR_SIZE = 8
+YIELDING, BLIND, DISTRACTED = 0.0, 1.0, 2.0
+# columns of Scene.cars (P_BLIND, P_DISTRACTED: the track's kind posterior, 0 where the planner assumes
+# every driver yields)
+COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR, ENTER, P_BLIND, P_DISTRACTED = range(11)
 # columns of Scene.ego_table, per grid point (the ego's front at that arc length)
 BODY_X, BODY_Y, BODY_COS, BODY_SIN, FRONT_X, FRONT_Y, FRONT_COS, FRONT_SIN = range(8)
 BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: over the rest of the path
@@ -56,6 +59,7 @@ FOLLOW_COS = 0.7  # the ego's body counts as a moving leader when aligned with t
 NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
 STANDING = 0.5  # m/s: a car slower than this stands (DriverModelConfig.standing_desired)
 GRID = 0.1  # m between the tables' arc lengths
+TELLING_SPEED = 2.0  # m/s: a car slower than this tells the kinds apart no more (kind_accelerations)
 
 
 class Scene(NamedTuple):
@@ -63,9 +67,9 @@ class Scene(NamedTuple):
 
     ego_table: np.ndarray  # (points, 8): the ego's body and front pose with its front at s0 + k GRID
     lanes: np.ndarray  # (2, cars, points): along-lane u where the body enters the lane (inf: it does not)
-    cars: np.ndarray  # (cars, 9): cos, sin, lateral of the lane line, length, width, radius, leader,
-    # and the ego's front arc lengths at which its body leaves the lane for good (CLEAR) and first
-    # enters it (ENTER)
+    cars: np.ndarray  # (cars, 11): cos, sin, lateral of the lane line, length, width, radius, leader,
+    # the ego's front arc lengths at which its body leaves the lane for good (CLEAR) and first
+    # enters it (ENTER), and Pr(blind), Pr(distracted) of the driver
     actions: np.ndarray  # (n_actions, 2): acceleration, cost
     s0: float  # arc length of the tables' first point
     rollout_accelerate: int
@@ -100,6 +104,7 @@ class Scene(NamedTuple):
     yield_spread: float  # m: sd of each driver's SHIFT ("follow")
     yield_decel_limit: float  # m/s^2: a driver that cannot stop where it yields braking this hard goes on (0: none)
     desired_cap: float  # m/s (0: none)
+    distracted_ignore: float  # a distracted driver is blind at each revision with this probability
     cruise_equilibrium: bool  # a cruising follower's desired speed from IDM's equilibrium
     standing_drawn: bool  # ... but a standing one's drawn (DriverModelConfig.standing_desired "drawn")
     reaction_steps: int
@@ -249,12 +254,14 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
     return Scene(
         ego_table=table,
         lanes=lanes,
-        cars=np.ascontiguousarray(np.column_stack([cars, clear_points(lanes[BODY], s), entry_points(lanes[BODY], s)])),
+        cars=np.ascontiguousarray(np.column_stack([cars, clear_points(lanes[BODY], s), entry_points(lanes[BODY], s),
+                                                   kind_columns(belief, p.kind_belief)])),
         actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
         s0=float(s[0]),
         rollout_accelerate=int(rollout[0]), rollout_hold=int(rollout[1]), rollout_brake=int(rollout[2]),
         rollout_strong_brake=int(rollout[3]),
         **driver_fields(p.drivers, float(path.s_entry)),
+        distracted_ignore=float(world.kinds.distracted_ignore),
         dt=float(config.planner.period), substeps=int(p.substeps), v_max=float(world.ego_max_speed),
         ego_length=float(ego.length), ego_width=float(ego.width),
         ego_radius=0.5 * math.hypot(ego.length, ego.width),
@@ -267,6 +274,17 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         waiting_cost=float(p.waiting_cost), ttc_threshold=float(p.rollout_threshold),
         leaf_value=p.leaf_value == "progress", obs_sigma_p=float(p.obs_sigma_p),
         obs_sigma_v=float(p.obs_sigma_v))
+
+
+def kind_columns(belief: Belief, kind_belief: bool) -> np.ndarray:
+    """(cars, 2): each driver's Pr(blind), Pr(distracted) from its track's kind posterior; zeros
+    (every driver yields) without one, or with the kind belief switched off."""
+    out = np.zeros((len(belief.tracks), 2))
+    if kind_belief:
+        for i, t in enumerate(belief.tracks):
+            if t.kinds is not None:
+                out[i] = t.kinds[1], t.kinds[2]
+    return out
 
 
 def belief_lane_states(belief: Belief) -> tuple[np.ndarray, np.ndarray]:
@@ -388,6 +406,9 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     for i in range(cars.shape[0]):
         u, v, v0 = cars[i, U], cars[i, V], cars[i, V0]
         front = u + 0.5 * table[i, LENGTH]
+        # a blind driver (and a distracted one at a look that misses the ego) sees the ego only as
+        # a leader in its own lane, never as a foe on the junction
+        blind = cars[i, KIND] == BLIND or (cars[i, KIND] == DISTRACTED and np.random.random() < scene.distracted_ignore)
         gap, lead_v = NO_OBSTACLE, 0.0
         leader = int(table[i, LEADER])
         if leader >= 0:
@@ -398,12 +419,14 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
         along = ec * table[i, COS] + es * table[i, SIN]
         # with yield_rule "follow" a body across the lane is the junction rule's to handle, until
         # the driver is past where it yields (a late stop, nose in the junction)
-        if u < body < math.inf and (along > FOLLOW_COS or not scene.yield_follow
-                                    or front >= remaining + max(0.0, -scene.conflict_offset)):
+        if u < body < math.inf and (along > FOLLOW_COS or not blind and (
+                not scene.yield_follow or front >= remaining + max(0.0, -scene.conflict_offset))):
             egap = body - front
             ego_lead_v = ego_v * along if along > FOLLOW_COS else 0.0
         yielding = math.inf
-        if scene.yield_follow:
+        if blind:
+            pass  # no foe on the junction: yielding stays inf, egap the ego's body in its lane only
+        elif scene.yield_follow:
             claim = remaining + cars[i, SHIFT]  # this driver's idea of where the ego's path enters its lane
             stop_at = claim - scene.conflict_offset
             if committed and front < max(claim, stop_at) and claim < math.inf and (
@@ -436,6 +459,42 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
         accel += (cars[i, NOISE] if committed else scene.accel_noise) * np.random.standard_normal()
         cars[i, A] = min(max(accel, -scene.max_decel), scene.idm_accel)
     return scene.politeness * imposed + scene.braking_cost * braking + scene.waiting_cost * waiting
+
+
+@njit(cache=True)
+def kind_accelerations(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> np.ndarray:
+    """(cars, 3): each car's acceleration `drive` would choose as a yielding and as a blind driver
+    (the belief over kinds, intersect.kinds; give a scene without noise), and whether the two kinds
+    are told apart by it (1.0) or not (0.0): only while the ego is on the junction and would still
+    be in the car's lane when the car, going on, reached its path (a driver that would arrive after
+    the ego has left has nothing to yield to, and SUMO's drivers then go on, whatever the ego's body
+    still does in their lane), while the car could still stop short of that path braking at
+    `max_decel` (SUMO's drivers past that point go on), and while it is not already creeping
+    (below TELLING_SPEED a car has slowed for the ego already, and where it comes to a stop the model
+    places only roughly)."""
+    out = np.zeros((cars.shape[0], 3))
+    for column, kind in enumerate((YIELDING, BLIND)):
+        trial = cars.copy()
+        trial[:, KIND] = kind
+        drive(scene, trial, ego_s, ego_v)
+        out[:, column] = trial[:, A]
+    if ego_s <= scene.s_commit:
+        return out
+    k, t = grid_point(scene, ego_s)
+    j = k if t < 0.5 else k + 1
+    for i in range(cars.shape[0]):
+        front = cars[i, U] + 0.5 * scene.cars[i, LENGTH]
+        remaining = scene.lanes[REMAINING, i, j]
+        if not front < remaining < math.inf or scene.cars[i, CLEAR] <= ego_s:
+            continue
+        v = cars[i, V]
+        arrive = (remaining - front) / max(v, 0.1)
+        leave = time_to_cover(scene.cars[i, CLEAR] - ego_s, ego_v, scene.actions[scene.rollout_accelerate, 0],
+                              scene.v_max)
+        can_stop = v * v <= 2.0 * scene.max_decel * (remaining - front)
+        if arrive < leave and can_stop and v >= TELLING_SPEED:
+            out[i, 2] = 1.0
+    return out
 
 
 Box = tuple[float, float, float, float, float, float]  # an oriented rectangle: x, y, cos, sin, length, width
@@ -584,8 +643,8 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
     model adds: a cruising follower's desired speed from IDM's equilibrium (a draw of the spread
     where none fits, or for a free car far slower than drivers go), the cap on desired speeds,
     each driver's steps to its next revision (uniform), whether it yields to the ego at all and
-    where (SHIFT), whether it is a surprise (NOISE). At the model's defaults nothing is added and
-    nothing more is drawn."""
+    where (SHIFT), whether it is a surprise (NOISE), its kind (KIND, from its track's kind posterior).
+    At the model's defaults, without a kind posterior, nothing is added and nothing more is drawn."""
     sample_cars(means, factors, desired[0], desired[1], out)
     for i in range(means.shape[0]):
         out[i, PHASE] = 0.0
@@ -613,6 +672,11 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
             out[i, SHIFT] = math.inf
         if scene.surprise_prob > 0.0 and np.random.random() < scene.surprise_prob:
             out[i, NOISE] = scene.surprise_noise
+        out[i, KIND] = YIELDING
+        p_blind, p_distracted = scene.cars[i, P_BLIND], scene.cars[i, P_DISTRACTED]
+        if p_blind + p_distracted > 0.0:
+            draw = np.random.random()
+            out[i, KIND] = BLIND if draw < p_blind else DISTRACTED if draw < p_blind + p_distracted else YIELDING
 
 
 @njit(cache=True)
