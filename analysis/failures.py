@@ -54,9 +54,13 @@ class Failure:
     ego_accel: float
     failure_class: str
     detail: str
+    driver_kind: str | None = None  # the collided car's true driver kind, in a world with a mix of kinds
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        if self.driver_kind is None:
+            del out["driver_kind"]  # one-kind worlds: the rows of before
+        return out
 
 
 @dataclass(frozen=True)
@@ -165,12 +169,15 @@ def classify(history: EpisodeHistory) -> Failure | None:
     if outcome == "collision":
         car_id = event.other_id
         checks = belief_checks(history, car_id, event.t - WINDOW, event.t)  # type: ignore[arg-type]
-        cls, detail = collision_class(ego, find(final.cars, car_id), checks)
+        car = find(final.cars, car_id)
+        cls, detail = collision_class(ego, car, checks)
+        kind = car.kind if car is not None else None
     else:
         car_id = nearest_car(final)
         cls, detail = timeout_class(ego, history.ego_path, left_stop_line(history), event.t)
+        kind = None
     return Failure(history.episode_id, str(history.path), outcome, event.t, car_id, ego.s, ego.speed, ego.accel,
-                   cls, detail)
+                   cls, detail, kind)
 
 
 def failures(paths: list[Path], kind: str | None = None) -> list[Failure]:

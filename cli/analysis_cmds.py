@@ -55,10 +55,11 @@ def failures(
     if format == "json":
         sys.stdout.write("".join(json.dumps(f.to_dict()) + "\n" for f in found))
         return
-    print(f"{'episode':<10} {'kind':<9} {'t (s)':>6} {'car':<14} {'ego s':>6} {'ego v':>6} {'class':<17} detail")
+    print(f"{'episode':<10} {'kind':<9} {'t (s)':>6} {'car':<14} {'driver':<10} {'ego s':>6} {'ego v':>6} "
+          f"{'class':<17} detail")
     for f in found:
-        print(f"{f.episode_id:<10} {f.kind:<9} {f.t:6.2f} {f.car or '-':<14} {f.ego_s:6.2f} {f.ego_speed:6.2f} "
-              f"{f.failure_class:<17} {f.detail}")
+        print(f"{f.episode_id:<10} {f.kind:<9} {f.t:6.2f} {f.car or '-':<14} {f.driver_kind or '-':<10} "
+              f"{f.ego_s:6.2f} {f.ego_speed:6.2f} {f.failure_class:<17} {f.detail}")
     print(f"{len(found)} failed of {len(paths)} episodes")
 
 

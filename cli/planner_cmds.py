@@ -17,6 +17,7 @@ def bench_planner(
     policy: Annotated[str, typer.Option(help="pomcp (the paper's) or pomcpow (beyond it)")] = "pomcp",
     cold: Annotated[bool, typer.Option(help="Also time a fresh process's first decision")] = True,
     format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+    blind: Annotated[float, typer.Option(help="pomcpow: every track's Pr(blind) (a kind posterior; 0: none)")] = 0.0,
 ) -> None:
     """Median and p95 planning latency from a fixed 6-track belief, after compilation."""
     if format not in ("table", "json"):
@@ -27,12 +28,16 @@ def bench_planner(
         fail(f"unknown scenario {scenario!r}: use right or left")
     if policy not in ("pomcp", "pomcpow"):
         fail(f"unknown policy {policy!r}: the planner bench takes pomcp or pomcpow")
+    if not 0.0 <= blind <= 1.0 or (blind > 0.0 and policy != "pomcpow"):
+        fail(f"--blind {blind}: give a probability in [0, 1], with --policy pomcpow")
     from intersect.planner.bench import bench_planner as run
     from intersect.planner.bench import bench_pomcpow, format_result
 
-    bench = run if policy == "pomcp" else bench_pomcpow
-    print(format_result(bench(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold),
-                        format == "json"))
+    if policy == "pomcp":
+        result = run(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold)
+    else:
+        result = bench_pomcpow(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold, blind=blind)
+    print(format_result(result, format == "json"))
 
 
 def register(app: typer.Typer) -> None:

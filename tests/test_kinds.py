@@ -5,11 +5,14 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from analysis.failures import classify
 from intersect.config import KINDS, EpisodeConfig, with_overrides
+from intersect.episode import run_episode
 from intersect.geometry import EgoPath
 from intersect.kinds import KindTracker, bayes_step, kind_likelihoods
 from intersect.network import routes_xml
@@ -17,6 +20,8 @@ from intersect.planner.synthetic import car_track, ego_at, turn_path
 from intersect.policies.pomcpow import plan
 from intersect.state import Belief, Measurement, Observation
 from intersect.world import SumoWorld
+from recordings.history import read_history
+from recordings.mcap_writer import McapRecorder
 
 
 def _mixed(**shares: float) -> EpisodeConfig:
@@ -199,3 +204,36 @@ def test_planner_waits_for_a_driver_its_belief_says_is_blind() -> None:
     assert _goes(np.array([1.0, 0.0, 0.0]), config) >= 7
     assert _goes(blind, config) <= 1
     assert _goes(blind, with_overrides(config, {"pomcpow.kind_belief": False})) >= 7
+
+
+# ----------------------------------------------------------------------------------------------
+# Recorded, and named in the failures
+# ----------------------------------------------------------------------------------------------
+
+
+def test_kinds_are_recorded_and_named_beside_each_collision(tmp_path: Path) -> None:
+    """Always going into dense traffic of blind drivers: the recording holds each car's true kind
+    (/truth) and each track's kind posterior (/belief), and `failures` names the driver's kind."""
+    config = with_overrides(EpisodeConfig(scenario="left", policy="go"),
+                            {"world.density": 1.0, "world.kinds.blind": 1.0})
+    found = []
+    for seed in range(4):
+        path = tmp_path / f"go-{seed}.mcap"
+        run_episode(config, seed, [McapRecorder(path)], episode_id=f"go-{seed}")
+        history = read_history(path)
+        assert {c.kind for w in history.truth_by_step.values() for c in w.cars} <= {"blind"}
+        tracks = [t for b in history.beliefs.values() for t in b.tracks]
+        assert tracks and all(t.kinds is not None and t.kinds.sum() == pytest.approx(1.0) for t in tracks)
+        failure = classify(history)
+        if failure is not None and failure.kind == "collision":
+            found.append(failure)
+    assert found
+    assert all(f.driver_kind == "blind" and f.to_dict()["driver_kind"] == "blind" for f in found)
+
+
+def test_a_one_kind_world_records_no_kinds(tmp_path: Path) -> None:
+    path = tmp_path / "ttc.mcap"
+    run_episode(EpisodeConfig(scenario="right"), 3, [McapRecorder(path)], episode_id="ttc")
+    history = read_history(path)
+    assert all(c.kind is None for w in history.truth_by_step.values() for c in w.cars)
+    assert all(t.kinds is None for b in history.beliefs.values() for t in b.tracks)

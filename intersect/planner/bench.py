@@ -100,9 +100,11 @@ _COLD_POMCPOW = _COLD_SNIPPET.replace("intersect.policies.pomcp import", "inters
 
 
 def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right",
-                  measure_cold: bool = True) -> dict[str, Any]:
+                  measure_cold: bool = True, blind: float = 0.0) -> dict[str, Any]:
     """bench_planner for `--policy pomcpow`: the same keys, the same 6-track belief, its own bare
-    rollouts (the reactive driver model, `queries` rollouts of the full depth, no tree)."""
+    rollouts (the reactive driver model, `queries` rollouts of the full depth, no tree). `blind` > 0:
+    every track carries the kind posterior (1 - blind, blind, 0), so each particle draws its drivers'
+    kinds (docs/drivers.md)."""
     from intersect.planner.pomcpow_search import rest_and_cruise, search
     from intersect.planner.traffic import bare_rollouts, belief_lane_states, scene_of
     from intersect.policies.pomcpow import root_of
@@ -112,6 +114,9 @@ def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right
     p, drivers = config.pomcpow, config.pomcpow.drivers
     path = turn_path(scenario)
     belief = six_track_belief(path, config)
+    if blind > 0.0:
+        kinds = np.array([1.0 - blind, blind, 0.0])
+        belief = replace(belief, tracks=tuple(replace(t, kinds=kinds) for t in belief.tracks))
     scene = scene_of(belief, path, config)
     means, factors = belief_lane_states(belief)
     desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
@@ -139,6 +144,8 @@ def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right
         "bare_rollouts_ms": round(bare, 3), "ratio": round(median / bare, 3),
         "mean_nodes": float(np.mean(nodes)), "mean_max_depth": float(np.mean(depths)), "scenario": scenario,
     }
+    if blind > 0.0:
+        result["blind"] = blind
     if measure_cold:
         out = subprocess.run([sys.executable, "-c", _COLD_POMCPOW], check=True, capture_output=True, text=True)
         result["cold_first_decision_s"] = round(float(out.stdout.strip().splitlines()[-1]), 3)
