@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
 from dataclasses import replace
@@ -9,8 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from analysis.failures import classify
+from cli.main import app
 from intersect.config import KINDS, EpisodeConfig, with_overrides
 from intersect.episode import run_episode
 from intersect.geometry import EgoPath
@@ -22,6 +25,8 @@ from intersect.state import Belief, Measurement, Observation
 from intersect.world import SumoWorld
 from recordings.history import read_history
 from recordings.mcap_writer import McapRecorder
+
+runner = CliRunner()
 
 
 def _mixed(**shares: float) -> EpisodeConfig:
@@ -237,3 +242,13 @@ def test_a_one_kind_world_records_no_kinds(tmp_path: Path) -> None:
     history = read_history(path)
     assert all(c.kind is None for w in history.truth_by_step.values() for c in w.cars)
     assert all(t.kinds is None for b in history.beliefs.values() for t in b.tracks)
+
+
+def test_bench_planner_times_pomcpow_over_a_kind_posterior_and_refuses_a_bad_one() -> None:
+    result = runner.invoke(app, ["bench", "planner", "--policy", "pomcpow", "--queries", "50", "--repeats", "2",
+                                 "--no-cold", "--blind", "0.5", "--format", "json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["blind"] == 0.5
+    for args in (["--blind", "1.5"], ["--blind", "0.5", "--policy", "pomcp"]):
+        refused = runner.invoke(app, ["bench", "planner", *args])
+        assert refused.exit_code == 2 and refused.stderr.startswith("error: --blind")
