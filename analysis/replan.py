@@ -1,11 +1,14 @@
-"""Re-plan a recorded POMCP decision from the recording alone: its config (metadata), the belief at
-that decision (/belief, full precision, the ego's state included), the path (metadata)
-and the planner seed (/decision info). With the recorded seed the search reproduces the recorded
-action; with other seeds (and `--set` overrides, e.g. more queries) it shows how robust it was."""
+"""Re-plan a recorded decision from the recording alone: its config (metadata), the belief at that
+decision (/belief, full precision, the ego's state included), the path (metadata) and the planner
+seed (/decision info), with the planner that made it: POMCP (`pomcp`), POMCPOW (`pomcpow`), or an
+external policy that plans the same way, through its own `plan(belief, path, config, seed)`. With the
+recorded seed the search reproduces the recorded action; with other seeds (and `--set` overrides,
+e.g. more queries) it shows how robust it was. Any other policy is refused, naming it."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -13,6 +16,8 @@ from typing import Any
 import numpy as np
 
 from intersect.config import POLICIES, EpisodeConfig, with_overrides
+from intersect.geometry import EgoPath
+from intersect.policies.base import Decision
 from intersect.state import Belief
 from recordings.codec import RecordedDecision
 from recordings.history import EpisodeHistory, read_history
@@ -21,7 +26,30 @@ REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
 
 
 class ReplanError(ValueError):
-    """The recording has no POMCP decision to re-plan at that time."""
+    """The recording has no decision this toolkit can re-plan at that time."""
+
+
+Planner = Callable[[Belief, EgoPath, EpisodeConfig, int], Decision]
+
+
+def planner_of(policy: str) -> Planner | None:
+    """The function that makes `policy`'s decisions from (belief, path, config, seed) alone, or None
+    when the policy has none (its decisions depend on more than the belief and a seed)."""
+    if policy == "pomcp":
+        from intersect.policies.pomcp import plan
+        return plan
+    if policy == "pomcpow":
+        from intersect.policies.pomcpow import plan as plan_pomcpow
+        return plan_pomcpow
+    if policy in POLICIES:
+        return None
+    from intersect.policies.registry import PolicyError, policy_class
+
+    try:
+        plan_external = getattr(policy_class(policy), "plan", None)
+    except PolicyError as err:
+        raise ReplanError(f"cannot re-plan: {err}") from None
+    return plan_external if callable(plan_external) else None
 
 
 @dataclass(frozen=True)
@@ -37,6 +65,7 @@ class Plan:
 class Replan:
     t: float
     decision: int
+    policy: str
     recorded: Plan
     plans: list[Plan]  # plans[0] uses the recorded seed
     actions: tuple[float, ...]
@@ -52,13 +81,15 @@ def decision_at(history: EpisodeHistory, at: float) -> RecordedDecision:
     if not decisions:
         raise ReplanError(f"{history.path}: no decision at or before t={at} s")
     d = decisions[-1]
-    if d.policy not in POLICIES:
-        raise ReplanError(f"{history.path}: the decision at t={d.t} s is from policy {d.policy!r}, not "
-                          "POMCP: replan re-plans POMCP decisions only; `intersect reproduce` re-runs the episode "
-                          "(with the policy importable here)")
-    if "planner_seed" not in d.info:
-        raise ReplanError(f"{history.path}: the decision at t={d.t} s is from policy {d.policy!r}, "
-                          "not POMCP (no planner_seed): only POMCP decisions can be re-planned")
+    if planner_of(d.policy) is None:
+        raise ReplanError(f"{history.path}: policy {d.policy!r} cannot be re-planned: its decisions are not made "
+                          "from the belief and a seed alone (pomcp, pomcpow, or an external policy with "
+                          "plan(belief, path, config, seed)); `intersect reproduce` re-runs the episode")
+    missing = [k for k in ("planner_seed", "action_index", "q", "n") if k not in d.info]
+    if missing:
+        raise ReplanError(f"{history.path}: the decision at t={d.t} s of policy {d.policy!r} records no "
+                          f"{missing[0]}: only decisions that record planner_seed, action_index, q and n can be "
+                          "re-planned")
     return d
 
 
@@ -87,19 +118,20 @@ def other_seeds(seed: int, count: int) -> list[int]:
 
 
 def replan(path: Path, at: float, overrides: dict[str, Any] | None = None, repeats: int = 10) -> Replan:
-    """Re-plan the decision in force at `at` s: once with the recorded seed, then `repeats - 1` others."""
-    from intersect.policies.pomcp import plan
-
+    """Re-plan the decision in force at `at` s with the planner that made it: once with the recorded
+    seed, then `repeats - 1` others."""
     history = read_history(path, topics=REPLAN_TOPICS)
     d = decision_at(history, at)
     config: EpisodeConfig = history.config
     if overrides:
         config = with_overrides(config, overrides)
+    plan = planner_of(d.policy)
+    assert plan is not None  # decision_at refused the others
     belief = belief_at(history, d.step)
     recorded = recorded_plan(d)
     seeds = [recorded.seed, *other_seeds(recorded.seed, max(0, repeats - 1))]
     plans = [plan_of(plan(belief, history.ego_path, config, s), s) for s in seeds]
-    return Replan(d.t, d.index, recorded, plans, tuple(config.actions), dict(overrides or {}))
+    return Replan(d.t, d.index, d.policy, recorded, plans, tuple(config.actions), dict(overrides or {}))
 
 
 def action_summary(result: Replan) -> list[dict[str, Any]]:
@@ -118,7 +150,7 @@ def action_summary(result: Replan) -> list[dict[str, Any]]:
 
 def replan_text(result: Replan) -> str:
     same = result.plans[0].action_index == result.recorded.action_index
-    lines = [f"decision {result.decision} at t={result.t:.2f} s; recorded action "
+    lines = [f"{result.policy} decision {result.decision} at t={result.t:.2f} s; recorded action "
              f"{result.recorded.accel:+.1f} m/s^2 (seed {result.recorded.seed})",
              f"re-planned with the recorded seed: {result.plans[0].accel:+.1f} m/s^2 "
              f"({'same' if same else 'DIFFERENT'})" + (f"; overrides {result.overrides}" if result.overrides else ""),

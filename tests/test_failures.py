@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from analysis.failures import KINDS, STOP_LINE_TOL, classify, explain_text, timeout_class
-from analysis.replan import replan
+from analysis.replan import ReplanError, replan
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
 from intersect.geometry import EgoPath
@@ -78,13 +78,24 @@ def test_a_late_start_cut_off_by_the_timeout_is_not_a_deadlock() -> None:
     assert timeout_class(waiting, path, left_stop_line=None, t_end=60.0)[0] == "timeout_waiting"
 
 
-def test_replan_with_the_recorded_seed_reproduces_the_recorded_action(tmp_path: Path) -> None:
-    pytest.importorskip("intersect.policies.pomcp")
-    config = with_overrides(EpisodeConfig(), {"policy": "pomcp", "world.timeout": 2.0})
-    path = _record(tmp_path, config, 11, "pomcp")
+@pytest.mark.parametrize("policy", ["pomcp", "pomcpow"])
+def test_replan_with_the_recorded_seed_reproduces_the_recorded_action(tmp_path: Path, policy: str) -> None:
+    config = with_overrides(EpisodeConfig(), {"policy": policy, "scenario": "left", "world.density": 0.3,
+                                              "world.timeout": 2.0, f"{'planner' if policy == 'pomcp' else policy}"
+                                              ".queries": 300})
+    path = _record(tmp_path, config, 11, policy)
     decisions = read_history(path).decisions
     for d in decisions[:: max(1, len(decisions) // 3)]:
         result = replan(path, d.t, repeats=2)
+        assert result.policy == policy
         assert result.plans[0].action_index == result.recorded.action_index
         assert result.plans[0].q == pytest.approx(result.recorded.q, rel=1e-9)
+        assert result.plans[0].n == result.recorded.n
         assert len(result.plans) == 2
+
+
+def test_replan_refuses_a_policy_without_a_planner_naming_it(tmp_path: Path) -> None:
+    config = with_overrides(EpisodeConfig(), {"policy": "ttc", "world.timeout": 1.0})
+    path = _record(tmp_path, config, 11, "ttc")
+    with pytest.raises(ReplanError, match="policy 'ttc' cannot be re-planned"):
+        replan(path, 0.5)

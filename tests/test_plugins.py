@@ -77,7 +77,7 @@ def test_metrics_failures_and_reproduce_read_the_example_policy(creep_run: Path)
 def test_replan_says_it_cannot_replan_an_external_policy(creep_run: Path) -> None:
     code, errors, _ = invoke(["replan", str(creep_run / "episodes" / "ep-00000.mcap"), "--at", "1.0"])
     assert code == 2 and len(errors) == 1
-    assert CREEP in errors[0] and "POMCP decisions only" in errors[0] and "reproduce" in errors[0]
+    assert CREEP in errors[0] and "cannot be re-planned" in errors[0] and "reproduce" in errors[0]
 
 
 def test_the_view_screenshot_of_the_example_policy(creep_run: Path, tmp_path: Path) -> None:
