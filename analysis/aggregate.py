@@ -54,11 +54,30 @@ def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
     return episodes.with_columns(fills) if fills else episodes
 
 
+def with_run(episodes: pl.DataFrame) -> pl.DataFrame:
+    """The frame with a `run` column: each episode's run directory (its file's grandparent)."""
+    if "run" in episodes.columns:
+        return episodes
+    return episodes.with_columns(pl.col("file").map_elements(lambda f: str(Path(f).parent.parent),
+                                                             return_dtype=pl.String).alias("run"))
+
+
+def differing_fields(episodes: pl.DataFrame, keys: Sequence[str]) -> list[str]:
+    """The recorded config fields (`config.<key>`) that differ between episodes of one group by `keys`."""
+    fields = [c for c in episodes.columns if c.startswith("config.") and c not in keys]
+    if not fields or episodes.height == 0:
+        return []
+    counts = episodes.group_by(list(keys)).agg([pl.col(c).n_unique() for c in fields]) if keys else \
+        episodes.select([pl.col(c).n_unique() for c in fields])
+    return [c for c in fields if counts[c].max() > 1]  # type: ignore[operator]
+
+
 def group_columns(episodes: pl.DataFrame, by: Sequence[str]) -> list[str]:
     """The frame's columns for the dotted config fields `by` (KeyError naming an unknown one); a
-    config field no recording holds is its default's column (with_defaults)."""
+    config field no recording holds is its default's column (with_defaults); `run` is the run
+    directory."""
     defaults = config_defaults()
-    keys = [k if k in episodes.columns else f"config.{k}" for k in by]
+    keys = [k if k in episodes.columns or k == "run" else f"config.{k}" for k in by]
     missing = [k for k in keys if k not in episodes.columns and k not in defaults]
     if missing:
         raise KeyError(f"cannot group by {missing[0].removeprefix('config.')!r}: not a recorded field")
@@ -81,13 +100,27 @@ def mean_fields(name: str, values: pl.Series) -> dict[str, Any]:
     return {f"{name}_mean": _none(m), f"{name}_mean_ci": [_none(lo), _none(hi)], f"{name}_n": finite.len()}
 
 
-def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS) -> list[dict[str, Any]]:
+def split_keys(episodes: pl.DataFrame, by: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The group columns for `by`, and after them every recorded config field that still differs
+    within a group (so that no row mixes configurations); the second list names the latter."""
+    episodes = with_run(episodes)
+    keys = group_columns(episodes, by)
+    episodes = with_defaults(episodes, [c for c in episodes.columns if c.startswith("config.")] + keys)
+    added = differing_fields(episodes, keys)
+    return keys + added, added
+
+
+def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS,
+                  split: bool = True) -> list[dict[str, Any]]:
     """The columns of Table IV per group, with N and 95% intervals. Rates are fractions in [0, 1].
+    With `split`, groups are split further by every recorded config field that differs within
+    them (split_keys), so that no row mixes configurations.
 
     ego_at_fault_rate is over all episodes of the group; min_ttc/min_pet means are over the episodes
     where a conflict existed (their `_n` says how many)."""
-    keys = group_columns(episodes, by)
-    episodes = with_defaults(episodes, keys)
+    episodes = with_run(episodes)
+    keys = split_keys(episodes, by)[0] if split else group_columns(episodes, by)
+    episodes = with_defaults(episodes, [c for c in episodes.columns if c.startswith("config.")] + keys)
     out = []
     for group_key, group in episodes.sort(keys).group_by(keys, maintain_order=True):
         n = group.height

@@ -19,6 +19,7 @@ import numpy as np
 
 from intersect.geometry import EgoPath, box_corners
 from intersect.measures import STOPPED_SPEED
+from intersect.state import CarState
 from recordings.codec import CarTracks, EgoTrack
 
 HEADING_ROUND = 1  # decimals: cars of one lane share their heading ...
@@ -169,3 +170,22 @@ def conflict_measures(ego: EgoTrack, cars: CarTracks, path: EgoPath, ego_length:
         car_id = min(pets, key=pets.__getitem__)
         out.update(min_pet=pets[car_id], min_pet_car=car_id)
     return out
+
+
+def car_conflict(path: EgoPath, ego_length: float, ego_width: float, car: CarState) -> ConflictArea | None:
+    """The conflict area of the ego's path in the junction and `car`'s lane (None: they do not meet)."""
+    inside = _cached(path, ("junction",), lambda: junction(path))
+    corners = _cached(path, ("corners", ego_length, ego_width),
+                      lambda: footprints(path, ego_length, ego_width)[inside])
+    s_path = _cached(path, ("s",), lambda: path.s[inside])
+    h = round(car.heading, HEADING_ROUND)
+    o = round(-math.sin(car.heading) * car.x + math.cos(car.heading) * car.y, OFFSET_ROUND)
+    return _cached(path, ("area", ego_length, ego_width, h, o, car.width / 2),
+                   lambda: conflict_area(s_path, corners, h, o, car.width / 2))
+
+
+def distance_to_conflict(area: ConflictArea, car: CarState) -> float:
+    """How far `car`'s front is short of the conflict area along its lane (m; negative once inside)."""
+    h = round(car.heading, HEADING_ROUND)
+    u = math.cos(h) * car.x + math.sin(h) * car.y
+    return area.u_lo - (u + car.length / 2)

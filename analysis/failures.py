@@ -1,19 +1,28 @@
-"""Failure forensics: every failed episode with its time, the car involved, the ego's state and a
-failure class (docs/metrics.md, "Failure classes"), and the decision-by-decision account of the last
-seconds before one failure.
+"""Failure forensics: every failed episode with its time, the car involved, the ego's state and the
+mechanism that made it fail (docs/metrics.md, "Failure classes"), and the decision-by-decision
+account of the last seconds before one failure.
 
-Collision classes, checked in this order:
-- hit_while_stopped: the ego was stopped (speed < STOPPED_SPEED) when it was hit.
-- belief_wrong: at some decision of the last WINDOW seconds the belief about the car involved was
-  wrong: no track of it, its true position outside the track's 2-sigma ellipse (squared Mahalanobis
-  distance above CHI2_2D_95), or the wrong motion model (the car accelerating or braking harder than
-  BRAKING_THRESHOLD while mu_CA < 0.5).
-- planner_chose_go: the belief was right at every decision of the window and the ego still went.
+Collision classes, for the car the ego collided with, checked in this order:
+- belief_wrong: at the deciding decision (the last one before the ego's front passed the stop line,
+  else the last before the collision) the belief about the car erred beyond its own stated
+  uncertainty: its true (x, vx, y, vy) outside the track's K_SIGMA ellipsoid, or no track of a car
+  within the sensor's range. Only for a policy that reads the belief (not go, random, ttc).
+- short_gap_accepted: when the ego's front passed the stop line the car was nearer to where its lane
+  meets the ego's path than the world's drivers need to stop (reaction time at its speed, then the
+  drivers' comfortable deceleration): even a yielding driver could not have stopped.
+- stopped_in_lane: the car could have stopped, and the ego stood, or braked harder than LANE_BRAKE,
+  inside the junction in the last LANE_WINDOW seconds before it was hit.
+- driver_did_not_yield: the car could have stopped, the ego kept going, and while the ego was on the junction it never
+  braked harder than YIELD_BRAKE (it kept its speed or accelerated).
+- unknown: none of these.
 Timeout classes:
-- timeout_waiting: at the timeout the ego's front is at or behind the stop line (+ STOP_LINE_TOL).
-- timeout_crossing: the ego left the stop line only in the last LATE_START seconds and was still
-  crossing at the timeout (a late start, not a deadlock).
-- timeout_blocked: the ego had entered the junction earlier but was stuck short of its goal.
+- never_found_gap: at the timeout the ego's front is at or behind the stop line (+ STOP_LINE_TOL).
+- late_start: the ego left the stop line only in the last LATE_START seconds and was still crossing.
+- deadlock: the ego stood (less than STUCK m of progress) inside the junction for the last STAND
+  seconds while a car stood at most STANDOFF m short of where its lane meets the ego's path: each
+  waits for the other.
+- stopped_in_lane: the ego stood inside the junction with no car standing for it.
+- unknown: none of these.
 """
 
 from __future__ import annotations
@@ -26,24 +35,36 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from analysis.metrics import collision_type
+from analysis.conflict import car_conflict, distance_to_conflict
 from intersect.geometry import EgoPath
-from intersect.measures import BRAKING_THRESHOLD
-from intersect.state import CarState, EgoState, Track, WorldState
+from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
+from intersect.state import Belief, CarState, EgoState, Track, WorldState
 from recordings.codec import Prediction
 from recordings.history import EpisodeHistory, read_history
 
-WINDOW = 2.0  # s before a collision in which the belief is checked
-CHI2_2D_95 = 5.991  # 95% quantile of chi-squared with 2 degrees of freedom: the 2-sigma-like ellipse
+K_SIGMA = 3.0  # the belief errs when the truth lies outside its 3-sigma ellipsoid ...
+CHI2_4D_3SIGMA = 16.25  # ... the chi-squared(4) quantile of a one-dimensional 3-sigma miss (p = 0.9973)
+LANE_WINDOW = 1.0  # s before a collision in which the ego standing or braking inside the junction counts
+LANE_BRAKE = 2.0  # m/s^2: braking harder than this inside the junction is stopping in the lane
+YIELD_BRAKE = BRAKING_THRESHOLD  # m/s^2: a driver that never braked harder than this did not yield
 STOP_LINE_TOL = 0.5  # m past the stop line that still counts as waiting at it
 LATE_START = 5.0  # s before the timeout: an ego that first left the stop line since then is still crossing
-CLASSIFY_TOPICS = ("/truth", "/belief", "/event", "/episode")
+STAND = 5.0  # s the ego stood inside the junction before a timeout counts as stuck ...
+STUCK = 1.0  # m: ... standing: less progress than this along its path
+STANDOFF = 10.0  # m short of its conflict area within which a standing car waits for the ego
+WINDOW = 2.0  # s before a collision shown by the belief checks of --explain
+CLASSIFY_TOPICS = ("/truth", "/belief", "/decision", "/event", "/episode")
 EXPLAIN_TOPICS = ("/truth", "/belief", "/prediction", "/decision", "/event", "/episode")
 KINDS = ("collision", "timeout")
+COLLISION_CLASSES = ("belief_wrong", "short_gap_accepted", "stopped_in_lane", "driver_did_not_yield", "unknown")
+TIMEOUT_CLASSES = ("never_found_gap", "late_start", "deadlock", "stopped_in_lane", "unknown")
+CLASSES = tuple(dict.fromkeys(COLLISION_CLASSES + TIMEOUT_CLASSES))
+BELIEF_BLIND = ("go", "random", "ttc")  # built-in policies that never read the belief
 
 
 @dataclass(frozen=True)
 class Failure:
+    run: str  # the run directory (the episode file's grandparent)
     episode_id: str
     file: str
     kind: str  # collision | timeout
@@ -57,6 +78,11 @@ class Failure:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    @property
+    def key(self) -> str:
+        """RUN/EPISODE, as `failures --explain` takes it."""
+        return f"{self.run}/{self.episode_id}"
 
 
 @dataclass(frozen=True)
@@ -72,29 +98,39 @@ class TrackCheck:
     true_x: float | None = None
     true_y: float | None = None
     true_accel: float | None = None
-    mahalanobis: float | None = None  # in sigmas
+    mahalanobis: float | None = None  # of the (x, y) error, in sigmas
     mu_ca: float | None = None
+    nees: float | None = None  # squared Mahalanobis distance of the (x, vx, y, vy) error
+    in_range: bool = True  # the car was within the sensor's range
 
     @property
-    def position_wrong(self) -> bool:
-        return not self.tracked or (self.mahalanobis is not None and self.mahalanobis**2 > CHI2_2D_95)
-
-    @property
-    def model_wrong(self) -> bool:
-        return (self.tracked and self.true_accel is not None and self.mu_ca is not None
-                and abs(self.true_accel) > BRAKING_THRESHOLD and self.mu_ca < 0.5)
+    def wrong(self) -> bool:
+        """Erred beyond the belief's own 3-sigma uncertainty (or missed a car it could see)."""
+        if not self.tracked:
+            return self.in_range and self.true_x is not None
+        return self.nees is not None and self.nees > CHI2_4D_3SIGMA
 
 
-def track_check(t: float, track: Track | None, car: CarState | None) -> TrackCheck:
+STATE = [0, 1, 3, 4]  # x, vx, y, vy in the track's [x, vx, ax, y, vy, ay]
+
+
+def track_check(t: float, track: Track | None, car: CarState | None, sensor_range: float = math.inf) -> TrackCheck:
     """Compare a belief's track with the car's true box at the same step."""
-    if track is None or car is None:
+    if car is None:
         return TrackCheck(t, tracked=track is not None)
+    in_range = math.hypot(car.x, car.y) <= sensor_range
+    if track is None:
+        return TrackCheck(t, False, true_x=car.x, true_y=car.y, true_accel=car.accel, in_range=in_range)
     mean = track.mean
     cov = track.cov[np.ix_([0, 3], [0, 3])]
     delta = np.array([car.x - mean[0], car.y - mean[3]])
     m2 = float(delta @ np.linalg.solve(cov, delta)) if np.linalg.det(cov) > 0 else math.inf
+    full = track.cov[np.ix_(STATE, STATE)]
+    error = np.array([car.x, car.speed * math.cos(car.heading), car.y, car.speed * math.sin(car.heading)])
+    error -= mean[STATE]
+    nees = float(error @ np.linalg.solve(full, error)) if np.linalg.det(full) > 0 else math.inf
     return TrackCheck(t, True, float(mean[0]), float(mean[3]), 2 * math.sqrt(cov[0, 0]), 2 * math.sqrt(cov[1, 1]),
-                      car.x, car.y, car.accel, math.sqrt(m2), float(track.mu[1]))
+                      car.x, car.y, car.accel, math.sqrt(m2), float(track.mu[1]), nees, in_range)
 
 
 T = TypeVar("T", CarState, Track)
@@ -114,20 +150,176 @@ def belief_checks(history: EpisodeHistory, car_id: str, t_from: float, t_to: flo
     return checks
 
 
-def collision_class(ego: EgoState, car: CarState | None, checks: list[TrackCheck]) -> tuple[str, str]:
-    if car is not None and collision_type(ego, car) == "ego_stopped":
-        return "hit_while_stopped", f"ego speed {ego.speed:.2f} m/s when {car.id} hit it"
-    wrong = [c for c in checks if c.position_wrong or c.model_wrong]
+@dataclass(frozen=True)
+class Gap:
+    """The car's gap when the ego's front passed the stop line."""
+
+    t: float  # s, when the ego passed the stop line
+    distance: float  # m from the car's front to where its lane meets the ego's path
+    speed: float  # m/s, the car's
+    needed: float  # m the world's drivers need to stop from that speed
+
+    @property
+    def seconds(self) -> float:
+        return self.distance / self.speed if self.speed > STOPPED_SPEED else math.inf
+
+    @property
+    def short(self) -> bool:
+        return self.distance < self.needed
+
+    def text(self) -> str:
+        return (f"at t={self.t:.2f} s the car was {self.distance:.1f} m ({self.seconds:.2f} s) from the ego's "
+                f"path at {self.speed:.1f} m/s; stopping needs {self.needed:.1f} m")
+
+
+def stopping_distance(speed: float, reaction: float, decel: float) -> float:
+    """Metres a driver covers from seeing a foe to standing: its reaction time, then braking at `decel`."""
+    return speed * reaction + speed**2 / (2 * decel)
+
+
+def entry_index(history: EpisodeHistory) -> int | None:
+    """The index in /truth of the first step the ego's front is past the stop line (+ STOP_LINE_TOL)."""
+    line = history.ego_path.s_entry + STOP_LINE_TOL
+    return next((i for i, world in enumerate(history.truth) if world.ego.s > line), None)
+
+
+def gap_at_entry(history: EpisodeHistory, car_id: str, entered: int) -> Gap | None:
+    """The car's gap when the ego entered (None: the car was not on the road then, or its lane does not
+    meet the ego's path)."""
+    world = history.truth[entered]
+    car = find(world.cars, car_id)
+    if car is None:
+        return None
+    config = history.config.world
+    area = car_conflict(history.ego_path, config.ego_length, config.ego_width, car)
+    if area is None:
+        return None
+    needed = stopping_distance(car.speed, config.idm.reaction_time, config.idm.decel)
+    return Gap(world.t, distance_to_conflict(area, car), car.speed, needed)
+
+
+def deciding_belief(history: EpisodeHistory, t: float) -> Belief | None:
+    """The belief of the last decision at or before `t`."""
+    steps = [d.step for d in history.decisions if d.t <= t + 1e-9 and d.step in history.beliefs]
+    return history.beliefs[steps[-1]] if steps else None
+
+
+def belief_verdict(history: EpisodeHistory, car_id: str, t: float) -> tuple[bool, str]:
+    """Whether the belief about `car_id` at the deciding decision (the last at or before `t`) erred."""
+    if history.config.policy in BELIEF_BLIND:
+        return False, f"policy {history.config.policy} never reads the belief"
+    belief = deciding_belief(history, t)
+    if belief is None:
+        return False, "no belief recorded"
+    step = next(d.step for d in reversed(history.decisions) if d.step in history.beliefs and d.t <= t + 1e-9)
+    check = track_check(belief.t, find(belief.tracks, car_id), find(history.truth_by_step[step].cars, car_id),
+                        history.config.sensor.range)
+    if not check.wrong:
+        return False, "belief within 3 sigma"
+    if not check.tracked:
+        return True, f"at the deciding decision (t={check.t:.2f} s) no track of the car, within sensor range"
+    return True, (f"at the deciding decision (t={check.t:.2f} s) the truth lay {math.sqrt(check.nees or 0):.1f} "
+                  f"sigma from the belief (position {check.mahalanobis:.1f} sigma)")
+
+
+def stood_in_lane(history: EpisodeHistory, t: float) -> str | None:
+    """How the ego stood or braked hard inside the junction in the LANE_WINDOW s before `t`, or None."""
+    path = history.ego_path
+    for world in history.truth:
+        if t - LANE_WINDOW - 1e-9 <= world.t <= t + 1e-9 and world.ego.s > path.s_entry + STOP_LINE_TOL:
+            ego = world.ego
+            if ego.speed < STOPPED_SPEED:
+                return f"the ego stood inside the junction at t={world.t:.2f} s (s={ego.s:.1f} m)"
+            if ego.accel < -LANE_BRAKE:
+                return f"the ego braked at {ego.accel:+.1f} m/s^2 inside the junction at t={world.t:.2f} s"
+    return None
+
+
+def hardest_braking(history: EpisodeHistory, car_id: str, t_from: float, t_to: float) -> float:
+    """The car's hardest deceleration (m/s^2, positive; 0 if none) between `t_from` and `t_to`."""
+    accels = [c.accel for w in history.truth if t_from - 1e-9 <= w.t <= t_to + 1e-9
+              for c in w.cars if c.id == car_id]
+    return max(0.0, -min(accels, default=0.0))
+
+
+def collision_class(history: EpisodeHistory, car_id: str | None, t: float) -> tuple[str, str]:
+    """The mechanism of a collision with `car_id` at `t` (module docstring)."""
+    if car_id is None:
+        return "unknown", "no car recorded for the collision"
+    entered = entry_index(history)
+    t_decide = history.truth[entered].t if entered is not None else t
+    wrong, why = belief_verdict(history, car_id, t_decide)
     if wrong:
-        c = wrong[0]
-        if not c.tracked:
-            why = "no track of the car"
-        elif c.position_wrong:
-            why = f"true position {c.mahalanobis:.1f} sigma from the estimate"
-        else:
-            why = f"car accelerating {c.true_accel:+.1f} m/s^2 while mu_CA={c.mu_ca:.2f}"
-        return "belief_wrong", f"at t={c.t:.2f} s: {why}"
-    return "planner_chose_go", f"belief within 2 sigma at all {len(checks)} decisions of the last {WINDOW:g} s"
+        return "belief_wrong", why
+    if entered is None:
+        return "unknown", "the car hit the ego before it passed the stop line"
+    gap = gap_at_entry(history, car_id, entered)
+    if gap is not None and gap.short:
+        return "short_gap_accepted", gap.text()
+    stood = stood_in_lane(history, t)
+    if stood is not None:
+        return "stopped_in_lane", stood
+    braking = hardest_braking(history, car_id, history.truth[entered].t, t)
+    could = gap.text() if gap is not None else "the car was not yet on the road when the ego entered"
+    if braking < YIELD_BRAKE:
+        return "driver_did_not_yield", f"{could}; it braked at most {braking:.1f} m/s^2 after"
+    return "unknown", f"{could}; it braked up to {braking:.1f} m/s^2 after; {why}"
+
+
+def stood_since(history: EpisodeHistory) -> float | None:
+    """Since when the ego has made less than STUCK m of progress up to the end (None: it made that
+    much in the last step's time)."""
+    truth = history.truth
+    if not truth:
+        return None
+    end = truth[-1].ego.s
+    since = None
+    for world in reversed(truth):
+        if end - world.ego.s >= STUCK:
+            break
+        since = world.t
+    return since if since is not None and since < truth[-1].t else None
+
+
+def waiting_car(history: EpisodeHistory, t_from: float) -> str | None:
+    """A car that stood at most STANDOFF m short of its conflict area with the ego's path from `t_from`
+    to the end (it waits for the ego), or None."""
+    config = history.config.world
+    standing: set[str] | None = None
+    for world in history.truth:
+        if world.t < t_from - 1e-9:
+            continue
+        now = set()
+        for car in world.cars:
+            area = car_conflict(history.ego_path, config.ego_length, config.ego_width, car)
+            if (car.speed < STOPPED_SPEED and area is not None
+                    and -car.length <= distance_to_conflict(area, car) <= STANDOFF):
+                now.add(car.id)
+        standing = now if standing is None else standing & now
+    return min(standing) if standing else None
+
+
+def timeout_class(ego: EgoState, path: EgoPath, left_stop_line: float | None, t_end: float,
+                  stood: float | None = None, waiting: str | None = None) -> tuple[str, str]:
+    """`left_stop_line`: when the ego's front first passed the stop line (+ STOP_LINE_TOL), if it did;
+    `stood`: since when the ego has stood; `waiting`: a car standing for it since then."""
+    if ego.s <= path.s_entry + STOP_LINE_TOL:
+        return "never_found_gap", f"ego front {ego.s:.1f} m past the stop line at the timeout"
+    where = (f"ego inside at s={ego.s:.1f} m (junction exit {path.s_exit:.1f} m, goal {path.s_goal:.1f} m), "
+             f"speed {ego.speed:.2f} m/s")
+    if left_stop_line is not None and left_stop_line >= t_end - LATE_START:
+        return "late_start", f"{where}: it left the stop line at t={left_stop_line:.2f} s"
+    if stood is not None and stood <= t_end - STAND and ego.s <= path.s_exit:
+        if waiting is not None:
+            return "deadlock", f"{where}, standing since t={stood:.2f} s; {waiting} stands for it"
+        return "stopped_in_lane", f"{where}, standing since t={stood:.2f} s; no car waits for it"
+    return "unknown", where
+
+
+def left_stop_line(history: EpisodeHistory) -> float | None:
+    """When the ego's front first passed the stop line (+ STOP_LINE_TOL), or None."""
+    entered = entry_index(history)
+    return history.truth[entered].t if entered is not None else None
 
 
 def nearest_car(world: WorldState) -> str | None:
@@ -137,21 +329,10 @@ def nearest_car(world: WorldState) -> str | None:
     return min(world.cars, key=lambda c: math.hypot(c.x - ego.x, c.y - ego.y)).id
 
 
-def timeout_class(ego: EgoState, path: EgoPath, left_stop_line: float | None, t_end: float) -> tuple[str, str]:
-    """`left_stop_line`: when the ego's front first passed the stop line (+ STOP_LINE_TOL), if it did."""
-    if ego.s <= path.s_entry + STOP_LINE_TOL:
-        return "timeout_waiting", f"ego front {ego.s:.1f} m past the stop line at the timeout"
-    where = (f"ego inside at s={ego.s:.1f} m (junction exit {path.s_exit:.1f} m, goal {path.s_goal:.1f} m), "
-             f"speed {ego.speed:.2f} m/s")
-    if left_stop_line is not None and left_stop_line >= t_end - LATE_START:
-        return "timeout_crossing", f"{where}: it left the stop line at t={left_stop_line:.2f} s"
-    return "timeout_blocked", where
-
-
-def left_stop_line(history: EpisodeHistory) -> float | None:
-    """When the ego's front first passed the stop line (+ STOP_LINE_TOL), or None."""
-    line = history.ego_path.s_entry + STOP_LINE_TOL
-    return next((world.t for world in history.truth if world.ego.s > line), None)
+def run_of(path: Path) -> str:
+    """The run directory of an episode file (RUN/episodes/ep-N.mcap), as given."""
+    path = Path(path)
+    return str(path.parent.parent) if path.parent.name == "episodes" else str(path.parent)
 
 
 def classify(history: EpisodeHistory) -> Failure | None:
@@ -164,13 +345,14 @@ def classify(history: EpisodeHistory) -> Failure | None:
     ego = final.ego
     if outcome == "collision":
         car_id = event.other_id
-        checks = belief_checks(history, car_id, event.t - WINDOW, event.t)  # type: ignore[arg-type]
-        cls, detail = collision_class(ego, find(final.cars, car_id), checks)
+        cls, detail = collision_class(history, car_id, event.t)
     else:
-        car_id = nearest_car(final)
-        cls, detail = timeout_class(ego, history.ego_path, left_stop_line(history), event.t)
-    return Failure(history.episode_id, str(history.path), outcome, event.t, car_id, ego.s, ego.speed, ego.accel,
-                   cls, detail)
+        stood = stood_since(history)
+        waiting = waiting_car(history, stood) if stood is not None else None
+        car_id = waiting or nearest_car(final)
+        cls, detail = timeout_class(ego, history.ego_path, left_stop_line(history), event.t, stood, waiting)
+    return Failure(run_of(history.path), history.episode_id, str(history.path), outcome, event.t, car_id, ego.s,
+                   ego.speed, ego.accel, cls, detail)
 
 
 def failures(paths: list[Path], kind: str | None = None) -> list[Failure]:
@@ -252,30 +434,67 @@ def _fmt(v: float | None, spec: str = ".2f") -> str:
     return "-" if v is None else format(v, spec)
 
 
+WIDTH = 100  # characters: every line of --explain fits
+
+
 def explain_text(history: EpisodeHistory, seconds: float = 3.0) -> str:
-    """The decision-by-decision account of the last `seconds` before the failure, as text."""
+    """The decision-by-decision account of the last `seconds` before the failure, as text: the state
+    and the belief about the car involved, then what the policy weighed, each line within WIDTH."""
     failure, steps = explain_steps(history, seconds)
     at = true_position(history, failure.car, failure.t)
-    lines = [f"{failure.episode_id} ({failure.file}): {failure.kind} at t={failure.t:.2f} s with {failure.car}",
-             f"class: {failure.failure_class} ({failure.detail})",
+    lines = [f"{failure.key}: {failure.kind} at t={failure.t:.2f} s with {failure.car}",
+             *_wrapped(f"class {failure.failure_class}: {failure.detail}"),
              f"ego at the failure: s={failure.ego_s:.2f} m, v={failure.ego_speed:.2f} m/s, "
-             f"a={failure.ego_accel:+.2f} m/s^2; {failure.car} truly at {_xy(at)}",
+             f"a={failure.ego_accel:+.2f} m/s^2; {failure.car} truly at {_xy(at).strip()}",
              "",
-             f"{'t':>6} {'ego s':>6} {'ego v':>6} {'action':>6} | {'belief x,y (±2σ)':>28} {'truth x,y':>15} "
-             f"{'σ':>5} {'mu_CA':>5} | {'pred@fail':>15} {'err':>5} | root Q / N"]
+             f"the belief about {failure.car} at each decision (x, y in m; 2sd: the belief's 2-sigma half-width;",
+             "err sd: the true position's distance from the belief in sigmas; pred: where the belief put",
+             "the car for the failure time, pred err: its distance from where the car truly was)",
+             f"{'t s':>6} {'ego s':>5} {'ego v':>5} {'accel':>5} {'bel x':>7} {'bel y':>6} {'2sd x':>5} "
+             f"{'2sd y':>5} {'true x':>7} {'true y':>6} {'err sd':>6} {'mu_CA':>5} {'pred x':>7} {'pred y':>6} "
+             f"{'err m':>5}"]
     for s in steps:
         c = s.check
-        belief = (f"{c.est_x:7.2f},{c.est_y:6.2f} (±{c.sigma2_x:.2f},{c.sigma2_y:.2f})" if c.est_x is not None
-                  else "not tracked")
-        truth = f"{c.true_x:7.2f},{c.true_y:6.2f}" if c.true_x is not None else "-"
         err = math.dist(s.predicted, at) if s.predicted and at else None
-        q = (" ".join(f"{v:8.1f}" for v in s.q) + " / " + " ".join(str(n) for n in s.n or [])) if s.q else (
-            ", ".join(f"{k}={_short(v)}" for k, v in s.info.items()) or "-")
-        lines.append(f"{s.t:6.2f} {s.ego_s:6.2f} {s.ego_speed:6.2f} {s.accel:+6.1f} | {belief:>28} {truth:>15} "
-                     f"{_fmt(c.mahalanobis, '5.1f'):>5} {_fmt(c.mu_ca):>5} | {_xy(s.predicted):>15} "
-                     f"{_fmt(err, '5.2f'):>5} | {q}")
-    lines += ["", f"open the viewer at that moment: {viewer_command(history.path, failure.t)}"]
+        px, py = s.predicted if s.predicted else (None, None)
+        lines.append(f"{s.t:6.2f} {s.ego_s:5.1f} {s.ego_speed:5.2f} {s.accel:+5.1f} {_fmt(c.est_x, '7.2f'):>7} "
+                     f"{_fmt(c.est_y, '6.2f'):>6} {_fmt(c.sigma2_x, '5.2f'):>5} {_fmt(c.sigma2_y, '5.2f'):>5} "
+                     f"{_fmt(c.true_x, '7.2f'):>7} {_fmt(c.true_y, '6.2f'):>6} {_fmt(c.mahalanobis, '6.1f'):>6} "
+                     f"{_fmt(c.mu_ca, '5.2f'):>5} {_fmt(px, '7.2f'):>7} {_fmt(py, '6.2f'):>6} "
+                     f"{_fmt(err, '5.2f'):>5}")
+    lines += ["", *policy_lines(steps, tuple(history.config.actions))]
+    lines += ["", "open the viewer at that moment:", viewer_command(history.path, failure.t)]
     return "\n".join(lines)
+
+
+def policy_lines(steps: list[DecisionStep], actions: tuple[float, ...]) -> list[str]:
+    """What the policy weighed at each decision: a planner's root Q and visits N per action, or the
+    other policies' recorded info, cut to WIDTH."""
+    if steps and all(s.q is not None for s in steps) and len(actions) <= 5:
+        header = " ".join(f"{'Q ' + format(a, '+.0f'):>8}" for a in actions)
+        header += " " + " ".join(f"{'N ' + format(a, '+.0f'):>6}" for a in actions)
+        lines = ["the planner's root value Q and visits N of each action (m/s^2) at each decision",
+                 f"{'t s':>6} {header}"]
+        for s in steps:
+            q = " ".join(f"{v:8.1f}" for v in s.q or [])
+            n = " ".join(f"{v:6d}" for v in s.n or [])
+            lines.append(f"{s.t:6.2f} {q} {n}")
+        return lines
+    lines = ["the policy's recorded info at each decision"]
+    for s in steps:
+        info = ", ".join(f"{k}={_short(v)}" for k, v in s.info.items()) or "-"
+        lines.append(_cut(f"{s.t:6.2f} {info}"))
+    return lines
+
+
+def _cut(text: str) -> str:
+    return text if len(text) <= WIDTH else text[:WIDTH - 3] + "..."
+
+
+def _wrapped(text: str) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, WIDTH, subsequent_indent="  ")
 
 
 def _xy(p: tuple[float, float] | None) -> str:
@@ -284,6 +503,21 @@ def _xy(p: tuple[float, float] | None) -> str:
 
 def _short(v: Any) -> str:
     return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def find_episode(paths: list[Path], name: str) -> Path:
+    """The episode file `name` names: RUN/ep-N (RUN as given on the command line), an episode file, or a
+    bare ep-N that only one run holds. ValueError saying what matched otherwise."""
+    exact = [p for p in paths if str(p) == name or f"{run_of(p)}/{p.stem}" == name.rstrip("/")]
+    if exact:
+        return exact[0]
+    named = [p for p in paths if p.stem == name or p.name == name]
+    if len(named) == 1:
+        return named[0]
+    if named:
+        runs = ", ".join(f"{run_of(p)}/{p.stem}" for p in named)
+        raise ValueError(f"--explain {name}: {len(named)} runs hold that episode: give one of {runs}")
+    raise ValueError(f"--explain {name}: no such episode: give RUN/ep-N as `failures` lists it")
 
 
 def explain(path: Path, seconds: float = 3.0) -> str:

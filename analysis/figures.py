@@ -317,14 +317,36 @@ def prediction_figure(dirs: Sequence[Path], frame: pl.DataFrame, out: Path) -> l
     return save(fig, pl.concat(tables), out, "prediction_error")
 
 
-def write_figures(dirs: Sequence[Path], out: Path) -> list[Path]:
-    """Every figure the runs can support; returns the files written."""
+# What each figure needs from the runs: said for every figure that is skipped.
+NEEDS = {
+    "fig4": "TTC runs on the right turn at two or more ttc.threshold values",
+    "fig5": "right-turn runs at density 0.2: TTC at several thresholds and POMCP at several reward.maintain "
+            "costs, three settings or more in all",
+    "fig6": "TTC (threshold 4.5 s) or POMCP (Table III costs) runs on the right turn at two or more densities",
+    "beyond_tradeoff": "runs at density 0.2-0.4 of TTC at two or more thresholds and of pomcpow over "
+                       "pomcpow.politeness",
+    "prediction": "runs whose recordings hold /prediction_error",
+}
+
+
+def figures_and_skips(dirs: Sequence[Path], out: Path) -> tuple[list[Path], list[tuple[str, str]]]:
+    """Every figure the runs can support (the files written), and each one skipped with why."""
     frame = episodes([Path(d) for d in dirs])
     written: list[Path] = []
-    for make in (fig4, fig5, fig6, beyond_tradeoff):
-        written += make(frame, out)
-    written += prediction_figure(dirs, frame, out)
-    return written
+    skipped: list[tuple[str, str]] = []
+    makers = {"fig4": fig4, "fig5": fig5, "fig6": fig6, "beyond_tradeoff": beyond_tradeoff,
+              "prediction": lambda f, o: prediction_figure(dirs, f, o)}
+    for name, make in makers.items():
+        files = make(frame, out)
+        written += files
+        if not files:
+            skipped.append((name, f"needs {NEEDS[name]}"))
+    return written, skipped
+
+
+def write_figures(dirs: Sequence[Path], out: Path) -> list[Path]:
+    """Every figure the runs can support; returns the files written."""
+    return figures_and_skips(dirs, out)[0]
 
 
 def _finite(x: float | None) -> bool:

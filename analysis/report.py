@@ -42,8 +42,6 @@ PAPER_TABLE_IV = {
 PAPER_TABLE_V = {"pomcp": {"collision_rate": 0.002, "success_rate": 0.990},
                  "ttc": {"collision_rate": 0.0, "success_rate": 1.0}}
 PAPER_N = 1000
-PLACEHOLDER = ("> **TO BE WRITTEN (lead):** explain this difference from measured facts only "
-               "(recordings, `intersect failures`, `intersect replan`); do not leave this line in.")
 
 
 def _close(column: str, value: float) -> pl.Expr:
@@ -256,6 +254,11 @@ FIGURES = (
 )
 
 
+def relative(path: Path | str) -> str:
+    """`path` as seen from the working directory (a report names no machine's absolute paths)."""
+    return os.path.relpath(path) if os.path.isabs(path) else str(path)
+
+
 def runs_section(dirs: Sequence[Path], frame: pl.DataFrame) -> list[str]:
     lines = ["## Runs", "", "| run directory | policy | scenario | density | episodes finished / planned |",
              "|---|---|---|---|---|"]
@@ -264,15 +267,15 @@ def runs_section(dirs: Sequence[Path], frame: pl.DataFrame) -> list[str]:
         part = frame.filter(pl.col("_run") == str(d))
         done = part.height
         first = part.row(0, named=True) if part.height else {}
-        lines.append(f"| {d} | {first.get('policy', '-')} | {first.get('scenario', '-')} | "
+        lines.append(f"| {relative(d)} | {first.get('policy', '-')} | {first.get('scenario', '-')} | "
                      f"{first.get('density', '-')} | {done} / {planned} |")
     return lines + [""]
 
 
 def build_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str = "",
-                 discussion: str | None = None) -> tuple[str, list[Path]]:
-    """The report's Markdown and the figure files it wrote. `discussion` (Markdown, the author's
-    reading of the differences) replaces the per-difference placeholders when given."""
+                 discussion: str | None = None) -> tuple[str, list[Path], list[tuple[str, str]]]:
+    """The report's Markdown, the figure files it wrote and the figures it skipped (with why).
+    `discussion` (Markdown, the author's reading of the differences) is its own section when given."""
     frames = [episodes([Path(d)]).with_columns(pl.lit(str(d)).alias("_run")) for d in dirs]
     frame = pl.concat(frames, how="diagonal_relaxed")
     lines = ["# Results: the paper reproduced from recordings", "",
@@ -293,11 +296,15 @@ def build_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str
     lines += table4 + table5
     diffs += d4 + d5
     written: list[Path] = []
+    skipped: list[tuple[str, str]] = []
     for name, make, title, facts, paper_note in FIGURES:
         lines += [f"## {title}", "", paper_note, ""]
         files = make(frame, figure_dir)
         if not files:
-            lines += ["Not enough recordings for this figure yet (see experiments/).", ""]
+            key = name.split("_")[0]
+            why = f"skipped: it needs {figures.NEEDS[key]}"
+            lines += [f"Not drawn from these runs ({why}; experiments/ holds the paper's set-ups).", ""]
+            skipped.append((key, why))
             continue
         written += files
         png, csv = files
@@ -307,21 +314,21 @@ def build_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str
     lines += ["## Differences from the paper", "",
               "Each paper value outside our 95% interval, and each figure.", ""]
     for d in diffs:
-        lines += [d, ""] if discussion is not None else [d, "", PLACEHOLDER, ""]
+        lines += [d, ""]
     if not diffs:
         lines += ["No paper value lies outside our intervals.", ""]
     if discussion is not None:
         lines += ["## Discussion", "", discussion.strip(), ""]
     lines += runs_section(dirs, frame)
-    return "\n".join(lines).rstrip() + "\n", written
+    return "\n".join(lines).rstrip() + "\n", written, skipped
 
 
 def write_report(dirs: Sequence[Path], out: Path, figure_dir: Path, command: str = "",
-                 discussion: str | None = None) -> list[Path]:
-    """Write the report (and its figures); returns the files written."""
-    text, written = build_report(dirs, out, figure_dir, command, discussion)
+                 discussion: str | None = None) -> tuple[list[Path], list[tuple[str, str]]]:
+    """Write the report (and its figures); returns the files written and the figures skipped."""
+    text, written, skipped = build_report(dirs, out, figure_dir, command, discussion)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}")
     tmp.write_text(text)
     os.replace(tmp, out)
-    return [out, *written]
+    return [out, *written], skipped

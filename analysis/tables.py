@@ -28,8 +28,16 @@ def recording_paths(dirs: Sequence[Path]) -> list[Path]:
 
 
 def metrics_table(dirs: Sequence[Path], by: Sequence[str], use_cache: bool = True) -> list[dict[str, Any]]:
-    """Grouped metrics of the run directories' recordings (per-episode rows cached beside each run)."""
+    """Grouped metrics of the run directories' recordings (per-episode rows cached beside each run),
+    split by every config field that differs within a group (analysis.aggregate.split_keys)."""
     return group_metrics(episodes(dirs, use_cache=use_cache), by)
+
+
+def split_fields(dirs: Sequence[Path], by: Sequence[str]) -> list[str]:
+    """The config fields (dotted, without `config.`) `metrics_table` split the groups by beyond `by`."""
+    from analysis.aggregate import split_keys
+
+    return [k.removeprefix("config.") for k in split_keys(episodes(dirs), by)[1]]
 
 
 def _fmt(value: Any, ci: Any = None, percent: bool = False) -> str:

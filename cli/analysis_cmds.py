@@ -15,25 +15,37 @@ from cli.errors import fail, guarded
 
 def figures(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
-    out: Annotated[Path, typer.Option(help="Directory for the PNGs and their CSVs")] = Path("docs/figures"),
+    out: Annotated[Path, typer.Option(help="Directory for the PNGs and their CSVs (required)")],
 ) -> None:
-    """Fig. 4, 5, 6 and prediction error vs horizon, from whatever the runs hold (PNG + CSV each)."""
-    from analysis.figures import write_figures
+    """Fig. 4, 5, 6, the beyond-the-paper trade-off and prediction error vs horizon, from whatever the
+    runs hold (PNG + CSV each); each figure the runs cannot support is named on stderr with what it
+    needs."""
+    from analysis.figures import figures_and_skips
+    from analysis.report import relative
 
     if out.exists() and not out.is_dir():
         fail(f"--out {out} is a file: give a directory")
-    for path in write_figures(dirs, out):
-        print(path)
+    written, skipped = figures_and_skips(dirs, out)
+    for path in written:
+        print(relative(path))
+    for name, why in skipped:
+        print(f"note: {name} {why}", file=sys.stderr)
+
+
+JSON_LINES = ("json: JSON Lines, one object per line (an empty result prints no line, "
+              "exit 0)")
 
 
 def failures(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
     kind: Annotated[str | None, typer.Option(help="collision or timeout")] = None,
-    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
-    explain: Annotated[str | None, typer.Option(help="Episode id (ep-00003) or .mcap file to explain")] = None,
+    format: Annotated[str, typer.Option("--format", help=f"table or json; {JSON_LINES}")] = "table",
+    explain: Annotated[str | None, typer.Option(help="The episode to explain: RUN/ep-N as listed (a bare ep-N "
+                                                     "when one run holds it), or its .mcap file")] = None,
     seconds: Annotated[float, typer.Option(help="With --explain: seconds before the failure")] = 3.0,
 ) -> None:
-    """Every failed episode with its time, car, ego state and failure class; or --explain one."""
+    """Every failed episode with its run, time, car, ego state and failure class (docs/metrics.md);
+    or --explain one, decision by decision."""
     from analysis import failures as forensics
     from analysis.tables import recording_paths
 
@@ -43,11 +55,8 @@ def failures(
         fail(f"--format {format}: use table or json")
     paths = recording_paths(dirs)
     if explain is not None:
-        match = [p for p in paths if p.stem == explain or str(p) == explain or p.name == explain]
-        if not match:
-            fail(f"--explain {explain}: no such episode in {', '.join(map(str, dirs))}")
         try:
-            print(forensics.explain(match[0], seconds))
+            print(forensics.explain(forensics.find_episode(paths, explain), seconds))
         except ValueError as err:
             fail(str(err))
         return
@@ -55,10 +64,10 @@ def failures(
     if format == "json":
         sys.stdout.write("".join(json.dumps(f.to_dict()) + "\n" for f in found))
         return
-    print(f"{'episode':<10} {'kind':<9} {'t (s)':>6} {'car':<14} {'ego s':>6} {'ego v':>6} {'class':<17} detail")
+    print(f"{'run/episode':<24} {'kind':<9} {'t (s)':>6} {'car':<14} {'ego s':>6} {'ego v':>6} {'class':<20} detail")
     for f in found:
-        print(f"{f.episode_id:<10} {f.kind:<9} {f.t:6.2f} {f.car or '-':<14} {f.ego_s:6.2f} {f.ego_speed:6.2f} "
-              f"{f.failure_class:<17} {f.detail}")
+        print(f"{f.key:<24} {f.kind:<9} {f.t:6.2f} {f.car or '-':<14} {f.ego_s:6.2f} {f.ego_speed:6.2f} "
+              f"{f.failure_class:<20} {f.detail}")
     print(f"{len(found)} failed of {len(paths)} episodes")
 
 
@@ -67,9 +76,10 @@ def replan(
     at: Annotated[float, typer.Option(help="Seconds into the episode: the decision in force then")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value")] = None,
     repeats: Annotated[int, typer.Option(help="Re-plans (the first with the recorded seed)")] = 10,
-    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+    format: Annotated[str, typer.Option("--format", help="table or json (one JSON object)")] = "table",
 ) -> None:
-    """Re-plan a recorded POMCP decision from the recording alone, as often as asked."""
+    """Re-plan a recorded planner decision (pomcp, pomcpow, or an external policy with its own plan())
+    from the recording alone, as often as asked."""
     from dataclasses import asdict
 
     from analysis.replan import ReplanError, replan_text
@@ -99,7 +109,7 @@ def reproduce(
     sample: Annotated[int, typer.Option(help="For a run directory: episodes to re-run, evenly spaced")] = 10,
     out: Annotated[Path | None, typer.Option(help="Also record the re-run in this directory")] = None,
     rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="With --out: a .rrd too")] = True,
-    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+    format: Annotated[str, typer.Option("--format", help=f"table or json; {JSON_LINES}")] = "table",
 ) -> None:
     """Re-run a recorded episode from its recording alone (its config and seeds) and compare, step by
     step. As recorded it must match (exit 1 if not); with --set, the first divergence is where the

@@ -124,10 +124,14 @@ def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: in
 
 def _print_metrics(dirs: list[Path], fmt: str, by: list[str], columns: str | None = None,
                    wide: bool = False) -> None:
-    from analysis.tables import metrics_table, parse_columns, render
+    from analysis.tables import metrics_table, parse_columns, render, split_fields
 
     chosen = parse_columns(columns) if columns is not None else None
     rows = metrics_table(dirs, by)
+    added = split_fields(dirs, by)
+    if added:
+        print(f"note: the runs differ in {', '.join(added)}: groups are split by {'it' if len(added) == 1 else 'them'} "
+              "too, so that no row mixes configurations", file=sys.stderr)
     sys.stdout.write(render(rows, fmt, chosen, wide))
 
 
@@ -135,8 +139,11 @@ def _print_metrics(dirs: list[Path], fmt: str, by: list[str], columns: str | Non
 @guarded
 def metrics(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
-    format: Annotated[str, typer.Option("--format", help="table, csv, json or markdown")] = "table",
-    by: Annotated[str, typer.Option(help="Comma-separated config fields to group by")] = "policy,scenario,density",
+    format: Annotated[str, typer.Option("--format", help="table, csv, json or markdown; json: JSON Lines, one "
+                                                          "object per group")] = "table",
+    by: Annotated[str, typer.Option(help="Comma-separated config fields to group by, or `run` (the run "
+                                         "directory); groups are split further by every config field that "
+                                         "differs within them, named on stderr")] = "policy,scenario,density",
     columns: Annotated[str | None, typer.Option(help="Table columns, comma-separated: collision, success, timeout, "
                                                      "time_to_cross, braking, waiting, duration, at_fault, min_ttc, "
                                                      "min_pet, peak_decel, braking_near, traffic_decel "

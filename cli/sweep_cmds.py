@@ -196,14 +196,15 @@ def _summary(tallies: dict[int, PointTally], tasks: list[Any], elapsed: float, r
 @guarded
 def report(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories, or sweep directories (all their points)")],
-    out: Annotated[Path, typer.Option(help="The Markdown report to write")] = Path("docs/RESULTS.md"),
+    out: Annotated[Path, typer.Option(help="The Markdown report to write (required: nothing is written "
+                                           "into docs/ unless asked)")],
     figures: Annotated[Path | None, typer.Option(help="Directory for its figures (default: results/ beside "
                                                  "the report)")] = None,
     discussion: Annotated[Path | None, typer.Option(help="Markdown file: the author's discussion of the "
                                                     "differences, included as its own section")] = None,
 ) -> None:
     """The paper's Tables IV and V and Figs. 4-6 from recordings, beside the paper's numbers."""
-    from analysis.report import write_report
+    from analysis.report import relative, write_report
     from recordings.runner.sweep import expand_run_dirs
 
     if out.exists() and out.is_dir():
@@ -214,13 +215,15 @@ def report(
     fig_dir = figures or out.parent / "results"
     if discussion is not None and not discussion.is_file():
         fail(f"--discussion {discussion}: no such file")
-    command = "intersect report " + " ".join(map(str, dirs)) + f" --out {out}"
+    command = "intersect report " + " ".join(map(relative, dirs)) + f" --out {relative(out)}"
     if discussion is not None:
-        command += f" --discussion {discussion}"
+        command += f" --discussion {relative(discussion)}"
     text = discussion.read_text() if discussion is not None else None
-    written = write_report(runs, out, fig_dir, command=command, discussion=text)
+    written, skipped = write_report(runs, out, fig_dir, command=command, discussion=text)
     for path in written:
-        print(path)
+        print(relative(path))
+    for name, why in skipped:
+        print(f"note: {name} {why}", file=sys.stderr)
 
 
 def register(app: typer.Typer) -> None:

@@ -18,8 +18,9 @@ from intersect.state import EgoState
 from recordings.history import read_history
 from recordings.mcap_writer import McapRecorder
 
-# episode seeds of the always-go policy on the left turn that collide (found in a 20-episode run, seed 23)
-GO_COLLISIONS = {9078745306458131784: "planner_chose_go", 2868855918316572770: "belief_wrong"}
+# episode seeds of the always-go policy on the left turn that collide (found in a 20-episode run, seed 23):
+# it accepts whatever gap there is, so both are short gaps (and never belief_wrong: go never reads the belief)
+GO_COLLISIONS = {9078745306458131784: "short_gap_accepted", 2868855918316572770: "short_gap_accepted"}
 
 
 def _record(tmp: Path, config: EpisodeConfig, seed: int, name: str) -> Path:
@@ -46,8 +47,10 @@ def test_collision_classes_on_real_crashes(go_collisions: dict[int, Path]) -> No
 def test_explain_ends_with_the_viewer_command(go_collisions: dict[int, Path]) -> None:
     path = next(iter(go_collisions.values()))
     text = explain_text(read_history(path), seconds=1.0)
-    assert "planner_chose_go" in text and "belief x,y" in text
-    assert text.splitlines()[-1].startswith("open the viewer at that moment: intersect view ")
+    assert "class short_gap_accepted" in text and "bel x" in text
+    assert all(len(line) <= 100 for line in text.splitlines()[:-1]), max(text.splitlines(), key=len)
+    assert text.splitlines()[-2] == "open the viewer at that moment:"
+    assert text.splitlines()[-1].startswith("intersect view ")
     assert text.splitlines()[-1].split()[-3] == str(path)  # no .rrd beside it: the .mcap, rebuilt by view
     path.with_suffix(".rrd").write_bytes(b"")  # with one, the .rrd itself
     try:
@@ -64,18 +67,22 @@ def test_random_policy_times_out_waiting_or_blocked(tmp_path: Path) -> None:
     failure = classify(history)
     assert failure is not None and failure.kind in KINDS and failure.kind == "timeout"
     waiting = failure.ego_s <= history.ego_path.s_entry + STOP_LINE_TOL
-    assert failure.failure_class == "timeout_waiting" if waiting else failure.failure_class in (
-        "timeout_blocked", "timeout_crossing")
+    assert failure.failure_class == "never_found_gap" if waiting else failure.failure_class in (
+        "deadlock", "stopped_in_lane", "late_start", "unknown")
 
 
 def test_a_late_start_cut_off_by_the_timeout_is_not_a_deadlock() -> None:
     path = EgoPath(np.linspace(0, 30, 61), np.zeros(61), np.linspace(0, 30, 61), np.full(61, math.pi / 2),
                    0.0, 14.2, 23.7)
     inside = EgoState(5.1, 0.0, 5.1, math.pi / 2, 4.5, 2.0, 4.0, 1.8)
-    assert timeout_class(inside, path, left_stop_line=58.0, t_end=60.0)[0] == "timeout_crossing"
-    assert timeout_class(inside, path, left_stop_line=40.0, t_end=60.0)[0] == "timeout_blocked"
+    assert timeout_class(inside, path, left_stop_line=58.0, t_end=60.0)[0] == "late_start"
+    assert timeout_class(inside, path, left_stop_line=40.0, t_end=60.0)[0] == "unknown"  # still moving
+    stuck = EgoState(5.1, 0.0, 5.1, math.pi / 2, 0.0, 0.0, 4.0, 1.8)
+    assert timeout_class(stuck, path, 40.0, 60.0, stood=41.0, waiting="eastbound.3")[0] == "deadlock"
+    assert timeout_class(stuck, path, 40.0, 60.0, stood=41.0, waiting=None)[0] == "stopped_in_lane"
+    assert timeout_class(stuck, path, 40.0, 60.0, stood=57.0, waiting="eastbound.3")[0] == "unknown"  # 3 s only
     waiting = EgoState(0.2, 0.0, 0.2, math.pi / 2, 0.0, 0.0, 4.0, 1.8)
-    assert timeout_class(waiting, path, left_stop_line=None, t_end=60.0)[0] == "timeout_waiting"
+    assert timeout_class(waiting, path, left_stop_line=None, t_end=60.0)[0] == "never_found_gap"
 
 
 @pytest.mark.parametrize("policy", ["pomcp", "pomcpow"])

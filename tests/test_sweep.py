@@ -130,7 +130,7 @@ def test_report_from_a_sweep(reference: tuple[Path, Path, str], tmp_path: Path) 
     text = report.read_text()
     assert "## Table IV: right turn" in text and "10.7270" in text and "| ttc | 4.5" not in text
     assert "| ttc | 3 |" in text  # only the paper's threshold enters Table IV, with its N
-    assert "TO BE WRITTEN (lead)" in text
+    assert "TO BE WRITTEN" not in text
     assert "fig4_ttc_threshold.png" in text and (tmp_path / "docs" / "results" / "fig4_ttc_threshold.png").exists()
 
 
@@ -188,8 +188,9 @@ def test_shipped_experiment_files_parse() -> None:
     assert paper.config.reward == type(paper.config.reward)()  # Table III itself
 
 
-def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path: Path) -> None:
-    from analysis.report import PLACEHOLDER, build_report
+def test_report_includes_the_authors_discussion_and_no_placeholder(tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    from analysis.report import build_report
     from intersect.config import EpisodeConfig
     from recordings.run import RunDirectory
     from recordings.runner.local import run_batch
@@ -197,11 +198,15 @@ def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path
     root = tmp_path / "ttc"
     config = EpisodeConfig(scenario="right", policy="ttc").validate()
     run_batch(config, root, RunDirectory(root).create(config, run_seed=3, episodes=4, rrd=False), rrd=False)
-    bare, _ = build_report([root], tmp_path / "R.md", tmp_path / "fig")
-    with_text, _ = build_report([root], tmp_path / "R.md", tmp_path / "fig", discussion="Measured reasons.")
+    monkeypatch.chdir(tmp_path)
+    bare, _, skipped = build_report([root], tmp_path / "R.md", tmp_path / "fig")
+    with_text, _, _ = build_report([root], tmp_path / "R.md", tmp_path / "fig", discussion="Measured reasons.")
     assert "outside the 95% interval" in bare  # four short TTC episodes cannot match 10.73 s
-    assert PLACEHOLDER in bare and PLACEHOLDER not in with_text
+    assert "TO BE WRITTEN" not in bare and "TO BE WRITTEN" not in with_text
     assert "## Discussion\n\nMeasured reasons." in with_text
+    assert {name for name, _ in skipped} == {"fig4", "fig5", "fig6"}  # one TTC setting at one density
+    assert all(why.startswith("skipped: it needs ") and why in bare for _, why in skipped)
+    assert str(tmp_path) not in bare and "| ttc | ttc |" in bare  # the run as seen from the working directory
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.toml")), ids=lambda p: p.stem)
