@@ -12,8 +12,9 @@ Collision classes, for the car the ego collided with, checked in this order:
   drivers' comfortable deceleration): even a yielding driver could not have stopped.
 - stopped_in_lane: the car could have stopped, and the ego stood, or braked harder than LANE_BRAKE,
   inside the junction in the last LANE_WINDOW seconds before it was hit.
-- driver_did_not_yield: the car could have stopped, the ego kept going, and while the ego was on the junction it never
-  braked harder than YIELD_BRAKE (it kept its speed or accelerated).
+- driver_did_not_yield: the car could have stopped, the ego kept going, and from the entry to
+  LAST_MOMENT s before the collision it never braked harder than YIELD_BRAKE (it kept its speed or
+  accelerated; an emergency stop in the last second is no yielding).
 - unknown: none of these.
 Timeout classes:
 - never_found_gap: at the timeout the ego's front is at or behind the stop line (+ STOP_LINE_TOL).
@@ -38,7 +39,7 @@ import numpy as np
 from analysis.conflict import car_conflict, distance_to_conflict
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
-from intersect.state import Belief, CarState, EgoState, Track, WorldState
+from intersect.state import CarState, EgoState, Track, WorldState
 from recordings.codec import Prediction
 from recordings.history import EpisodeHistory, read_history
 
@@ -46,7 +47,8 @@ K_SIGMA = 3.0  # the belief errs when the truth lies outside its 3-sigma ellipso
 CHI2_4D_3SIGMA = 16.25  # ... the chi-squared(4) quantile of a one-dimensional 3-sigma miss (p = 0.9973)
 LANE_WINDOW = 1.0  # s before a collision in which the ego standing or braking inside the junction counts
 LANE_BRAKE = 2.0  # m/s^2: braking harder than this inside the junction is stopping in the lane
-YIELD_BRAKE = BRAKING_THRESHOLD  # m/s^2: a driver that never braked harder than this did not yield
+YIELD_BRAKE = BRAKING_THRESHOLD  # m/s^2: a driver that never braked harder than this did not yield ...
+LAST_MOMENT = 1.0  # s: ... before the last second (an emergency stop then is no yielding)
 STOP_LINE_TOL = 0.5  # m past the stop line that still counts as waiting at it
 LATE_START = 5.0  # s before the timeout: an ego that first left the stop line since then is still crossing
 STAND = 5.0  # s the ego stood inside the junction before a timeout counts as stuck ...
@@ -198,20 +200,20 @@ def gap_at_entry(history: EpisodeHistory, car_id: str, entered: int) -> Gap | No
     return Gap(world.t, distance_to_conflict(area, car), car.speed, needed)
 
 
-def deciding_belief(history: EpisodeHistory, t: float) -> Belief | None:
-    """The belief of the last decision at or before `t`."""
+def deciding_step(history: EpisodeHistory, t: float) -> int | None:
+    """The step of the last decision at or before `t` with a recorded belief."""
     steps = [d.step for d in history.decisions if d.t <= t + 1e-9 and d.step in history.beliefs]
-    return history.beliefs[steps[-1]] if steps else None
+    return steps[-1] if steps else None
 
 
 def belief_verdict(history: EpisodeHistory, car_id: str, t: float) -> tuple[bool, str]:
     """Whether the belief about `car_id` at the deciding decision (the last at or before `t`) erred."""
     if history.config.policy in BELIEF_BLIND:
         return False, f"policy {history.config.policy} never reads the belief"
-    belief = deciding_belief(history, t)
-    if belief is None:
+    step = deciding_step(history, t)
+    if step is None:
         return False, "no belief recorded"
-    step = next(d.step for d in reversed(history.decisions) if d.step in history.beliefs and d.t <= t + 1e-9)
+    belief = history.beliefs[step]
     check = track_check(belief.t, find(belief.tracks, car_id), find(history.truth_by_step[step].cars, car_id),
                         history.config.sensor.range)
     if not check.wrong:
@@ -259,11 +261,12 @@ def collision_class(history: EpisodeHistory, car_id: str | None, t: float) -> tu
     stood = stood_in_lane(history, t)
     if stood is not None:
         return "stopped_in_lane", stood
-    braking = hardest_braking(history, car_id, history.truth[entered].t, t)
+    braking = hardest_braking(history, car_id, history.truth[entered].t, t - LAST_MOMENT)
     could = gap.text() if gap is not None else "the car was not yet on the road when the ego entered"
+    until = f"until {LAST_MOMENT:g} s before the collision"
     if braking < YIELD_BRAKE:
-        return "driver_did_not_yield", f"{could}; it braked at most {braking:.1f} m/s^2 after"
-    return "unknown", f"{could}; it braked up to {braking:.1f} m/s^2 after; {why}"
+        return "driver_did_not_yield", f"{could}; it braked at most {braking:.1f} m/s^2 {until}"
+    return "unknown", f"{could}; it braked up to {braking:.1f} m/s^2 {until}; {why}"
 
 
 def stood_since(history: EpisodeHistory) -> float | None:

@@ -64,9 +64,11 @@ def failures(
     if format == "json":
         sys.stdout.write("".join(json.dumps(f.to_dict()) + "\n" for f in found))
         return
-    print(f"{'run/episode':<24} {'kind':<9} {'t (s)':>6} {'car':<14} {'ego s':>6} {'ego v':>6} {'class':<20} detail")
+    width = max([len("run/episode"), *(len(f.key) for f in found)])
+    print(f"{'run/episode':<{width}} {'kind':<9} {'t (s)':>6} {'car':<14} {'ego s':>6} {'ego v':>6} {'class':<20} "
+          "detail")
     for f in found:
-        print(f"{f.key:<24} {f.kind:<9} {f.t:6.2f} {f.car or '-':<14} {f.ego_s:6.2f} {f.ego_speed:6.2f} "
+        print(f"{f.key:<{width}} {f.kind:<9} {f.t:6.2f} {f.car or '-':<14} {f.ego_s:6.2f} {f.ego_speed:6.2f} "
               f"{f.failure_class:<20} {f.detail}")
     print(f"{len(found)} failed of {len(paths)} episodes")
 
