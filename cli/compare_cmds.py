@@ -15,7 +15,8 @@ from cli.errors import fail, guarded
 def compare(
     run_a: Annotated[Path, typer.Argument(help="Run directory A")],
     run_b: Annotated[Path, typer.Argument(help="Run directory B (differences are B - A)")],
-    format: Annotated[str, typer.Option("--format", help="table, json or markdown")] = "table",
+    format: Annotated[str, typer.Option("--format", help="table, json (one JSON object on one line) or "
+                                                          "markdown")] = "table",
 ) -> None:
     """Two runs on the same traffic: episodes paired by seed, paired differences with 95% intervals,
     exact McNemar tests on collision and success, and the episodes whose outcome differs."""

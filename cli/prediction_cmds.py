@@ -46,7 +46,8 @@ def _check_plot_path(plot: Path | None) -> None:
 
 def prediction(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
-    format: Annotated[str, typer.Option("--format", help="table or json")] = "table",
+    format: Annotated[str, typer.Option("--format", help="table or json (JSON Lines: one object per horizon "
+                                                          "and group; an empty result prints no line)")] = "table",
     by: Annotated[str, typer.Option(help="Breakdown: comma-separated model, speed_band, distance_band")] = "",
     plot: Annotated[Path | None, typer.Option(help="Write the curve (with the paper's 2.15 m) to this PNG")] = None,
 ) -> None:
