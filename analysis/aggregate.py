@@ -56,15 +56,19 @@ def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
 
 def with_run(episodes: pl.DataFrame) -> pl.DataFrame:
     """The frame with a `run` column: each episode's run directory (its file's grandparent)."""
-    if "run" in episodes.columns:
+    if "run" in episodes.columns or "file" not in episodes.columns:
         return episodes
     return episodes.with_columns(pl.col("file").map_elements(lambda f: str(Path(f).parent.parent),
                                                              return_dtype=pl.String).alias("run"))
 
 
+def config_columns(episodes: pl.DataFrame) -> list[str]:
+    return [c for c in episodes.columns if c.startswith("config.")]
+
+
 def differing_fields(episodes: pl.DataFrame, keys: Sequence[str]) -> list[str]:
     """The recorded config fields (`config.<key>`) that differ between episodes of one group by `keys`."""
-    fields = [c for c in episodes.columns if c.startswith("config.") and c not in keys]
+    fields = [c for c in config_columns(episodes) if c not in keys]
     if not fields or episodes.height == 0:
         return []
     counts = episodes.group_by(list(keys)).agg([pl.col(c).n_unique() for c in fields]) if keys else \
@@ -105,13 +109,13 @@ def split_keys(episodes: pl.DataFrame, by: Sequence[str]) -> tuple[list[str], li
     within a group (so that no row mixes configurations); the second list names the latter."""
     episodes = with_run(episodes)
     keys = group_columns(episodes, by)
-    episodes = with_defaults(episodes, [c for c in episodes.columns if c.startswith("config.")] + keys)
+    episodes = with_defaults(episodes, list(dict.fromkeys(config_columns(episodes) + keys)))
     added = differing_fields(episodes, keys)
     return keys + added, added
 
 
 def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS,
-                  split: bool = True) -> list[dict[str, Any]]:
+                  split: bool = False) -> list[dict[str, Any]]:
     """The columns of Table IV per group, with N and 95% intervals. Rates are fractions in [0, 1].
     With `split`, groups are split further by every recorded config field that differs within
     them (split_keys), so that no row mixes configurations.
@@ -120,7 +124,7 @@ def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS,
     where a conflict existed (their `_n` says how many)."""
     episodes = with_run(episodes)
     keys = split_keys(episodes, by)[0] if split else group_columns(episodes, by)
-    episodes = with_defaults(episodes, [c for c in episodes.columns if c.startswith("config.")] + keys)
+    episodes = with_defaults(episodes, list(dict.fromkeys(config_columns(episodes) + keys)) if split else keys)
     out = []
     for group_key, group in episodes.sort(keys).group_by(keys, maintain_order=True):
         n = group.height

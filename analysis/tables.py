@@ -30,7 +30,7 @@ def recording_paths(dirs: Sequence[Path]) -> list[Path]:
 def metrics_table(dirs: Sequence[Path], by: Sequence[str], use_cache: bool = True) -> list[dict[str, Any]]:
     """Grouped metrics of the run directories' recordings (per-episode rows cached beside each run),
     split by every config field that differs within a group (analysis.aggregate.split_keys)."""
-    return group_metrics(episodes(dirs, use_cache=use_cache), by)
+    return group_metrics(episodes(dirs, use_cache=use_cache), by, split=True)
 
 
 def split_fields(dirs: Sequence[Path], by: Sequence[str]) -> list[str]:
