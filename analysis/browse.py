@@ -12,7 +12,7 @@ import polars as pl
 
 from analysis.cache import episodes, with_current_files
 from analysis.failures import CLASSIFY_TOPICS, classify
-from recordings.history import read_history
+from recordings.format.history import read_history
 
 # The columns shown, in order (failure_class: analysis.failures; "-" for a success).
 COLUMNS = ("outcome", "failure_class", "time_to_cross", "braking_time", "waiting_time", "min_ttc",

@@ -18,7 +18,7 @@ from typing import Any
 import polars as pl
 
 from analysis.metrics import episode_row
-from recordings.run import RunDirectory, RunError
+from recordings.format.run import RunDirectory, RunError
 
 CACHE_DIR = ".cache"
 CACHE_FILE = "episodes.parquet"

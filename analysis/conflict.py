@@ -19,7 +19,7 @@ import numpy as np
 
 from intersect.geometry import EgoPath, box_corners
 from intersect.measures import STOPPED_SPEED
-from recordings.codec import CarTracks, EgoTrack
+from recordings.format.codec import CarTracks, EgoTrack
 
 HEADING_ROUND = 1  # decimals: cars of one lane share their heading ...
 OFFSET_ROUND = 0  # ... and their lateral offset to the metre

@@ -53,8 +53,8 @@ from intersect.planner.traffic import (
     imagine_many,
     scene_of,
 )
-from recordings.history import read_history
-from recordings.run import RunError
+from recordings.format.history import read_history
+from recordings.format.run import RunError
 
 HORIZON = 10  # planner steps: 2.5 s at 0.25 s, the paper's prediction figure
 NEAR = 60.0  # m: cars farther from the junction's centre at the decision are not cases

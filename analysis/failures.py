@@ -30,8 +30,8 @@ from analysis.metrics import collision_type
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD
 from intersect.state import CarState, EgoState, Track, WorldState
-from recordings.codec import Prediction
-from recordings.history import EpisodeHistory, read_history
+from recordings.format.codec import Prediction
+from recordings.format.history import EpisodeHistory, read_history
 
 WINDOW = 2.0  # s before a collision in which the belief is checked
 CHI2_2D_95 = 5.991  # 95% quantile of chi-squared with 2 degrees of freedom: the 2-sigma-like ellipse

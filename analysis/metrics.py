@@ -34,8 +34,8 @@ from intersect.config import dotted
 from intersect.episode import EpisodeResult
 from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
 from intersect.state import CarState, EgoState
-from recordings.codec import CarTracks, loads
-from recordings.history import EpisodeHistory, read_history
+from recordings.format.codec import CarTracks, loads
+from recordings.format.history import EpisodeHistory, read_history
 
 METRIC_TOPICS = ("/truth", "/event", "/episode")
 

@@ -30,9 +30,9 @@ import polars as pl
 
 from intersect.config import BeliefConfig, SensorConfig
 from intersect.measures import PAPER_ERROR_M
-from recordings.codec import CarTracks
-from recordings.history import EpisodeHistory, read_history
-from recordings.run import RunError
+from recordings.format.codec import CarTracks
+from recordings.format.history import EpisodeHistory, read_history
+from recordings.format.run import RunError
 
 PAPER_HORIZON = 10
 SPEED_BANDS = (2.0, 6.0, 10.0)  # m/s: edges of [0, 2), [2, 6), [6, 10), [10, inf)

@@ -14,8 +14,8 @@ import numpy as np
 
 from intersect.config import POLICIES, EpisodeConfig, with_overrides
 from intersect.state import Belief
-from recordings.codec import RecordedDecision
-from recordings.history import EpisodeHistory, read_history
+from recordings.format.codec import RecordedDecision
+from recordings.format.history import EpisodeHistory, read_history
 
 REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
 

@@ -18,7 +18,7 @@ import polars as pl
 from analysis import figures
 from analysis.aggregate import group_metrics
 from analysis.cache import episodes
-from recordings.run import RunDirectory
+from recordings.format.run import RunDirectory
 
 PAPER_DENSITY = 0.2
 PAPER_THRESHOLD = 4.5

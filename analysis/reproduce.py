@@ -18,9 +18,9 @@ from intersect.episode import StepRecord, software_versions
 from intersect.policies.registry import PolicyError
 from intersect.seeds import EpisodeSeeds
 from intersect.state import WorldState
-from recordings.codec import RecordedDecision
-from recordings.history import EpisodeHistory, read_history
-from recordings.mcap_reader import RecordingError
+from recordings.format.codec import RecordedDecision
+from recordings.format.history import EpisodeHistory, read_history
+from recordings.format.mcap_reader import RecordingError
 from recordings.runner.rerun import rerun_episode
 
 TOPICS = ("/truth", "/decision", "/episode")

@@ -48,9 +48,9 @@ def browse(
     """A run's episodes in the Rerun viewer, through Rerun's catalog server on 127.0.0.1: a table of
     every episode's metrics and failure class, each row a link to the episode."""
     from analysis.browse import COLUMNS, BrowseError, dataset_names, episode_table, label, metrics_of, select
-    from recordings.catalog import RANK, CatalogEpisode, serve, wait_forever
+    from recordings.rerun.catalog import RANK, CatalogEpisode, serve, wait_forever
     from recordings.rerun.properties import recording_id
-    from recordings.viewer import ViewerError, open_url, rrd_for, screenshot_url
+    from recordings.rerun.viewer import ViewerError, open_url, rrd_for, screenshot_url
 
     runs: dict[str, list[CatalogEpisode]] = {}
     try:

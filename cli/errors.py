@@ -23,8 +23,8 @@ from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer 0
 from typer.core import TyperGroup
 
 from intersect.config import ConfigError
-from recordings.mcap_reader import RecordingError
-from recordings.run import RunError
+from recordings.format.mcap_reader import RecordingError
+from recordings.format.run import RunError
 
 T = TypeVar("T")
 USER_ERRORS: tuple[type[Exception], ...] = (ConfigError, RunError, RecordingError, KeyError, FileNotFoundError)

@@ -22,7 +22,7 @@ from intersect.config import (  # noqa: E402
     to_dict,
     with_overrides,
 )
-from recordings.run import RunDirectory  # noqa: E402
+from recordings.format.run import RunDirectory  # noqa: E402
 from recordings.runner.rundir import check_run_dir, open_run  # noqa: E402
 
 MAX_WORKERS = 256
@@ -45,7 +45,7 @@ def build_config(scenario: str | None, policy: str | None, density: float | None
 
 
 def check_run_options(episodes: int, workers: int, seed: int) -> None:
-    from recordings.run import MAX_EPISODES, MAX_SEED
+    from recordings.format.run import MAX_EPISODES, MAX_SEED
 
     if not 1 <= episodes <= MAX_EPISODES:
         fail(f"--episodes {episodes}: give 1 to {MAX_EPISODES:,}")
@@ -77,7 +77,7 @@ def run(
     """Run episodes, record each to DIR/episodes/, then print the run's metrics table. One process
     at a time writes a run directory (a second is refused, naming the first); Ctrl-C or SIGTERM
     stops the workers and leaves a run that --resume finishes."""
-    from recordings.lock import exclusive, missing_parents
+    from recordings.format.lock import exclusive, missing_parents
 
     cfg = build_config(scenario, policy, density, config, set_ or [])
     if cfg.policy == "agent":

@@ -27,8 +27,8 @@ def view(
     """Open an episode in the Rerun viewer at a time, or render it headless to a PNG; given two
     episodes of the same seed, the second's ego rides along as a ghost on the shared sim_time. The
     viewer's server listens on 127.0.0.1 only, unless --allow-remote."""
-    from recordings.viewer import ALL_INTERFACES, LOOPBACK, ViewerError, open_viewer
-    from recordings.viewer import screenshot as take
+    from recordings.rerun.viewer import ALL_INTERFACES, LOOPBACK, ViewerError, open_viewer
+    from recordings.rerun.viewer import screenshot as take
 
     if len(episodes) > 2:
         fail(f"{len(episodes)} episodes given: view takes one, or two of the same seed")

@@ -67,7 +67,7 @@ def sweep(
 ) -> None:
     """Run an experiment: every point of its grid becomes a run directory DIR/<point>/. One process
     at a time writes a sweep directory and each of its points."""
-    from recordings.lock import exclusive, missing_parents
+    from recordings.format.lock import exclusive, missing_parents
     from recordings.runner import sweep as sw
     from recordings.runner.experiment import load_experiment
     from recordings.runner.ray_backend import import_ray

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis.metrics import BRAKING_THRESHOLD, near
-from recordings.history import read_history
+from recordings.format.history import read_history
 
 
 def ego_phase(s: float, s_entry: float, s_exit: float) -> str:

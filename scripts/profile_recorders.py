@@ -39,8 +39,8 @@ warnings.filterwarnings("ignore", message=".*pyarrow.*")
 from intersect.config import EpisodeConfig, with_overrides  # noqa: E402
 from intersect.episode import Recorder, run_episode  # noqa: E402
 from intersect.seeds import episode_seed  # noqa: E402
-from recordings import mcap_writer  # noqa: E402
-from recordings.memory import MemoryRecorder  # noqa: E402
+from recordings.format import mcap_writer  # noqa: E402
+from recordings.format.memory import MemoryRecorder  # noqa: E402
 from recordings.rerun import buffer, private_api, recorder  # noqa: E402
 from recordings.runner.bench import replay  # noqa: E402
 
@@ -102,10 +102,12 @@ def writers_at(revision: str) -> tuple[ModuleType, ModuleType]:
         tar.extractall(folder, filter="data")
     rrd_module = "recordings.rerun.recorder" if (folder / "recordings/rerun/recorder.py").is_file() \
         else "recordings.rerun_writer"  # the single-module writer before the split
+    mcap_module = "recordings.format.mcap_writer" if (folder / "recordings/format/mcap_writer.py").is_file() \
+        else "recordings.mcap_writer"  # the format before it was a sub-package
     saved = _pop_recordings()
     sys.path.insert(0, str(folder))
     try:
-        return importlib.import_module(rrd_module), importlib.import_module("recordings.mcap_writer")
+        return importlib.import_module(rrd_module), importlib.import_module(mcap_module)
     finally:
         sys.path.remove(str(folder))
         _pop_recordings()

@@ -19,7 +19,7 @@ warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
 from analysis.tables import recording_paths  # noqa: E402
 from intersect.state import CarState  # noqa: E402
-from recordings.history import read_history  # noqa: E402
+from recordings.format.history import read_history  # noqa: E402
 
 
 def nose_past_edge(car: CarState, lane_width: float) -> float:

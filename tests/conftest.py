@@ -14,7 +14,7 @@ os.environ.setdefault("XDG_CONFIG_HOME", "/tmp/intersect-test-config")  # rerun'
 def ttc_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small real run of the TTC policy, shared by tests that only read it."""
     from intersect.config import EpisodeConfig
-    from recordings.run import RunDirectory
+    from recordings.format.run import RunDirectory
     from recordings.runner.local import run_batch
 
     root = tmp_path_factory.mktemp("ttc-run")

@@ -19,8 +19,8 @@ from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.seeds import EpisodeSeeds
 from intersect.state import CarState, EgoState, WorldState
-from recordings.mcap_writer import McapRecorder
-from recordings.run import RunDirectory
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.run import RunDirectory
 
 DT = 0.05
 LINE = np.linspace(-10, 30, 81)

@@ -15,14 +15,14 @@ from typer.testing import CliRunner
 from analysis.browse import BrowseError, episode_table, select
 from cli.main import app
 from intersect.config import EpisodeConfig
-from recordings.catalog import CatalogEpisode, metric_column, serve
-from recordings.mcap_reader import read_episode
+from recordings.format.mcap_reader import read_episode
+from recordings.format.run import RunDirectory
+from recordings.rerun.catalog import CatalogEpisode, metric_column, serve
 from recordings.rerun.entities import decision_markdown
 from recordings.rerun.properties import recording_id
-from recordings.rrd_reader import read_rrd
-from recordings.run import RunDirectory
+from recordings.rerun.rrd_reader import read_rrd
+from recordings.rerun.viewer import rrd_for, vulkan_missing
 from recordings.runner.local import run_batch
-from recordings.viewer import rrd_for, vulkan_missing
 
 needs_viewer = pytest.mark.skipif(vulkan_missing() is not None, reason=f"headless viewer: {vulkan_missing()}")
 
@@ -104,7 +104,7 @@ def test_two_egos_in_one_view(ttc_run: Path, random_run: Path, tmp_path: Path) -
     result = CliRunner().invoke(app, ["view", str(a), str(b), "--at", "3", "--screenshot", str(out)])
     assert result.exit_code == 0, result.output
     assert "0 with reports" in result.stdout and out.read_bytes()[:4] == b"\x89PNG"
-    from recordings.ghost import ghost_rrd
+    from recordings.rerun.ghost import ghost_rrd
 
     ghost = read_rrd(ghost_rrd(rrd_for(a), b))
     boxes = ghost.entity("/world/ghost/ego")

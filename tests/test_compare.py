@@ -15,7 +15,7 @@ from analysis.cache import episodes
 from analysis.compare import compare_frames, mcnemar_exact, paired_diff
 from cli.main import app
 from intersect.config import EpisodeConfig
-from recordings.run import RunDirectory
+from recordings.format.run import RunDirectory
 from recordings.runner.local import run_batch
 
 JSON_KEYS = ("pairs", "time_to_cross_diff_mean", "time_to_cross_diff_ci", "braking_time_diff_mean",

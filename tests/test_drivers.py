@@ -16,7 +16,7 @@ from analysis.aggregate import group_columns, with_defaults
 from analysis.drivers import FIT_START, descend, episode_interval, imm_error, load_cases, mean_error, sampled_scores
 from cli.main import app
 from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, to_dict, with_overrides
-from recordings.run import RunDirectory
+from recordings.format.run import RunDirectory
 from recordings.runner.local import run_batch
 
 

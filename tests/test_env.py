@@ -117,7 +117,7 @@ def test_an_agents_episodes_are_a_run_that_metrics_failures_and_reproduce_read(t
 
 
 def test_a_second_writer_of_the_env_directory_is_refused(tmp_path: Path) -> None:
-    from recordings.run import RunError
+    from recordings.format.run import RunError
 
     env = IntersectionEnv(record_to=tmp_path / "agent")
     try:

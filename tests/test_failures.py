@@ -15,8 +15,8 @@ from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
 from intersect.geometry import EgoPath
 from intersect.state import EgoState
-from recordings.history import read_history
-from recordings.mcap_writer import McapRecorder
+from recordings.format.history import read_history
+from recordings.format.mcap_writer import McapRecorder
 
 # episode seeds of the always-go policy on the left turn that collide (found in a 20-episode run, seed 23)
 GO_COLLISIONS = {9078745306458131784: "planner_chose_go", 2868855918316572770: "belief_wrong"}

@@ -10,7 +10,7 @@ import pytest
 
 from intersect.config import ConfigError, EpisodeConfig, with_overrides
 from intersect.limits import LIMITS, Range, is_number, leaves
-from recordings.run import manifest_text, plan_episodes
+from recordings.format.run import manifest_text, plan_episodes
 
 NUMERIC = [key for key, value in leaves(EpisodeConfig()) if is_number(value) or isinstance(value, tuple)]
 

@@ -17,8 +17,8 @@ from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.seeds import EpisodeSeeds
 from intersect.state import CarState, EgoState, WorldState
-from recordings.history import read_history
-from recordings.mcap_writer import McapRecorder
+from recordings.format.history import read_history
+from recordings.format.mcap_writer import McapRecorder
 
 DT = 0.05
 
@@ -117,8 +117,8 @@ def test_metrics_of_an_episode_in_memory_equal_those_of_its_file(tmp_path: Path)
     from analysis.metrics import episode_metrics
     from intersect.config import with_overrides
     from intersect.episode import run_episode
-    from recordings.history import history_of
-    from recordings.memory import MemoryRecorder
+    from recordings.format.history import history_of
+    from recordings.format.memory import MemoryRecorder
 
     config = with_overrides(EpisodeConfig(), {"policy": "ttc", "world.density": 0.4, "world.timeout": 12.0})
     capture = MemoryRecorder()

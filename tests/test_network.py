@@ -13,7 +13,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from recordings.viewer import open_viewer, vulkan_missing
+from recordings.rerun.viewer import open_viewer, vulkan_missing
 
 ROOT = Path(__file__).resolve().parent.parent
 

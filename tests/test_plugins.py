@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from intersect.config import ConfigError, EpisodeConfig, with_overrides
 from intersect.policies.registry import PolicyError
-from recordings.schema import META_HEADER
+from recordings.format.schema import META_HEADER
 
 ROOT = Path(__file__).resolve().parent.parent
 CREEP = "examples.creep_policy:CreepPolicy"
@@ -81,7 +81,7 @@ def test_replan_says_it_cannot_replan_an_external_policy(creep_run: Path) -> Non
 
 
 def test_the_view_screenshot_of_the_example_policy(creep_run: Path, tmp_path: Path) -> None:
-    from recordings.viewer import vulkan_missing
+    from recordings.rerun.viewer import vulkan_missing
 
     if vulkan_missing() is not None:
         pytest.skip(f"headless viewer: {vulkan_missing()}")

@@ -27,10 +27,10 @@ from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, CarState, EgoState, Track, WorldState
-from recordings.history import read_history
-from recordings.mcap_reader import read_episode
-from recordings.mcap_writer import McapRecorder
-from recordings.run import RunDirectory
+from recordings.format.history import read_history
+from recordings.format.mcap_reader import read_episode
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.run import RunDirectory
 
 DT = 0.05
 PDT = 0.25

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from intersect.config import ConfigError, EpisodeConfig, parse_overrides, with_overrides
 from intersect.limits import LIMITS, is_number, leaves, problems
-from recordings.mcap_reader import RecordingError, read_episode
-from recordings.rrd_reader import read_rrd
+from recordings.format.mcap_reader import RecordingError, read_episode
+from recordings.rerun.rrd_reader import read_rrd
 
 KEYS = [key for key, _ in leaves(EpisodeConfig())]
 SCALARS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**12, 10**12), st.booleans(),

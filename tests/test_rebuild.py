@@ -10,12 +10,12 @@ import pytest
 
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
-from recordings.mcap_reader import RecordingError
-from recordings.mcap_writer import McapRecorder
-from recordings.rebuild import rebuild_rrd, rebuilt_rrd
+from recordings.format.mcap_reader import RecordingError
+from recordings.format.mcap_writer import McapRecorder
+from recordings.rerun.rebuild import rebuild_rrd, rebuilt_rrd
 from recordings.rerun.recorder import RerunRecorder
-from recordings.rrd_reader import read_rrd, verify_rrd
-from recordings.viewer import rrd_for
+from recordings.rerun.rrd_reader import read_rrd, verify_rrd
+from recordings.rerun.viewer import rrd_for
 
 CASES = {
     "pomcp": ({"scenario": "right", "policy": "pomcp", "planner.queries": 150, "world.timeout": 12.0}, 2),

@@ -18,13 +18,13 @@ import pytest
 
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import StepRecord, run_episode
-from recordings.interactions import InteractionTracker
-from recordings.mcap_reader import RecordingError, iter_episodes, read_episode
-from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder as KeptEpisode
+from recordings.format.interactions import InteractionTracker
+from recordings.format.mcap_reader import RecordingError, iter_episodes, read_episode
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.memory import MemoryRecorder as KeptEpisode
 from recordings.rerun.properties import recording_id
 from recordings.rerun.recorder import RerunRecorder
-from recordings.rrd_reader import RrdRecording, read_rrd, verify_rrd
+from recordings.rerun.rrd_reader import RrdRecording, read_rrd, verify_rrd
 
 REPO = Path(__file__).resolve().parents[1]
 POSITION_TOL = 2e-3  # m: the .rrd stores positions as float32, the .mcap rounds them to 0.1 mm

@@ -14,9 +14,9 @@ from analysis.reproduce import reproduce
 from cli.main import app
 from intersect.config import EpisodeConfig
 from intersect.episode import run_episode
-from recordings.mcap_reader import read_episode
-from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder
+from recordings.format.mcap_reader import read_episode
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.memory import MemoryRecorder
 
 runner = CliRunner()
 

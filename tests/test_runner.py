@@ -8,7 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from intersect.config import EpisodeConfig, to_dict
-from recordings.run import RunDirectory
+from recordings.format.run import RunDirectory
 from recordings.runner.local import iter_tasks
 from recordings.runner.rundir import open_run, same_plan
 from recordings.runner.task import EpisodeTask

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from intersect.seeds import episode_seed
-from recordings.run import RunDirectory
+from recordings.format.run import RunDirectory
 from recordings.runner import sweep as sw
 from recordings.runner.experiment import load_experiment, point_seed
 
@@ -191,7 +191,7 @@ def test_shipped_experiment_files_parse() -> None:
 def test_report_includes_the_authors_discussion_instead_of_placeholders(tmp_path: Path) -> None:
     from analysis.report import PLACEHOLDER, build_report
     from intersect.config import EpisodeConfig
-    from recordings.run import RunDirectory
+    from recordings.format.run import RunDirectory
     from recordings.runner.local import run_batch
 
     root = tmp_path / "ttc"

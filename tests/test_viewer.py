@@ -13,9 +13,9 @@ from typer.testing import CliRunner
 from cli.main import app
 from intersect.config import EpisodeConfig
 from intersect.episode import run_episode
-from recordings.mcap_writer import McapRecorder
+from recordings.format.mcap_writer import McapRecorder
 from recordings.rerun.recorder import RerunRecorder
-from recordings.viewer import screenshot, vulkan_missing
+from recordings.rerun.viewer import screenshot, vulkan_missing
 
 pytestmark = pytest.mark.skipif(vulkan_missing() is not None, reason=f"headless viewer: {vulkan_missing()}")
 

@@ -1,4 +1,6 @@
-"""An episode as a Rerun recording (.rrd), split by concern:
+"""The viewer stack: an episode as a Rerun recording (.rrd), and everything that shows one.
+
+The writer, split by concern:
 
 - recorder.py: `RerunRecorder` (begin / on_step / end / abort; the .part file, fsync and rename);
 - scene.py: the static entities (road, lane lines, stop line, conflict zone, goal, ego path);
@@ -9,5 +11,7 @@
 - shapes.py: boxes, arrows, ellipses and colours;
 - private_api.py: every call into Rerun's private API, pinned to the rerun release it was written for.
 
-Reading a .rrd back is recordings/rrd_reader.py; the viewer's layout is recordings/blueprint.py.
+The viewer stack, beside the writer: reading a .rrd back (rrd_reader.py), rebuilding one from its
+.mcap (rebuild.py), the viewer's layout (blueprint.py), launching the viewer and taking screenshots
+(viewer.py), two episodes in one view (ghost.py), and a run's episodes as a Rerun catalog (catalog.py).
 """

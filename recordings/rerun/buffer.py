@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from recordings.blueprint import DECISION, LOG, PLOTS, WORLD
 from recordings.rerun import private_api
+from recordings.rerun.blueprint import DECISION, LOG, PLOTS, WORLD
 
 
 @dataclass

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from intersect.episode import Event, StepRecord
-from recordings.interactions import Interaction
+from recordings.format.interactions import Interaction
 from recordings.rerun.buffer import Batches, EpisodeBuffer, Series
 from recordings.rerun.shapes import (
     CAR_COLOUR,

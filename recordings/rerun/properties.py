@@ -13,7 +13,7 @@ import rerun as rr
 
 from intersect.config import dotted
 from intersect.episode import EpisodeHeader, EpisodeResult
-from recordings.provenance import git_commit, path_json
+from recordings.format.provenance import git_commit, path_json
 
 APP_ID = "intersect"
 

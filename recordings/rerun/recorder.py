@@ -15,14 +15,14 @@ from typing import Any
 import rerun as rr
 
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
-from recordings.blueprint import default_blueprint
-from recordings.interactions import InteractionTracker
+from recordings.format.interactions import InteractionTracker
+from recordings.format.schema import part_path
 from recordings.rerun import private_api
+from recordings.rerun.blueprint import default_blueprint
 from recordings.rerun.buffer import send_buffer
 from recordings.rerun.entities import KeptSteps, build_buffer
 from recordings.rerun.properties import APP_ID, recording_id, send_metadata
 from recordings.rerun.scene import log_static_map
-from recordings.schema import part_path
 
 
 class RerunRecorder:

@@ -11,7 +11,7 @@ import numpy as np
 import rerun as rr
 
 from intersect.geometry import EgoPath
-from recordings.blueprint import WORLD
+from recordings.rerun.blueprint import WORLD
 
 
 def road_edges(main: float, minor: float, lane: float) -> list[np.ndarray]:

@@ -1,6 +1,6 @@
 """The runner: what runs episodes into run directories, apart from the format they are written in.
 
-`recordings/` keeps the format (schema, writers, readers, the run directory's layout and manifest,
+`recordings/format/` keeps the format (schema, writers, readers, the run directory's layout and manifest,
 its lock); this package holds the machinery that drives episodes, as nuPlan keeps its simulation
 runner in `simulation/runner/`:
 

@@ -16,8 +16,8 @@ import numpy as np
 from intersect.config import EpisodeConfig
 from intersect.episode import Recorder, run_episode
 from intersect.seeds import episode_seed
-from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.memory import MemoryRecorder
 from recordings.rerun.recorder import RerunRecorder
 
 RecorderFactory = Callable[[Path, str], list[Recorder]]

@@ -22,7 +22,7 @@ from typing import Any
 
 from intersect.config import ConfigError, EpisodeConfig, dotted, read_text, to_dict, with_overrides
 from intersect.seeds import episode_seed
-from recordings.run import MAX_EPISODES, MAX_SEED
+from recordings.format.run import MAX_EPISODES, MAX_SEED
 
 SWEEP_FORMAT = "intersect-sweep/1"  # of a sweep directory's plan, which `Experiment.plan` writes
 TOP_KEYS = ("name", "description", "seed", "episodes", "rrd", "paired", "base", "grid", "points")

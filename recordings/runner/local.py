@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from intersect.config import EpisodeConfig, to_dict
-from recordings.run import PlannedEpisode
+from recordings.format.run import PlannedEpisode
 from recordings.runner.schedule import schedule
 from recordings.runner.task import EpisodeTask, TaskOutcome, quiet_imports, run_task, worker_init
 

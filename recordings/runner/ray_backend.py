@@ -12,11 +12,11 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from recordings.run import PlannedEpisode, rrd_file
+from recordings.format.run import PlannedEpisode, rrd_file
+from recordings.format.schema import part_path
 from recordings.runner.experiment import ExperimentError
 from recordings.runner.schedule import schedule
 from recordings.runner.task import EpisodeTask, TaskOutcome, run_planned, worker_init
-from recordings.schema import part_path
 
 RAY_MISSING = "the Ray backend needs Ray: pip install 'intersect[ray]' (or use --backend local)"
 

@@ -8,8 +8,8 @@ from pathlib import Path
 from intersect.config import EpisodeConfig
 from intersect.episode import EpisodeResult, EpisodeStepper, Recorder, StepRecord, run_episode
 from intersect.policies import Decision
-from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.memory import MemoryRecorder
 from recordings.rerun.recorder import RerunRecorder
 
 

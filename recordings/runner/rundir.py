@@ -4,8 +4,8 @@
 from __future__ import annotations
 
 from intersect.config import EpisodeConfig, to_dict
-from recordings.lock import in_use
-from recordings.run import PlannedEpisode, RunDirectory, RunError
+from recordings.format.lock import in_use
+from recordings.format.run import PlannedEpisode, RunDirectory, RunError
 
 
 def same_plan(run: RunDirectory, config: EpisodeConfig, seed: int, episodes: int) -> bool:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 from intersect.config import EpisodeConfig
 from intersect.episode import Recorder, software_versions
-from recordings.lock import DirectoryLock
-from recordings.run import PlannedEpisode, RunDirectory, RunError
+from recordings.format.lock import DirectoryLock
+from recordings.format.run import PlannedEpisode, RunDirectory, RunError
 from recordings.runner.task import episode_recorders
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from intersect.config import to_dict
-from recordings.lock import DirectoryLock, in_use
-from recordings.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text
+from recordings.format.lock import DirectoryLock, in_use
+from recordings.format.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text
 from recordings.runner.experiment import SWEEP_FORMAT, Experiment, ExperimentError, Point
 from recordings.runner.local import iter_tasks
 from recordings.runner.ray_backend import run_ray

@@ -10,9 +10,9 @@ from typing import Any
 
 from intersect.config import from_dict
 from intersect.episode import run_episode
-from recordings.mcap_writer import McapRecorder
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.run import PlannedEpisode, rrd_file
 from recordings.rerun.recorder import RerunRecorder
-from recordings.run import PlannedEpisode, rrd_file
 
 
 def episode_recorders(root: Path, planned: PlannedEpisode, rrd: bool = True) -> list[Any]:

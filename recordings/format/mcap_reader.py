@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from recordings.codec import loads
-from recordings.schema import META_HEADER, META_RESULT, TOPICS
+from recordings.format.codec import loads
+from recordings.format.schema import META_HEADER, META_RESULT, TOPICS
 
 if TYPE_CHECKING:
     import polars as pl

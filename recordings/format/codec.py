@@ -1,9 +1,9 @@
 """The recording's codec: every MCAP topic in both directions, side by side. Encoding turns the
-loop's typed records (StepRecord, EpisodeResult) into the JSON messages of recordings.schema;
+loop's typed records (StepRecord, EpisodeResult) into the JSON messages of recordings.format.schema;
 decoding turns those messages back into the same types (and the truth into arrays, for metrics).
 Nothing else in the project builds or parses a topic's message.
 
-Units and frames: recordings.schema and docs/recording-format.md.
+Units and frames: recordings.format.schema and docs/recording-format.md.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from intersect.belief import PredictionError
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.policies.base import Decision
 from intersect.state import Belief, CarState, EgoState, Measurement, Observation, Track, WorldState
-from recordings.interactions import Interaction, InteractionTracker
-from recordings.provenance import git_commit, path_json
-from recordings.schema import FORMAT
+from recordings.format.interactions import Interaction, InteractionTracker
+from recordings.format.provenance import git_commit, path_json
+from recordings.format.schema import FORMAT
 
 BOX_FIELDS = ("x", "y", "heading", "speed", "accel", "length", "width")
 _EGO_KEYS = ("s", *BOX_FIELDS)
@@ -116,7 +116,7 @@ def episode_message(result: EpisodeResult) -> dict[str, Any]:
 class EpisodeEncoder:
     """One episode as the .mcap holds it: the header metadata, each step's messages (with the
     writers' derived /interaction topic and its onset events), the summary. McapRecorder writes
-    what this encodes; `recordings.history.history_of` keeps it in memory instead."""
+    what this encodes; `recordings.format.history.history_of` keeps it in memory instead."""
 
     def __init__(self, header: EpisodeHeader) -> None:
         self.header = header

@@ -17,16 +17,16 @@ import rerun as rr
 
 from intersect.network import cache_dir
 from intersect.state import WorldState
-from recordings.blueprint import PLOTS, WORLD
-from recordings.codec import RecordedDecision
-from recordings.history import EpisodeHistory, read_history
-from recordings.mcap_reader import RecordingError
+from recordings.format.codec import RecordedDecision
+from recordings.format.history import EpisodeHistory, read_history
+from recordings.format.mcap_reader import RecordingError
 from recordings.rerun import private_api
+from recordings.rerun.blueprint import PLOTS, WORLD
 from recordings.rerun.buffer import time_columns
 from recordings.rerun.properties import APP_ID, send_property
 from recordings.rerun.recorder import save_with_blueprint
+from recordings.rerun.rrd_reader import verify_rrd
 from recordings.rerun.shapes import box_filled, box_strips
-from recordings.rrd_reader import verify_rrd
 
 GHOST_COLOUR = (255, 150, 30)
 GHOST = f"{WORLD}/ghost"

@@ -22,8 +22,8 @@ from typing import Any
 
 import rerun as rr
 
-from recordings.blueprint import WORLD
 from recordings.rerun import private_api
+from recordings.rerun.blueprint import WORLD
 from recordings.rerun.properties import APP_ID
 
 METRICS_LAYER = "metrics"

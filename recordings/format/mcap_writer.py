@@ -13,8 +13,8 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from intersect.episode import EpisodeHeader, EpisodeResult, StepRecord
-from recordings.codec import EpisodeEncoder, encode, episode_message
-from recordings.schema import META_HEADER, META_RESULT, SCHEMAS, part_path
+from recordings.format.codec import EpisodeEncoder, encode, episode_message
+from recordings.format.schema import META_HEADER, META_RESULT, SCHEMAS, part_path
 
 
 class McapRecorder:

@@ -12,9 +12,9 @@ import json
 from pathlib import Path
 
 from intersect.network import cache_dir
-from recordings.codec import decode_episode
-from recordings.history import read_history
-from recordings.mcap_reader import RecordingError
+from recordings.format.codec import decode_episode
+from recordings.format.history import read_history
+from recordings.format.mcap_reader import RecordingError
 from recordings.rerun.recorder import RerunRecorder
 
 

@@ -2,7 +2,7 @@
 prediction, replan, reproduce, rebuild, the fitted driver model, the scripts), as POMDPTools'
 SimHistory is for its simulators.
 
-A history decodes a topic the first time it is asked for (through recordings.codec, the one
+A history decodes a topic the first time it is asked for (through recordings.format.codec, the one
 decoder), so a reader that needs only the truth and the summary never parses the beliefs; a
 topic that was not read from the file is an error naming it, not an empty answer.
 """
@@ -20,7 +20,7 @@ from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, Observation, WorldState
-from recordings.codec import (
+from recordings.format.codec import (
     CarTracks,
     EgoTrack,
     EpisodeEncoder,
@@ -39,8 +39,8 @@ from recordings.codec import (
     episode_message,
     loads,
 )
-from recordings.mcap_reader import EpisodeRecording, read_episode
-from recordings.schema import META_HEADER, META_RESULT, TOPICS
+from recordings.format.mcap_reader import EpisodeRecording, read_episode
+from recordings.format.schema import META_HEADER, META_RESULT, TOPICS
 
 if TYPE_CHECKING:
     import polars as pl

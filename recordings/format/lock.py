@@ -21,7 +21,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from recordings.run import RunError
+from recordings.format.run import RunError
 
 LOCK_FILE = ".intersect.lock"
 

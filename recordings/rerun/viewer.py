@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from recordings.mcap_reader import RecordingError
+from recordings.format.mcap_reader import RecordingError
 
 VULKAN_PACKAGES = ("mesa-vulkan-drivers", "libvulkan1")
 LOAD_TIMEOUT = 60.0  # s
@@ -45,7 +45,7 @@ def rrd_for(episode: str | Path) -> Path:
             return candidate
     for mcap in ([] if path.suffix == ".rrd" else [path.with_suffix(".mcap"), Path(f"{path}.mcap")]):
         if mcap.is_file():
-            from recordings.rebuild import rebuilt_rrd
+            from recordings.rerun.rebuild import rebuilt_rrd
 
             return rebuilt_rrd(mcap)
     raise RecordingError(f"{path}: no recording of this episode (neither .rrd nor .mcap): give an episode file "
@@ -149,7 +149,7 @@ def view_reports(client: Any) -> dict[str, list[str]]:
 
 def screenshot(episode: str | Path, at: float, size: str = "1600x900", ghost: str | Path | None = None) -> Screenshot:
     """Render the episode at `at` seconds of simulation time in a headless viewer (with `ghost`:
-    the second episode's ego drawn in the first's scene, recordings.ghost)."""
+    the second episode's ego drawn in the first's scene, recordings.rerun.ghost)."""
     rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
     with headless_viewer(size) as client:
         started = time.monotonic()
@@ -176,7 +176,7 @@ def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0
 
 
 def ghost_rrd_for(episode: str | Path, ghost: str | Path) -> Path:
-    from recordings.ghost import ghost_rrd
+    from recordings.rerun.ghost import ghost_rrd
 
     return ghost_rrd(rrd_for(episode), ghost)
 
