@@ -107,10 +107,10 @@ def reproduce(
     audit, e.g. on another machine)."""
     from dataclasses import asdict
 
-    from analysis.reproduce import audit_line, reproduction_text, sample_episodes
-    from analysis.reproduce import reproduce as run_reproduce
     from analysis.tables import recording_paths
     from intersect.config import parse_overrides
+    from recordings.runner.reproduce import audit_line, reproduction_text, sample_episodes
+    from recordings.runner.reproduce import reproduce as run_reproduce
 
     if format not in ("table", "json"):
         fail(f"--format {format}: use table or json")

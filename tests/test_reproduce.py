@@ -10,13 +10,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from analysis.reproduce import reproduce
 from cli.main import app
 from intersect.config import EpisodeConfig
 from intersect.episode import run_episode
 from recordings.format.mcap_reader import read_episode
 from recordings.format.mcap_writer import McapRecorder
 from recordings.format.memory import MemoryRecorder
+from recordings.runner.reproduce import reproduce
 
 runner = CliRunner()
 
@@ -84,7 +84,7 @@ def test_a_damaged_recording_is_one_line_exit_2(recorded: tuple[Path, MemoryReco
 
 
 def test_a_run_directory_is_audited_on_a_sample_of_its_episodes(tmp_path: Path) -> None:
-    from analysis.reproduce import sample_episodes
+    from recordings.runner.reproduce import sample_episodes
 
     out = tmp_path / "run"
     made = runner.invoke(app, ["run", "--scenario", "left", "--policy", "ttc", "--episodes", "5", "--seed", "4",

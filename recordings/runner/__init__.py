@@ -12,6 +12,7 @@ runner in `simulation/runner/`:
 - `sweep`: sweep directories (one run directory per point) and the choice of backend;
 - `rundir`: opening a run directory to run or resume it, with the one resume check;
 - `rerun`: running a recorded episode again (`intersect reproduce`);
+- `reproduce`: the re-run compared with its recording, step by step (the first divergence);
 - `bench`: the episode driver of `intersect bench recording`;
 - `stream`: episodes driven from outside (the Gymnasium env's) written as a run directory.
 

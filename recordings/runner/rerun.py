@@ -1,5 +1,5 @@
 """Running a recorded episode again, from its config and episode seed (`intersect reproduce`; the
-comparison with the recording is `analysis.reproduce`'s)."""
+comparison with the recording is `recordings.runner.reproduce`'s)."""
 
 from __future__ import annotations
 
