@@ -27,8 +27,8 @@ def bench_planner(
         fail(f"unknown scenario {scenario!r}: use right or left")
     if policy not in ("pomcp", "pomcpow"):
         fail(f"unknown policy {policy!r}: the planner bench takes pomcp or pomcpow")
-    from intersect.planner.bench import bench_planner as run
-    from intersect.planner.bench import bench_pomcpow, format_result
+    from intersect.policies.bench import bench_planner as run
+    from intersect.policies.bench import bench_pomcpow, format_result
 
     bench = run if policy == "pomcp" else bench_pomcpow
     print(format_result(bench(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from intersect.planner.bench import bench_planner, format_result
+from intersect.policies.bench import bench_planner, format_result
 
 
 def main() -> None:

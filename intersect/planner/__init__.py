@@ -2,8 +2,8 @@
 (model.py), and POMCPOW (pomcpow_search.py) over reactive IDM drivers (traffic.py); budget.py holds
 the settings both searches take.
 
-`intersect.policies.pomcp` and `intersect.policies.pomcpow` wrap them as policies; `bench_planner`
-measures them.
+`intersect.policies.pomcp` and `intersect.policies.pomcpow` wrap them as policies;
+`intersect.policies.bench` measures them.
 
 numba's on-disk cache (`cache=True`) is keyed on each function's OWN source file only: the
 compiled `search` in pomcp_search.py inlines model.py's functions, and would silently keep an old
@@ -21,9 +21,6 @@ import hashlib
 import os
 import types
 from pathlib import Path
-from typing import Any
-
-__all__ = ["bench_planner"]
 
 _COMPILED_SOURCES = ("rng.py", "model.py", "pomcp_search.py", "traffic.py", "pomcpow_search.py", "budget.py")
 
@@ -79,9 +76,3 @@ def _drop_if_changed(cache: Path, fingerprint: str) -> None:
 
 _drop_stale_compiled_cache()
 
-
-def bench_planner(queries: int = 2000, repeats: int = 30, **kwargs: Any) -> dict[str, Any]:
-    """Median/p95 planning latency against bare compiled rollouts; see intersect.planner.bench."""
-    from intersect.planner.bench import bench_planner as run
-
-    return run(queries=queries, repeats=repeats, **kwargs)
