@@ -72,7 +72,7 @@ def verify_rrd(path: str | Path) -> None:
     """Run `rerun rrd verify` on the file; RecordingError naming it when it fails."""
     import subprocess
 
-    from recordings.rerun.viewer import viewer_binary
+    from recordings.rerun.binary import viewer_binary
 
     out = subprocess.run([str(viewer_binary()), "rrd", "verify", str(path)], capture_output=True, text=True,
                          check=False, env=_quiet_env())

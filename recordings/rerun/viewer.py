@@ -19,13 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from recordings.format.mcap_reader import RecordingError
+from recordings.rerun.binary import ViewerError, viewer_binary
 
 VULKAN_PACKAGES = ("mesa-vulkan-drivers", "libvulkan1")
 LOAD_TIMEOUT = 60.0  # s
-
-
-class ViewerError(Exception):
-    """The viewer could not be started or did not answer; the message says why."""
 
 
 @dataclass(frozen=True)
@@ -50,16 +47,6 @@ def rrd_for(episode: str | Path) -> Path:
             return rebuilt_rrd(mcap)
     raise RecordingError(f"{path}: no recording of this episode (neither .rrd nor .mcap): give an episode file "
                          "of a run directory")
-
-
-def viewer_binary() -> Path:
-    """The real viewer executable shipped in rerun-sdk's `rerun_cli` package."""
-    from recordings.rerun.private_api import viewer_binary_path
-
-    binary = viewer_binary_path()
-    if not binary.is_file():
-        raise ViewerError(f"the rerun viewer binary is missing ({binary}): reinstall rerun-sdk")
-    return binary
 
 
 def vulkan_missing() -> str | None:
