@@ -28,7 +28,8 @@ Two things make that affordable and its scores worth comparing:
 
 Training episodes are episode 0 of run seeds 10000 * seed + k (k < screen); `intersect run --seed
 2026` evaluates on other episodes. `--record N` also records N episodes of the trained agent through
-the env (record_to), a run directory for `intersect metrics`, `failures` and `view`.
+the env (`recording=EpisodeStream(DIR, config)`), a run directory for `intersect metrics`,
+`failures` and `view`.
 """
 
 from __future__ import annotations
@@ -173,10 +174,11 @@ def record(path: Path, out: Path, episodes: int, seed: int) -> None:
     """The trained agent's episodes through the env, into a run directory."""
     from examples.linear_agent import LinearAgent  # noqa: F401 - importable, as the recording names it
     from intersect.config import load_toml
+    from recordings.runner.stream import EpisodeStream
 
     config = with_overrides(EpisodeConfig(), load_toml(path))
     weights = np.asarray(config.policy_config["weights"], float)
-    env = IntersectionEnv(config, record_to=out)
+    env = IntersectionEnv(config, recording=EpisodeStream(out, config))
     try:
         for k in range(episodes):
             run_rule(env, weights, seed if k == 0 else None)

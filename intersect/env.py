@@ -11,14 +11,15 @@
   reward when the episode ends so; `terminated` on collision or success, `truncated` on timeout.
 - `reset(seed=S)` starts episode 0 of run seed S, and each `reset()` without a seed the next one:
   the episodes of `intersect run --seed S` (bit for bit, the same SUMO, sensor and policy seeds).
-- `record_to=DIR` writes every finished episode into the run directory DIR (.mcap, .rrd,
-  manifest), for `intersect metrics`, `failures`, `view`.
+- `recording=` takes where the episodes are written: each episode's recorders come from it, and it
+  is told when one finishes. `recordings.runner.stream.EpisodeStream(DIR, config)` writes a run
+  directory (.mcap, .rrd, manifest) for `intersect metrics`, `failures`, `view`; the env itself
+  imports nothing of the recording layer.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -64,28 +65,44 @@ def encode(belief: Belief, observation: Observation, path: EgoPath, cars: int = 
     return np.clip(out, -OBS_BOUND, OBS_BOUND).astype(np.float32)
 
 
+class EpisodeSink(Protocol):
+    """Where an env's episodes are recorded (recordings.runner.stream.EpisodeStream is one)."""
+
+    config: EpisodeConfig  # the (settled) config its episodes are recorded under
+
+    def recorders(self, run_seed: int, seed: int) -> tuple[str, list[Recorder]]:
+        """The next episode's id and recorders (its seed `seed`, of the run seed `run_seed`)."""
+        ...
+
+    def finished(self) -> object:
+        """The current episode ended: its recorders have written it."""
+        ...
+
+    def close(self) -> None: ...
+
+
 class IntersectionEnv(gym.Env):
     """The paper's POMDP as a Gymnasium env (see the module's docstring)."""
 
     metadata = {"render_modes": []}
 
     def __init__(self, config: EpisodeConfig | None = None, *, cars: int = 6, belief: bool = False,
-                 record_to: str | Path | None = None, rrd: bool = True, render_mode: str | None = None) -> None:
+                 recording: EpisodeSink | None = None, render_mode: str | None = None) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode={render_mode!r}: IntersectionEnv renders nothing itself; record with "
-                             "record_to=DIR and look with `intersect view`")
-        self.config = settle(config if config is not None else EpisodeConfig(policy="agent"))
+                             "recording=EpisodeStream(DIR, config) and look with `intersect view`")
+        if config is None:
+            config = recording.config if recording is not None else EpisodeConfig(policy="agent")
+        self.config = settle(config)
+        if recording is not None and settle(recording.config) != self.config:
+            raise ValueError("the recording's config is not the env's: give both the same config")
         self.cars, self.with_belief = cars, belief
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(len(self.config.actions))
         size = len(feature_names(cars, belief))
         self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (size,), np.float32)
         self.costs = action_costs(self.config)
-        self.stream = None
-        if record_to is not None:
-            from recordings.runner.stream import EpisodeStream  # the recording layer, only when asked for
-
-            self.stream = EpisodeStream(Path(record_to), self.config, rrd)
+        self.stream = recording
         self.run_seed: int | None = None
         self.index = -1
         self.stepper: EpisodeStepper | None = None
@@ -104,8 +121,8 @@ class IntersectionEnv(gym.Env):
                 self.run_seed = int(self.np_random.integers(0, 2**63 - 1))
             self.index += 1
         seed_here = episode_seed(self.run_seed, self.index)
-        recorders: list[Recorder] = [] if self.stream is None else self.stream.recorders(self.run_seed, seed_here)
-        episode_id = f"ep-{self.index:05d}" if self.stream is None else self.stream.current.episode_id
+        episode_id, recorders = (f"ep-{self.index:05d}", []) if self.stream is None \
+            else self.stream.recorders(self.run_seed, seed_here)
         self.stepper = EpisodeStepper(self.config, seed_here, recorders, episode_id)
         self.path = self.stepper.path
         self.point = self.stepper.start()

@@ -16,6 +16,7 @@ from cli.main import app
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.env import IntersectionEnv, feature_names
 from intersect.policies import make_policy
+from recordings.runner.stream import EpisodeStream
 from tests.golden import mcap_content, rrd_content
 
 CREEP = "examples.creep_policy:CreepPolicy"
@@ -75,7 +76,7 @@ def drive_with_policy(env: IntersectionEnv, config: EpisodeConfig, seed: int | N
 
 def test_an_env_episode_records_what_intersect_run_records(tmp_path: Path) -> None:
     config = with_overrides(EpisodeConfig(), {"policy": CREEP})
-    env = IntersectionEnv(config, record_to=tmp_path / "env")
+    env = IntersectionEnv(config, recording=EpisodeStream(tmp_path / "env", config))
     try:
         pending = [drive_with_policy(env, config, 5 if k == 0 else None) for k in range(3)]
     finally:
@@ -95,7 +96,8 @@ def test_an_env_episode_records_what_intersect_run_records(tmp_path: Path) -> No
 
 def test_an_agents_episodes_are_a_run_that_metrics_failures_and_reproduce_read(tmp_path: Path) -> None:
     root = tmp_path / "agent"
-    env = IntersectionEnv(with_overrides(EpisodeConfig(), {"policy": "agent", **SHORT}), record_to=root)
+    config = with_overrides(EpisodeConfig(), {"policy": "agent", **SHORT})
+    env = IntersectionEnv(config, recording=EpisodeStream(root, config))
     try:
         rollout(env, [3], seed=8)  # always accelerate
         rollout(env, [0], seed=None)  # always brake: a timeout
@@ -119,12 +121,32 @@ def test_an_agents_episodes_are_a_run_that_metrics_failures_and_reproduce_read(t
 def test_a_second_writer_of_the_env_directory_is_refused(tmp_path: Path) -> None:
     from recordings.format.run import RunError
 
-    env = IntersectionEnv(record_to=tmp_path / "agent")
+    env = IntersectionEnv(recording=EpisodeStream(tmp_path / "agent", EpisodeConfig(policy="agent")))
     try:
+        assert env.config.policy == "agent" and env.config.decision_period() == 0.25  # the recording's, settled
         with pytest.raises(RunError, match="in use|already holds"):
-            IntersectionEnv(record_to=tmp_path / "agent")
+            EpisodeStream(tmp_path / "agent", EpisodeConfig(policy="agent"))
     finally:
         env.close()
+
+
+def test_the_env_refuses_a_recording_under_another_config(tmp_path: Path) -> None:
+    stream = EpisodeStream(tmp_path / "agent", EpisodeConfig(policy="agent"))
+    try:
+        with pytest.raises(ValueError, match="recording's config is not the env's"):
+            IntersectionEnv(with_overrides(EpisodeConfig(), {"policy": "agent", "world.timeout": 6.0}),
+                            recording=stream)
+    finally:
+        stream.close()
+    assert json.loads((tmp_path / "agent" / "manifest.json").read_text())["episodes"] == []
+
+
+def test_a_policy_that_cannot_be_built_leaves_no_stream_directory(tmp_path: Path) -> None:
+    from intersect.policies.registry import PolicyError
+
+    with pytest.raises(PolicyError, match="no module named"):
+        EpisodeStream(tmp_path / "nothing", EpisodeConfig(policy="no_such_module:Policy"))
+    assert not (tmp_path / "nothing").exists()
 
 
 def test_the_training_example_learns_and_its_agent_runs_through_intersect_run(tmp_path: Path) -> None:
