@@ -41,7 +41,9 @@ def build_config(scenario: str | None, policy: str | None, density: float | None
         if value is not None:
             overrides[key] = value
     overrides.update(parse_overrides(sets))
-    return with_overrides(EpisodeConfig(), overrides)
+    from intersect.policies.registry import settle
+
+    return settle(with_overrides(EpisodeConfig(), overrides))
 
 
 def check_run_options(episodes: int, workers: int, seed: int) -> None:

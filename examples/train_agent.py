@@ -46,6 +46,7 @@ import numpy as np
 from examples.linear_agent import FEATURES, choose, features
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.env import IntersectionEnv
+from intersect.policies.registry import settle
 
 POLICY = "examples.linear_agent:LinearAgent"
 NOISE_FLOOR = 0.15  # added to the elite's spread each generation, so that the search keeps looking around
@@ -176,7 +177,7 @@ def record(path: Path, out: Path, episodes: int, seed: int) -> None:
     from intersect.config import load_toml
     from recordings.runner.stream import EpisodeStream
 
-    config = with_overrides(EpisodeConfig(), load_toml(path))
+    config = settle(with_overrides(EpisodeConfig(), load_toml(path)))
     weights = np.asarray(config.policy_config["weights"], float)
     env = IntersectionEnv(config, recording=EpisodeStream(out, config))
     try:
@@ -205,9 +206,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--record", type=int, default=0, help="episodes of the trained agent to record via the env")
     args = parser.parse_args()
-    train_config = with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": args.scenario,
-                                                    "world.density": args.density, "world.timeout": args.timeout})
-    config = with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": args.scenario})
+    train_config = settle(with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": args.scenario,
+                                                           "world.density": args.density,
+                                                           "world.timeout": args.timeout}))
+    config = settle(with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": args.scenario}))
     start = time.perf_counter()
     weights = train(train_config, args.generations, args.population, args.elite, args.episodes, args.seed,
                     args.screen)

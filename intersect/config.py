@@ -19,9 +19,28 @@ from typing import Any, Literal
 Scenario = Literal["right", "left"]
 
 SCENARIOS: tuple[str, ...] = ("right", "left")
-POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go", "pomcpow")  # built in, configured by their sections
-# Any other policy is named `package.module:Name` or by an installed `intersect.policies` entry point
-# (intersect.policies.registry), and is configured by `policy_config`.
+
+
+@dataclass(frozen=True)
+class BuiltInPolicy:
+    """A policy of the toolkit's own: its class, the config section of its settings, and the key
+    of its decision period."""
+
+    target: str  # `module:Name`, imported only when the policy is built (intersect.policies.make_policy)
+    section: str | None  # the EpisodeConfig field holding its settings (None: it has none)
+    period: str  # the dotted key of its decision period
+
+
+# The one table of the built-in policies. Any other policy is named `package.module:Name` or by an
+# installed `intersect.policies` entry point (intersect.policies.registry), configured by `policy_config`.
+BUILT_IN: dict[str, BuiltInPolicy] = {
+    "ttc": BuiltInPolicy("intersect.policies.ttc:TTCPolicy", "ttc", "ttc.period"),
+    "random": BuiltInPolicy("intersect.policies.simple:RandomPolicy", "random", "random.period"),
+    "pomcp": BuiltInPolicy("intersect.policies.pomcp:PomcpPolicy", "planner", "planner.period"),
+    "go": BuiltInPolicy("intersect.policies.simple:GoPolicy", None, "ttc.period"),
+    "pomcpow": BuiltInPolicy("intersect.policies.pomcpow:PomcpowPolicy", "pomcpow", "planner.period"),
+}
+POLICIES: tuple[str, ...] = tuple(BUILT_IN)
 POLICY_NAME = re.compile(r"^[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?$")
 
 
@@ -292,10 +311,9 @@ class EpisodeConfig:
 
     def decision_period(self) -> float:
         """Seconds between the active policy's decisions (and sensor measurements)."""
-        builtin = {"ttc": self.ttc.period, "go": self.ttc.period, "random": self.random.period,
-                   "pomcp": self.planner.period, "pomcpow": self.planner.period}
-        if self.policy in builtin:
-            return builtin[self.policy]
+        if self.policy in BUILT_IN:
+            section, key = BUILT_IN[self.policy].period.split(".")
+            return getattr(getattr(self, section), key)
         if "period" not in self.policy_config:
             raise ConfigError(f"policy {self.policy!r} has no policy_config.period: settle the config first "
                               "(intersect.policies.registry.settle)")
@@ -394,10 +412,9 @@ def parse_value(text: str) -> Any:
 
 
 def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeConfig:
-    """Apply dotted-key overrides (`{"planner.queries": 500}`), checking keys and types; an external
-    policy is imported and its policy_config checked and completed with its defaults."""
-    from intersect.policies.registry import settle
-
+    """Apply dotted-key overrides (`{"planner.queries": 500}`), checking keys and types. An external
+    policy is not imported here: `intersect.policies.registry.settle` checks its policy_config
+    against the policy and completes it with the policy's defaults."""
     data = to_dict(config)
     data.setdefault("policy_config", {})
     if "policy" in overrides and overrides["policy"] != data["policy"]:
@@ -415,7 +432,7 @@ def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeC
         if parts[-1] not in node or isinstance(node[parts[-1]], dict):
             raise ConfigError(f"unknown config key {key!r}: see `intersect config` for all keys")
         node[parts[-1]] = value
-    return settle(from_dict(data))
+    return from_dict(data)
 
 
 def _policy_config_table(table: dict[str, Any], key: str) -> dict[str, Any]:

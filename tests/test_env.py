@@ -16,6 +16,7 @@ from cli.main import app
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.env import IntersectionEnv, feature_names
 from intersect.policies import make_policy
+from intersect.policies.registry import settle
 from recordings.runner.stream import EpisodeStream
 from tests.golden import mcap_content, rrd_content
 
@@ -75,7 +76,7 @@ def drive_with_policy(env: IntersectionEnv, config: EpisodeConfig, seed: int | N
 
 
 def test_an_env_episode_records_what_intersect_run_records(tmp_path: Path) -> None:
-    config = with_overrides(EpisodeConfig(), {"policy": CREEP})
+    config = settle(with_overrides(EpisodeConfig(), {"policy": CREEP}))
     env = IntersectionEnv(config, recording=EpisodeStream(tmp_path / "env", config))
     try:
         pending = [drive_with_policy(env, config, 5 if k == 0 else None) for k in range(3)]
@@ -152,7 +153,7 @@ def test_a_policy_that_cannot_be_built_leaves_no_stream_directory(tmp_path: Path
 def test_the_training_example_learns_and_its_agent_runs_through_intersect_run(tmp_path: Path) -> None:
     from examples.train_agent import POLICY, train, write_agent
 
-    config = with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": "left", **SHORT})
+    config = settle(with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": "left", **SHORT}))
     weights = train(config, generations=2, population=3, elite=1, episodes=2, seed=2, screen=3, log=False)
     agent = write_agent(tmp_path / "agent", config, weights)
     result = runner.invoke(app, ["run", "--config", str(agent), "--episodes", "1", "--out", str(tmp_path / "eval"),
@@ -167,7 +168,7 @@ def test_the_training_examples_looked_up_outcomes_are_those_of_the_rule_driving_
     what the rule itself gets, stepping the env (traffic in sight, so that the rules differ)."""
     from examples.train_agent import POLICY, run_rule, training_set
 
-    config = with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": "left", "world.timeout": 8.0})
+    config = settle(with_overrides(EpisodeConfig(), {"policy": POLICY, "scenario": "left", "world.timeout": 8.0}))
     env = IntersectionEnv(config)
     try:
         episodes, _ = training_set(env, seed=3, screen=2, episodes=2)

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from intersect.config import ConfigError, EpisodeConfig, with_overrides
-from intersect.policies.registry import PolicyError
+from intersect.policies.registry import PolicyError, settle
 from recordings.format.schema import META_HEADER
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -100,7 +100,7 @@ def test_the_view_screenshot_of_the_example_policy(creep_run: Path, tmp_path: Pa
 ])
 def test_policy_config_is_checked_against_the_policy(override: dict, expected: str) -> None:
     with pytest.raises(ConfigError, match=re.escape(expected)):
-        with_overrides(EpisodeConfig(), {"policy": CREEP, **override})
+        settle(with_overrides(EpisodeConfig(), {"policy": CREEP, **override}))
 
 
 def test_a_builtin_policy_takes_no_policy_config() -> None:
@@ -159,7 +159,7 @@ def test_an_installed_entry_point_policy_is_found_by_name(tmp_path: Path, monkey
 
 def test_an_unknown_name_lists_the_ways_in() -> None:
     with pytest.raises(PolicyError, match=r"unknown policy 'nosuch': use one of ttc, .*package\.module:Name"):
-        with_overrides(EpisodeConfig(), {"policy": "nosuch"})
+        settle(with_overrides(EpisodeConfig(), {"policy": "nosuch"}))
 
 
 def test_the_agent_policy_is_refused_by_run(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from intersect.config import ConfigError, EpisodeConfig, parse_overrides, with_overrides
 from intersect.limits import LIMITS, is_number, leaves, problems
+from intersect.policies.registry import settle
 from recordings.format.mcap_reader import RecordingError, read_episode
 from recordings.rerun.rrd_reader import read_rrd
 
@@ -35,7 +36,7 @@ def assert_in_range(config: EpisodeConfig) -> None:
 @given(st.dictionaries(st.sampled_from(KEYS), VALUES, min_size=1, max_size=4))
 def test_any_override_is_accepted_in_range_or_refused_in_one_line(overrides: dict[str, Any]) -> None:
     try:
-        config = with_overrides(EpisodeConfig(), overrides)
+        config = settle(with_overrides(EpisodeConfig(), overrides))
     except ConfigError as err:
         assert str(err) and "\n" not in str(err)
         return
@@ -46,7 +47,7 @@ def test_any_override_is_accepted_in_range_or_refused_in_one_line(overrides: dic
 @given(st.sampled_from(KEYS), st.text(max_size=20))
 def test_any_set_text_is_accepted_in_range_or_refused_in_one_line(key: str, text: str) -> None:
     try:
-        config = with_overrides(EpisodeConfig(), parse_overrides([f"{key}={text}"]))
+        config = settle(with_overrides(EpisodeConfig(), parse_overrides([f"{key}={text}"])))
     except ConfigError as err:
         assert str(err) and "\n" not in str(err)
         return

@@ -3,33 +3,18 @@ other by `package.module:Name` or an installed entry point (intersect.policies.r
 
 from __future__ import annotations
 
-from intersect.config import POLICIES, EpisodeConfig
+from intersect.config import BUILT_IN, EpisodeConfig
 from intersect.policies.base import Decision, Policy
 
 __all__ = ["Decision", "Policy", "make_policy"]
 
 
 def make_policy(config: EpisodeConfig) -> Policy:
-    if config.policy not in POLICIES:
+    """The config's policy, built: a built-in one from its class in `intersect.config.BUILT_IN`."""
+    if config.policy not in BUILT_IN:
         from intersect.policies.registry import build_external
 
         return build_external(config)
-    if config.policy == "ttc":
-        from intersect.policies.ttc import TTCPolicy
+    from intersect.policies.registry import builtin_class
 
-        return TTCPolicy(config)
-    if config.policy == "random":
-        from intersect.policies.simple import RandomPolicy
-
-        return RandomPolicy(config)
-    if config.policy == "go":
-        from intersect.policies.simple import GoPolicy
-
-        return GoPolicy(config)
-    if config.policy == "pomcpow":
-        from intersect.policies.pomcpow import PomcpowPolicy
-
-        return PomcpowPolicy(config)
-    from intersect.policies.pomcp import PomcpPolicy
-
-    return PomcpPolicy(config)
+    return builtin_class(config.policy)(config)

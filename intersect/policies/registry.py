@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from intersect.config import POLICIES, ConfigError, EpisodeConfig, dotted, from_mapping, to_dict
+from intersect.config import BUILT_IN, POLICIES, ConfigError, EpisodeConfig, dotted, from_mapping, to_dict
 from intersect.geometry import EgoPath
 from intersect.limits import Range, field_problem
 from intersect.policies.base import Decision, Policy
@@ -83,6 +83,12 @@ def _target(name: str) -> str:
 
 
 _CLASSES: dict[str, type] = {}
+
+
+def builtin_class(name: str) -> type:
+    """The class of a built-in policy, as `intersect.config.BUILT_IN` names it."""
+    module_name, _, attr = BUILT_IN[name].target.partition(":")
+    return getattr(importlib.import_module(module_name), attr)
 
 
 def policy_class(name: str) -> type:

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from intersect.config import ConfigError, EpisodeConfig, dotted, read_text, to_dict, with_overrides
+from intersect.policies.registry import settle
 from intersect.seeds import episode_seed
 from recordings.format.run import MAX_EPISODES, MAX_SEED
 
@@ -190,13 +191,13 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
     if duplicate is not None:
         raise ExperimentError(f"{source}: two points are both named {duplicate!r}: name them apart")
     try:
-        base_config = with_overrides(EpisodeConfig(), base)
+        base_config = settle(with_overrides(EpisodeConfig(), base))
     except ConfigError as err:
         raise ExperimentError(f"{source}: base: {err}") from None
     points = []
     for index, (name, settings) in enumerate(raw):
         try:
-            config = with_overrides(base_config, settings)
+            config = settle(with_overrides(base_config, settings))
         except ConfigError as err:
             raise ExperimentError(f"{source}: point {name}: {err}") from None
         points.append(Point(index, name, settings, config, seed if paired else point_seed(seed, index)))

@@ -15,7 +15,7 @@ from typing import Any
 
 from intersect.config import with_overrides
 from intersect.episode import StepRecord, software_versions
-from intersect.policies.registry import PolicyError
+from intersect.policies.registry import PolicyError, settle
 from intersect.seeds import EpisodeSeeds
 from intersect.state import WorldState
 from recordings.format.codec import RecordedDecision
@@ -60,7 +60,7 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     history = read_history(path, topics=TOPICS)
     header = history.recording.header
     try:
-        config = with_overrides(history.config, overrides or {})
+        config = settle(with_overrides(history.config, overrides or {}))
     except PolicyError as err:
         raise RecordingError(f"{path} cannot be re-run here: {err}") from None
     seeds = header["seeds"]
