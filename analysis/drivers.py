@@ -147,8 +147,8 @@ def episode_cases(path: Path, every: float = 0.5) -> list[Case]:
     records = history.steps()
     stood: dict[str, set[int]] = {}
     for row in history.interactions():
-        for car in row["cars"]:
-            stood.setdefault(car["id"], set()).add(row["step"])
+        for car in row.cars:
+            stood.setdefault(car.id, set()).add(row.step)
     dt = config.planner.period
     per_step = int(round(dt / config.world.step_length))
     model_config = replace(config, pomcpow=replace(config.pomcpow, drivers=DriverModelConfig()))

@@ -59,39 +59,18 @@ def _time_key(col: str) -> pl.Expr:
     return (pl.col(col) * 1000.0).round(0).cast(pl.Int64).alias("t_ms")
 
 
-def error_rows(errors: pl.DataFrame) -> pl.DataFrame:
-    """One row per realised error from a /prediction_error frame (t, step, errors: list)."""
-    if errors.is_empty():
-        return pl.DataFrame(schema={"t_made": pl.Float64, "id": pl.String, "horizon": pl.Int64,
-                                    "error": pl.Float64})
-    return (errors.select("errors").explode("errors").drop_nulls("errors").unnest("errors")
-            .select(pl.col("t_made").cast(pl.Float64), pl.col("id").cast(pl.String),
-                    pl.col("horizon").cast(pl.Int64), pl.col("error").cast(pl.Float64)))
-
-
-def belief_rows(belief: pl.DataFrame) -> pl.DataFrame:
-    """One row per (belief time, track) from a /belief frame: t_ms, id, mu_ca, speed, distance."""
-    schema = {"t_ms": pl.Int64, "id": pl.String, "mu_ca": pl.Float64, "speed": pl.Float64,
-              "distance": pl.Float64}
-    if belief.is_empty():
-        return pl.DataFrame(schema=schema)
-    rows = belief.select("t", "tracks").explode("tracks").drop_nulls("tracks")
-    if rows.is_empty():
-        return pl.DataFrame(schema=schema)
-    rows = rows.with_columns(pl.col("tracks").struct.field("id").alias("id"),
-                             pl.col("tracks").struct.field("mu_ca").cast(pl.Float64).alias("mu_ca"),
-                             pl.col("tracks").struct.field("mean").alias("mean"))
-    m = pl.col("mean").list
-    return rows.select(_time_key("t"), "id", "mu_ca",
-                       (m.get(1) ** 2 + m.get(4) ** 2).sqrt().cast(pl.Float64).alias("speed"),
-                       (m.get(0) ** 2 + m.get(3) ** 2).sqrt().cast(pl.Float64).alias("distance"))
+def belief_rows(tracks: pl.DataFrame) -> pl.DataFrame:
+    """One row per (belief time, track) from the belief's columns: t_ms, id, mu_ca, speed, distance."""
+    return tracks.select(_time_key("t"), "id", "mu_ca",
+                         (pl.col("vx") ** 2 + pl.col("vy") ** 2).sqrt().cast(pl.Float64).alias("speed"),
+                         (pl.col("x") ** 2 + pl.col("y") ** 2).sqrt().cast(pl.Float64).alias("distance"))
 
 
 def episode_errors(history: EpisodeHistory) -> pl.DataFrame:
     """An episode's realised errors, each with its track's belief at t_made (ERROR_SCHEMA)."""
     dt = history.config.belief.prediction_dt
-    errors = error_rows(history.frame("/prediction_error"))
-    beliefs = belief_rows(history.frame("/belief"))
+    errors = history.prediction_error_columns()
+    beliefs = belief_rows(history.belief_columns())
     joined = (errors.with_columns(_time_key("t_made"))
               .join(beliefs, on=["t_ms", "id"], how="left")
               .with_columns(pl.lit(str(history.path)).alias("episode"),

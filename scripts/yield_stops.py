@@ -36,9 +36,9 @@ def stops(path: Path) -> dict[str, float]:
     truth = {world.step: {c.id: c for c in world.cars} for world in history.truth}
     out: dict[str, float] = {}
     for row in history.interactions():
-        for c in row["cars"]:
-            if c["kind"] == "stopped":
-                out[c["id"]] = max(out.get(c["id"], -np.inf), nose_past_edge(truth[row["step"]][c["id"]], lane))
+        for c in row.cars:
+            if c.kind == "stopped":
+                out[c.id] = max(out.get(c.id, -np.inf), nose_past_edge(truth[row.step][c.id], lane))
     return out
 
 

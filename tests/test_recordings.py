@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from intersect.config import EpisodeConfig, with_overrides
+from intersect.config import EpisodeConfig, from_dict, with_overrides
 from intersect.episode import StepRecord, run_episode
+from recordings.format.codec import BELIEF_COLUMNS, PREDICTION_ERROR_COLUMNS
+from recordings.format.history import read_history
 from recordings.format.interactions import InteractionTracker
 from recordings.format.mcap_reader import RecordingError, iter_episodes, read_episode
 from recordings.format.mcap_writer import McapRecorder
@@ -166,6 +168,35 @@ def test_mcap_metadata_explains_the_episode(recorded: Recorded) -> None:
     result = read_episode(recorded.mcap).metadata["result"]
     assert float(result["ended_at"]) >= loop.started_at
     assert "/" not in json.dumps(header["config"]).replace("/s", "")  # no paths in the config
+
+
+def test_the_codec_decodes_interactions_the_header_and_columns(recorded: Recorded) -> None:
+    history = read_history(recorded.mcap)
+    loop = recorded.memory.header
+    assert loop is not None
+    tracker = InteractionTracker(loop.config["world"]["lane_width"])
+    expected = {}
+    for step in recorded.memory.steps:
+        current, _ = tracker.update(step.truth)
+        if current:
+            expected[step.truth.step] = [(i.id, i.kind, round(i.gap, 4), round(i.speed, 4)) for i in current]
+    assert {r.step: [(c.id, c.kind, c.gap, c.speed) for c in r.cars] for r in history.interactions()} == expected
+    header = history.header
+    assert (header.episode_id, header.config, header.seeds, header.versions) == (
+        loop.episode_id, loop.config, loop.seeds, loop.versions)
+    assert header.started_at == pytest.approx(loop.started_at) and history.config == from_dict(loop.config)
+    assert header.path.s_exit == pytest.approx(loop.path.s_exit)
+
+    tracks = [(b.t, k) for b in history.beliefs.values() for k in b.tracks]
+    columns = history.belief_columns()
+    assert columns.columns == list(BELIEF_COLUMNS) and columns.height == len(tracks) > 0
+    for row, (t, track) in zip(columns.iter_rows(named=True), tracks, strict=True):
+        assert (row["t"], row["id"], row["mu_ca"]) == (t, track.id, track.mu[1])
+        assert [row[k] for k in BELIEF_COLUMNS[3:]] == list(track.mean)
+    errors = [e for step in sorted(history.prediction_errors) for e in history.prediction_errors[step]]
+    frame = history.prediction_error_columns()
+    assert frame.columns == list(PREDICTION_ERROR_COLUMNS) and frame.height == len(errors) > 0
+    assert frame.rows() == [(e.t_made, e.track_id, e.horizon, e.error_m) for e in errors]
 
 
 def test_mcap_reads_with_the_plain_library(recorded: Recorded, tmp_path: Path) -> None:

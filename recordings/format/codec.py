@@ -1,7 +1,8 @@
-"""The recording's codec: every MCAP topic in both directions, side by side. Encoding turns the
-loop's typed records (StepRecord, EpisodeResult) into the JSON messages of recordings.format.schema;
-decoding turns those messages back into the same types (and the truth into arrays, for metrics).
-Nothing else in the project builds or parses a topic's message.
+"""The recording's codec: every MCAP topic and the episode header in both directions, side by side.
+Encoding turns the loop's typed records (EpisodeHeader, StepRecord, EpisodeResult) into the JSON
+messages and metadata of recordings.format.schema; decoding turns those back into the same types,
+the truth into arrays (for metrics), and /belief and /prediction_error into columns (for the
+polars jobs of analysis). Nothing else in the project builds or parses a topic's message.
 
 Units and frames: recordings.format.schema and docs/recording-format.md.
 """
@@ -13,18 +14,24 @@ import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import orjson
 
 from intersect.belief import PredictionError
+from intersect.config import EpisodeConfig, from_dict
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
+from intersect.geometry import EgoPath
 from intersect.policies.base import Decision
+from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, CarState, EgoState, Measurement, Observation, Track, WorldState
 from recordings.format.interactions import Interaction, InteractionTracker
 from recordings.format.provenance import git_commit, path_json
 from recordings.format.schema import FORMAT
+
+if TYPE_CHECKING:
+    import polars as pl
 
 BOX_FIELDS = ("x", "y", "heading", "speed", "accel", "length", "width")
 _EGO_KEYS = ("s", *BOX_FIELDS)
@@ -327,3 +334,76 @@ def decode_truth_tracks(messages: Sequence[dict[str, Any]]) -> tuple[EgoTrack, C
     ids[:] = [c["id"] for c in cars]
     return (EgoTrack(ego[:, 0], step, ego[:, 2], ego[:, 3], ego[:, 4]),
             CarTracks(step[row], ego[row, 0], ids, *box.T))
+
+
+@dataclass(frozen=True)
+class RecordedInteraction:
+    """One /interaction message: the cars braking or standing for the ego at one step."""
+
+    t: float
+    step: int
+    cars: tuple[Interaction, ...]
+
+
+def decode_interaction(m: dict[str, Any]) -> RecordedInteraction:
+    return RecordedInteraction(m["t"], m["step"], tuple(
+        Interaction(c["id"], c["kind"], c["gap"], c["speed"], c["accel"]) for c in m["cars"]))
+
+
+# --- the header (the episode's metadata record; its structures are JSON text) ------------------------
+
+HEADER_JSON = ("config", "seeds", "path", "versions")
+
+
+def decode_header(fields: dict[str, str]) -> dict[str, Any]:
+    """The header's fields as plain data: episode_id, config, seeds, path, versions, git_commit,
+    started_at (a recording made before git_commit was recorded says "unknown")."""
+    return {"episode_id": fields["episode_id"], **{key: loads(fields[key]) for key in HEADER_JSON},
+            "git_commit": fields.get("git_commit", "unknown"), "started_at": float(fields["started_at"])}
+
+
+def decode_config(text: str) -> EpisodeConfig:
+    """The header's config as the typed EpisodeConfig (fields it lacks at their defaults)."""
+    return from_dict(loads(text))
+
+
+def decode_seeds(text: str) -> EpisodeSeeds:
+    return EpisodeSeeds(**loads(text))
+
+
+def decode_path(text: str) -> EgoPath:
+    return EgoPath.from_dict(loads(text))
+
+
+# --- columns: /belief and /prediction_error as polars frames (from the topic's raw frame) ------------
+
+BELIEF_COLUMNS = ("t", "id", "mu_ca", "x", "vx", "ax", "y", "vy", "ay")
+PREDICTION_ERROR_COLUMNS = ("t_made", "id", "horizon", "error")
+
+
+def belief_columns(frame: pl.DataFrame) -> pl.DataFrame:
+    """One row per (belief time, track): t, id, mu_ca and the track's mean [x, vx, ax, y, vy, ay]."""
+    import polars as pl
+
+    schema = {"t": pl.Float64, "id": pl.String, "mu_ca": pl.Float64,
+              **{name: pl.Float64 for name in BELIEF_COLUMNS[3:]}}
+    rows = frame.select("t", "tracks").explode("tracks").drop_nulls("tracks") if not frame.is_empty() else frame
+    if rows.is_empty():
+        return pl.DataFrame(schema=schema)
+    track = pl.col("tracks").struct
+    mean = track.field("mean").list
+    return rows.select("t", track.field("id").alias("id"), track.field("mu_ca").cast(pl.Float64).alias("mu_ca"),
+                       *(mean.get(k).alias(name) for k, name in enumerate(BELIEF_COLUMNS[3:])))
+
+
+def prediction_error_columns(frame: pl.DataFrame) -> pl.DataFrame:
+    """One row per realised prediction error: t_made (when the prediction was made), id, horizon
+    (steps ahead), error (m)."""
+    import polars as pl
+
+    if frame.is_empty():
+        return pl.DataFrame(schema={"t_made": pl.Float64, "id": pl.String, "horizon": pl.Int64,
+                                    "error": pl.Float64})
+    return (frame.select("errors").explode("errors").drop_nulls("errors").unnest("errors")
+            .select(pl.col("t_made").cast(pl.Float64), pl.col("id").cast(pl.String),
+                    pl.col("horizon").cast(pl.Int64), pl.col("error").cast(pl.Float64)))

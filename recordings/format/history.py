@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from intersect.belief import PredictionError
-from intersect.config import EpisodeConfig, from_dict
+from intersect.config import EpisodeConfig
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.seeds import EpisodeSeeds
@@ -26,18 +26,25 @@ from recordings.format.codec import (
     EpisodeEncoder,
     Prediction,
     RecordedDecision,
+    RecordedInteraction,
+    belief_columns,
     decode_belief,
+    decode_config,
     decode_decision,
     decode_episode,
     decode_event,
+    decode_interaction,
     decode_observation,
+    decode_path,
     decode_prediction,
     decode_prediction_errors,
+    decode_seeds,
     decode_truth,
     decode_truth_tracks,
     encode,
     episode_message,
     loads,
+    prediction_error_columns,
 )
 from recordings.format.mcap_reader import EpisodeRecording, read_episode
 from recordings.format.schema import META_HEADER, META_RESULT, TOPICS
@@ -57,12 +64,12 @@ def _parsed(text: str) -> Any:
 @functools.lru_cache(maxsize=32)
 def _ego_path(text: str) -> EgoPath:
     """The ego's path from its header JSON (~15 KB), parsed once per process for a run's episodes."""
-    return EgoPath.from_dict(loads(text))
+    return decode_path(text)
 
 
 @functools.lru_cache(maxsize=32)
 def _config(text: str) -> EpisodeConfig:
-    return from_dict(loads(text))
+    return decode_config(text)
 
 
 class EpisodeHistory:
@@ -100,7 +107,7 @@ class EpisodeHistory:
 
     @property
     def seeds(self) -> EpisodeSeeds:
-        return EpisodeSeeds(**_parsed(self.header_fields["seeds"]))
+        return decode_seeds(self.header_fields["seeds"])
 
     @property
     def ego_path(self) -> EgoPath:
@@ -188,10 +195,18 @@ class EpisodeHistory:
         self._require(topic)
         return self.recording.frame(topic)
 
-    def interactions(self) -> list[dict[str, Any]]:
-        """/interaction messages as recorded (cars braking or standing for the ego; the writers'
-        derived topic, recomputed from the truth on rebuild)."""
-        return self._messages("/interaction")
+    def interactions(self) -> tuple[RecordedInteraction, ...]:
+        """/interaction by step (cars braking or standing for the ego; the writers' derived topic,
+        recomputed from the truth on rebuild)."""
+        return tuple(decode_interaction(m) for m in self._messages("/interaction"))
+
+    def belief_columns(self) -> pl.DataFrame:
+        """/belief as columns, one row per (belief time, track) (codec.belief_columns)."""
+        return belief_columns(self.frame("/belief"))
+
+    def prediction_error_columns(self) -> pl.DataFrame:
+        """/prediction_error as columns, one row per realised error (codec.prediction_error_columns)."""
+        return prediction_error_columns(self.frame("/prediction_error"))
 
     def steps(self) -> list[StepRecord]:
         """The StepRecords the loop made, one per step, in step order."""

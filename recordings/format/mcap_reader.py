@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import json
 import struct
 import warnings
 import zlib
@@ -15,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from recordings.format.codec import loads
+from recordings.format.codec import HEADER_JSON, decode_header, loads
 from recordings.format.schema import META_HEADER, META_RESULT, TOPICS
 
 if TYPE_CHECKING:
@@ -34,15 +33,11 @@ class EpisodeRecording:
 
     @property
     def header(self) -> dict[str, Any]:
-        h = self.metadata[META_HEADER]
-        return {"episode_id": h["episode_id"], "config": json.loads(h["config"]),
-                "seeds": json.loads(h["seeds"]), "path": json.loads(h["path"]),
-                "versions": json.loads(h["versions"]), "git_commit": h.get("git_commit", "unknown"),
-                "started_at": float(h["started_at"])}
+        return decode_header(self.metadata[META_HEADER])
 
     @property
     def config(self) -> dict[str, Any]:
-        return json.loads(self.metadata[META_HEADER]["config"])
+        return loads(self.metadata[META_HEADER]["config"])
 
     def records(self, topic: str) -> list[dict[str, Any]]:
         raw = self.messages.get(topic)
@@ -93,9 +88,6 @@ def read_episode(path: str | Path, topics: tuple[str, ...] = TOPICS) -> EpisodeR
     return EpisodeRecording(path, metadata, messages)
 
 
-HEADER_JSON = ("config", "seeds", "path", "versions")
-
-
 def check_header(path: Path, header: dict[str, str]) -> None:
     """The episode header's fields are there and readable (RecordingError naming the field if not)."""
     for key in ("episode_id", "started_at", *HEADER_JSON):
@@ -103,7 +95,7 @@ def check_header(path: Path, header: dict[str, str]) -> None:
             raise RecordingError(f"{path}: its episode header has no {key!r}: the file is damaged")
     for key in HEADER_JSON:
         try:
-            value = json.loads(header[key])
+            value = loads(header[key])
         except ValueError:
             raise RecordingError(f"{path}: its episode header's {key!r} is not JSON: the file is damaged") from None
         if not isinstance(value, dict | list):
