@@ -23,8 +23,7 @@ SCENARIOS: tuple[str, ...] = ("right", "left")
 
 @dataclass(frozen=True)
 class BuiltInPolicy:
-    """A policy of the toolkit's own: its class, the config section of its settings, and the key
-    of its decision period."""
+    """A policy of the toolkit's own: its class, its settings' section, its decision period's key."""
 
     target: str  # `module:Name`, imported only when the policy is built (intersect.policies.make_policy)
     section: str | None  # the EpisodeConfig field holding its settings (None: it has none)

@@ -15,7 +15,8 @@ from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from cli.main import app
-from intersect.config import ConfigError, EpisodeConfig, with_overrides
+from intersect.config import BUILT_IN, ConfigError, EpisodeConfig, with_overrides
+from intersect.policies import make_policy
 from intersect.policies.registry import PolicyError, settle
 from recordings.format.schema import META_HEADER
 
@@ -101,6 +102,17 @@ def test_the_view_screenshot_of_the_example_policy(creep_run: Path, tmp_path: Pa
 def test_policy_config_is_checked_against_the_policy(override: dict, expected: str) -> None:
     with pytest.raises(ConfigError, match=re.escape(expected)):
         settle(with_overrides(EpisodeConfig(), {"policy": CREEP, **override}))
+
+
+@pytest.mark.parametrize("name", list(BUILT_IN))
+def test_the_policy_table_gives_each_built_in_policy_its_class_section_and_period(name: str) -> None:
+    entry = BUILT_IN[name]
+    section, key = entry.period.split(".")
+    config = with_overrides(EpisodeConfig(), {"policy": name, entry.period: 0.5})
+    policy = make_policy(config)
+    assert f"{type(policy).__module__}:{type(policy).__name__}" == entry.target
+    assert policy.period == config.decision_period() == getattr(getattr(config, section), key) == 0.5
+    assert entry.section is None or hasattr(getattr(config, entry.section), "__dataclass_fields__")
 
 
 def test_a_builtin_policy_takes_no_policy_config() -> None:
