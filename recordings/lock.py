@@ -9,6 +9,7 @@ pid, host, command and start time, which the refusal of a second writer quotes.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
@@ -47,7 +48,7 @@ class DirectoryLock:
         self._fd: int | None = None
 
     def acquire(self) -> DirectoryLock:
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        fd = open_lock_file(self.path, os.O_RDWR | os.O_CREAT)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -93,6 +94,17 @@ class DirectoryLock:
             pass  # a full disk: the lock holds all the same, only its note of the holder is missing
 
 
+def open_lock_file(path: Path, flags: int) -> int:
+    """The lock file's descriptor, never through a symbolic link (one planted there would have the
+    writer truncate and overwrite the file it points to): RunError naming it instead."""
+    try:
+        return os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise RunError(f"{path} is a symbolic link, not a lock file: remove the link and run again") from None
+        raise
+
+
 def in_use(root: Path) -> None:
     """DirectoryInUse when a live process holds the directory's lock (reads only: a refusal
     names the holder without writing anything)."""
@@ -107,9 +119,8 @@ def in_use_message(root: Path, info: dict[str, Any]) -> str:
 
 def holder(root: Path) -> dict[str, Any] | None:
     """Who holds the directory's lock now (None when nobody does)."""
-    path = Path(root) / LOCK_FILE
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        fd = open_lock_file(Path(root) / LOCK_FILE, os.O_RDONLY)
     except FileNotFoundError:
         return None
     try:
