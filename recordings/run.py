@@ -130,6 +130,20 @@ class RunDirectory:
                     "versions": versions, "created_at": created_at, "rrd": rrd}
         atomic_write_text(self.manifest_path, manifest_text(manifest, planned))
 
+    def check_no_orphans(self) -> None:
+        """RunError when the directory holds recordings but no manifest (it was deleted, or the files
+        were copied in): a new run there would take them for its own episodes, by their names."""
+        if self.exists():
+            return
+        try:
+            orphans = sorted(e.name for e in os.scandir(self.root / "episodes")
+                             if e.name.endswith((".mcap", ".rrd", ".part")))
+        except (FileNotFoundError, NotADirectoryError):
+            return
+        if orphans:
+            raise RunError(f"{self.root} has no {MANIFEST} but {self.root / 'episodes'} holds {len(orphans)} "
+                           f"recordings ({orphans[0]}, ...) of another run: move them away or choose another --out")
+
     def manifest(self) -> dict[str, Any]:
         try:
             data = json.loads(self.manifest_path.read_text())

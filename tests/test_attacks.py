@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import shutil
 from pathlib import Path
 
 import pytest
@@ -13,6 +15,12 @@ from cli.main import app
 runner = CliRunner()
 QUICK = ["--set", "world.warmup=2", "--set", "world.timeout=4", "--quiet", "--no-rrd"]
 USER = 2
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    """Every path under root with its content's hash (directories: "dir")."""
+    return {str(p.relative_to(root)): "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))}
 
 
 def invoke(args: list[str]) -> tuple[int, list[str]]:
@@ -34,3 +42,20 @@ def test_a_lock_file_planted_as_a_symbolic_link_is_refused_and_its_target_untouc
     assert len(lines) == 1 and lines[0].startswith("error: ") and ".intersect.lock is a symbolic link" in lines[0]
     assert (victim.read_text() == "precious") if target == "a file" else not victim.exists()
     assert sorted(p.name for p in out.iterdir()) == [".intersect.lock"]
+
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_run_without_its_manifest_is_not_taken_over_by_a_new_run(ttc_run: Path, tmp_path: Path,
+                                                                   resume: bool) -> None:
+    """Episode files whose manifest is gone belong to a run nobody can name: a new run (or its
+    --resume) there would count them as its own by their file names alone."""
+    out = tmp_path / "run"
+    shutil.copytree(ttc_run, out, ignore=shutil.ignore_patterns(".intersect.lock"))
+    (out / "manifest.json").unlink()
+    before = snapshot(out)
+    code, lines = invoke(["run", "--policy", "ttc", "--seed", "99", "--episodes", "3", "--out", str(out), *QUICK,
+                          *(["--resume"] if resume else [])])
+    assert code == USER
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "has no manifest.json" in lines[0]
+    assert "ep-00000.mcap" in lines[0]
+    assert snapshot(out) == before

@@ -20,10 +20,12 @@ def check_run_dir(run_dir: RunDirectory, cfg: EpisodeConfig, seed: int, episodes
                   locked: bool = False) -> bool:
     """Whether the directory holds a run to resume (False: a new run goes there); refuses a run in
     another writer's hands (unless `locked`: this process holds it), a run over a run, a --resume of
-    nothing, and a --resume with other settings. Reads only."""
+    nothing, a --resume with other settings, and a directory holding another run's recordings without
+    its manifest. Reads only."""
     if not locked:
         in_use(run_dir.root)
     if not run_dir.exists():
+        run_dir.check_no_orphans()
         if resume:
             raise RunError(f"--resume: {run_dir.root} holds no run to finish (no manifest.json): run without --resume")
         return False

@@ -63,6 +63,7 @@ def check_sweep_dir(experiment: Experiment, out: Path, points: Sequence[Point], 
             raise ExperimentError(f"{out / taken[0]} already holds a run: choose another --out")
     for point in points:
         run = RunDirectory(point_dir(out, point))
+        run.check_no_orphans()
         if run.exists() and not same_plan(run, point.config, point.seed, experiment.episodes):
             raise ExperimentError(f"{run.root} was run with other settings than point {point.name}")
 
