@@ -7,6 +7,7 @@ import functools
 import json
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -32,14 +33,15 @@ class McapRecorder:
     def begin(self, header: EpisodeHeader) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.part, "wb")  # noqa: SIM115 - closed in end()/abort()
-        self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="intersect")
-        for topic, name, data in _schema_records():
-            sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
-            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
-                                                                  schema_id=sid)
-        self._encoder = EpisodeEncoder(header)
-        self._writer.add_metadata(META_HEADER, self._encoder.header_metadata())
+        with naming(self.path):
+            self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library="intersect")
+            for topic, name, data in _schema_records():
+                sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
+                self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
+                                                                      schema_id=sid)
+            self._encoder = EpisodeEncoder(header)
+            self._writer.add_metadata(META_HEADER, self._encoder.header_metadata())
 
     def _write(self, topic: str, t: float, message: dict[str, Any]) -> None:
         assert self._writer is not None
@@ -48,17 +50,19 @@ class McapRecorder:
 
     def on_step(self, record: StepRecord) -> None:
         assert self._encoder is not None
-        for topic, message in self._encoder.step(record):
-            self._write(topic, record.truth.t, message)
+        with naming(self.path):
+            for topic, message in self._encoder.step(record):
+                self._write(topic, record.truth.t, message)
 
     def end(self, result: EpisodeResult) -> None:
         assert self._writer is not None and self._file is not None
-        self._write("/episode", result.t_end, episode_message(result))
-        self._writer.add_metadata(META_RESULT, EpisodeEncoder.result_metadata(result, time.time()))
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        with naming(self.path):
+            self._write("/episode", result.t_end, episode_message(result))
+            self._writer.add_metadata(META_RESULT, EpisodeEncoder.result_metadata(result, time.time()))
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
         os.replace(self.part, self.path)
 
     def abort(self) -> None:
@@ -66,6 +70,18 @@ class McapRecorder:
             with contextlib.suppress(OSError):  # its buffer may not fit on a full disk either
                 self._file.close()
         self.part.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def naming(path: Path) -> Iterator[None]:
+    """An OSError of a write to the episode's file (a full disk) names the file: a file object's
+    write errors name none."""
+    try:
+        yield
+    except OSError as err:
+        if err.filename is not None:
+            raise
+        raise OSError(err.errno, err.strerror or str(err), str(path)) from err
 
 
 @functools.cache

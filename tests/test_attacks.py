@@ -4,16 +4,23 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
+import subprocess
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
+from recordings.history import read_history
+from recordings.rrd_reader import read_rrd
 
 runner = CliRunner()
-QUICK = ["--set", "world.warmup=2", "--set", "world.timeout=4", "--quiet", "--no-rrd"]
+QUICK_RRD = ["--set", "world.warmup=2", "--set", "world.timeout=4", "--quiet"]
+QUICK = [*QUICK_RRD, "--no-rrd"]
 USER = 2
 
 
@@ -59,3 +66,20 @@ def test_a_run_without_its_manifest_is_not_taken_over_by_a_new_run(ttc_run: Path
     assert len(lines) == 1 and lines[0].startswith("error: ") and "has no manifest.json" in lines[0]
     assert "ep-00000.mcap" in lines[0]
     assert snapshot(out) == before
+
+
+def test_a_full_disk_leaves_no_damaged_file_under_a_final_name_and_the_line_names_the_file(
+        small_disk: Callable[[str], Path]) -> None:
+    """Rerun's file sink only logs a failed write: a cut .rrd must not be renamed into place."""
+    out = small_disk("size=256k") / "run"  # the manifest and a few files fit, not five episodes with .rrd
+    result = subprocess.run([sys.executable, "-m", "cli.main", "run", "--policy", "ttc", "--episodes", "5", "--out",
+                             str(out), *QUICK_RRD], capture_output=True, text=True, timeout=600,
+                            env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    lines = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+    assert result.returncode == 1 and len(lines) == 1
+    assert "No space left on device" in lines[0] and "/episodes/ep-0000" in lines[0]
+    assert not list(out.rglob("*.part"))
+    for rrd in out.rglob("*.rrd"):
+        read_rrd(rrd)  # whole, or it would not be under its final name
+    for mcap in out.rglob("*.mcap"):
+        read_history(mcap)

@@ -10,11 +10,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import psutil
-import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK = ["--policy", "random", "--set", "world.warmup=2", "--set", "world.timeout=3", "--quiet", "--no-rrd"]
@@ -142,34 +141,6 @@ def test_a_killed_worker_is_one_line_and_the_run_resumes(tmp_path: Path) -> None
     resumed = cli(*args, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     assert len(finished(out)) == 40
-
-
-def _mount(target: Path, options: str) -> bool:
-    target.mkdir(parents=True, exist_ok=True)
-    try:
-        done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)], capture_output=True,
-                              timeout=30)
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-    return done.returncode == 0
-
-
-@pytest.fixture
-def small_disk(tmp_path: Path) -> Iterator[Callable[[str], Path]]:
-    """Mount a tmpfs of the given options (a size, or ro) under tmp_path; skipped where mount is not
-    permitted (not root, or no CAP_SYS_ADMIN)."""
-    mounted: list[Path] = []
-
-    def mount(options: str) -> Path:
-        target = tmp_path / f"disk{len(mounted)}"
-        if not _mount(target, options):
-            pytest.skip("cannot mount a tmpfs here (needs root): the read-only and full-disk cases need one")
-        mounted.append(target)
-        return target
-
-    yield mount
-    for target in reversed(mounted):
-        subprocess.run(["umount", "-l", str(target)], capture_output=True, timeout=30)
 
 
 def test_a_read_only_disk_is_one_line_exit_1(small_disk: Callable[[str], Path]) -> None:

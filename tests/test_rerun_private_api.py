@@ -118,3 +118,14 @@ def test_send_scalars_sends_what_send_columns_sends(tmp_path: Path) -> None:
     private, public = frames
     assert "/plots/x:Scalars:scalars" in private.columns and private.height == len(steps)
     assert_frame_equal(private, public)
+
+
+def test_a_saved_file_is_whole_and_one_cut_short_is_not(ttc_run: Path, tmp_path: Path) -> None:
+    """`rrd_is_whole` reads the trailer the file sink writes last; any cut (a full disk) loses it."""
+    whole = ttc_run / "episodes" / "ep-00000.rrd"
+    assert private_api.rrd_is_whole(whole)
+    data = whole.read_bytes()
+    for cut in (1, 32, len(data) // 2, len(data) - 1):
+        short = tmp_path / f"cut-{cut}.rrd"
+        short.write_bytes(data[:-cut])
+        assert not private_api.rrd_is_whole(short), cut

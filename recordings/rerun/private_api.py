@@ -12,6 +12,8 @@ the sources for it.
 from __future__ import annotations
 
 import functools
+import os
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +37,25 @@ import rerun_bindings  # noqa: E402 - after the version check: other releases ma
 from rerun import bindings  # noqa: E402
 from rerun._send_columns import build_column_args  # noqa: E402
 from rerun.recording_stream import RecordingStream  # noqa: E402
+
+# -- is a saved file whole? ---------------------------------------------------------------------------
+# Why: the file sink only logs a failed write (a full disk: "No space left on device" in a log line)
+# and leaves the file cut short, so the caller cannot tell. A file the sink finished ends with a
+# 32-byte trailer: the footer's offset and length (u64), a CRC (u32), b"RRF2FOOT", a version (u32);
+# the footer ends where the trailer begins. Remove when the sink reports write errors to its caller.
+RRD_TRAILER = struct.Struct("<QQI8sI")
+
+
+def rrd_is_whole(path: Path) -> bool:
+    """Whether the .rrd at `path` ends with the footer the file sink writes last."""
+    with open(path, "rb") as f:
+        size = f.seek(0, os.SEEK_END)
+        if size < RRD_TRAILER.size:
+            return False
+        f.seek(size - RRD_TRAILER.size)
+        offset, length, _crc, magic, _version = RRD_TRAILER.unpack(f.read(RRD_TRAILER.size))
+    return magic == b"RRF2FOOT" and offset + length + RRD_TRAILER.size == size
+
 
 # -- saving with a default blueprint -----------------------------------------------------------------
 # Why: the public `rec.save(path, default_blueprint=...)` builds the blueprint in a stream of its

@@ -1,14 +1,17 @@
 """Episode -> .rrd for the Rerun viewer: buffered per episode, logged columnwise when it ends.
 
 Nothing touches the disk until `end()`: the episode is then written to `<name>.part` in one go
-(static map, per-step columns, properties, default blueprint), closed, and renamed. An aborted or
-killed episode leaves at most a `.part` file, never a final-named one.
+(static map, per-step columns, properties, default blueprint), closed, checked whole (its footer)
+and renamed. An aborted or killed episode, or one that did not fit on the disk, leaves at most a
+`.part` file, never a final-named one.
 """
 
 from __future__ import annotations
 
+import errno
 import functools
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +71,8 @@ class RerunRecorder:
         finally:
             del rec
             private_api.cleanup_recordings()
+        if not private_api.rrd_is_whole(self.part):
+            raise cut_short(self.path)
         _fsync(self.part)
         os.replace(self.part, self.path)
         self._steps = []
@@ -87,6 +92,14 @@ def save_with_blueprint(rec: rr.RecordingStream, path: Path) -> None:
 def blueprint_chunks() -> list[Any]:
     """The default blueprint as rerun chunks, built once per process."""
     return private_api.blueprint_chunks(default_blueprint(), APP_ID)
+
+
+def cut_short(path: Path) -> OSError:
+    """The error of a .rrd the file sink could not write whole, naming the episode's file: a full
+    disk (the sink only logs its write errors), or a failure it did not say."""
+    if shutil.disk_usage(path.parent).free < 1 << 20:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    return OSError(errno.EIO, "the Rerun file sink did not write the whole recording", str(path))
 
 
 def _fsync(path: Path) -> None:
