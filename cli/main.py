@@ -89,7 +89,7 @@ def run(
     check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
     with sigterm_as_interrupt(), exclusive(out):
         run_dir = RunDirectory(out)
-        check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True)  # again: no one else writes now
+        resuming = check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True)  # again: no one else writes now
         planned, rrd = open_run(run_dir, cfg, seed, episodes, rrd)
         try:
             _run_with_progress(cfg, out, planned, workers, quiet, rrd)
@@ -98,6 +98,10 @@ def run(
             left = len(run_dir.missing())
             fail(f"interrupted: {episodes - left} of {episodes} episodes are finished; finish with the same "
                  "command and --resume", INTERRUPTED_EXIT)
+        except Exception:
+            if not resuming:
+                run_dir.discard_if_unstarted()  # a policy that fails at once: the corrected command must not be refused
+            raise
     _print_metrics([out], "table", ["policy", "scenario", "density"])
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -207,6 +208,16 @@ class RunDirectory:
     def missing(self) -> list[PlannedEpisode]:
         """Planned episodes with some file missing: `--resume` runs exactly these, same seeds."""
         return [p for p, done in self._status() if not done]
+
+    def discard_if_unstarted(self) -> None:
+        """Remove a new run that failed before any episode finished (its manifest, its partial files
+        and its empty episodes/), so that nothing of it blocks the corrected command."""
+        if not self.exists() or self.completed():
+            return
+        self.remove_partials()
+        self.manifest_path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            (self.root / "episodes").rmdir()  # only when empty
 
     def remove_partials(self) -> list[Path]:
         """Delete the `.part` files a killed run left behind; returns what it deleted."""

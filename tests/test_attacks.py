@@ -83,3 +83,15 @@ def test_a_full_disk_leaves_no_damaged_file_under_a_final_name_and_the_line_name
         read_rrd(rrd)  # whole, or it would not be under its final name
     for mcap in out.rglob("*.mcap"):
         read_history(mcap)
+
+
+def test_a_policy_that_fails_in_its_first_episode_leaves_nothing_that_blocks_the_corrected_command(
+        tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    args = ["run", "--policy", "examples.linear_agent:LinearAgent", "--episodes", "1", "--out", str(out), *QUICK]
+    code, lines = invoke([*args, "--set", "policy_config.weights=[1,2]"])  # three features: a wrong length
+    assert code == USER and len(lines) == 1 and "policy_config.weights holds 2 values" in lines[0]
+    assert not (out / "manifest.json").exists() and not (out / "episodes").exists()
+    code, lines = invoke([*args, "--set", "policy_config.weights=[1,2,3]"])
+    assert code == 0, lines
+    assert len(list((out / "episodes").glob("*.mcap"))) == 1
