@@ -159,9 +159,34 @@ def _discordant(pairs: pl.DataFrame, flag: str) -> dict[str, int]:
     return {"a": int(a.sum()), "b": int(b.sum()), "a_only": int((a & ~b).sum()), "b_only": int((~a & b).sum())}
 
 
+def same_traffic(run_a: Path, run_b: Path) -> None:
+    """CompareError unless A and B are two runs of one world (pairs by seed are then the same
+    traffic): not one directory twice, and no `world` field different (its density, say)."""
+    from recordings.run import RunDirectory
+
+    if Path(run_a).resolve() == Path(run_b).resolve():
+        raise CompareError(f"{run_a} and {run_b} are the same run: compare two different runs")
+    world_a, world_b = (_flat(RunDirectory(Path(r)).manifest()["config"].get("world", {})) for r in (run_a, run_b))
+    for key in sorted(set(world_a) | set(world_b)):
+        if world_a.get(key) != world_b.get(key):
+            raise CompareError(f"{run_a} and {run_b} were not run on the same traffic: world.{key} is "
+                               f"{world_a.get(key)!r} in A and {world_b.get(key)!r} in B; compare runs of one world")
+
+
+def _flat(section: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in section.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 def compare_runs(run_a: Path, run_b: Path) -> Comparison:
     from analysis.cache import episodes, with_current_files
 
+    same_traffic(run_a, run_b)
     return compare_frames(with_current_files(episodes([run_a]), run_a), with_current_files(episodes([run_b]), run_b),
                           str(run_a), str(run_b))
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -95,3 +96,23 @@ def test_a_policy_that_fails_in_its_first_episode_leaves_nothing_that_blocks_the
     code, lines = invoke([*args, "--set", "policy_config.weights=[1,2,3]"])
     assert code == 0, lines
     assert len(list((out / "episodes").glob("*.mcap"))) == 1
+
+
+@pytest.mark.parametrize(("case", "says"), [
+    ("itself", "are the same run"),
+    ("denser", "world.density is 0.2 in A and 0.5 in B"),
+])
+def test_compare_refuses_pairs_that_are_not_the_same_traffic(ttc_run: Path, tmp_path: Path, case: str,
+                                                             says: str) -> None:
+    a = tmp_path / "a"
+    shutil.copytree(ttc_run, a, ignore=shutil.ignore_patterns(".intersect.lock", ".cache"))
+    b = a
+    if case == "denser":
+        b = tmp_path / "b"
+        shutil.copytree(a, b)
+        for run, density in ((a, 0.2), (b, 0.5)):  # the manifests say what each was run with
+            manifest = json.loads((run / "manifest.json").read_text())
+            manifest["config"]["world"]["density"] = density
+            (run / "manifest.json").write_text(json.dumps(manifest))
+    code, lines = invoke(["compare", str(a), str(b)])
+    assert code == USER and len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0]
