@@ -19,6 +19,7 @@ from typing import Any
 import polars as pl
 
 from analysis.statistics import t95
+from recordings.format.run import RunDirectory
 
 DIFF_METRICS = ("time_to_cross", "braking_time", "waiting_time", "duration", "braking_near", "traffic_max_decel")
 PAIR_COLUMNS = ("seed", "episode_id", "file", "policy", "scenario", "density", "outcome", "collision", "success",
@@ -162,8 +163,6 @@ def _discordant(pairs: pl.DataFrame, flag: str) -> dict[str, int]:
 def same_traffic(run_a: Path, run_b: Path) -> None:
     """CompareError unless A and B are two runs of one world (pairs by seed are then the same
     traffic): not one directory twice, and no `world` field different (its density, say)."""
-    from recordings.run import RunDirectory
-
     if Path(run_a).resolve() == Path(run_b).resolve():
         raise CompareError(f"{run_a} and {run_b} are the same run: compare two different runs")
     world_a, world_b = (_flat(RunDirectory(Path(r)).manifest()["config"].get("world", {})) for r in (run_a, run_b))

@@ -16,8 +16,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from recordings.history import read_history
-from recordings.rrd_reader import read_rrd
+from recordings.format.history import read_history
+from recordings.rerun.rrd_reader import read_rrd
 
 runner = CliRunner()
 QUICK_RRD = ["--set", "world.warmup=2", "--set", "world.timeout=4", "--quiet"]
