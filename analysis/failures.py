@@ -40,8 +40,8 @@ from analysis.conflict import car_conflict, distance_to_conflict
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
 from intersect.state import CarState, EgoState, Track, WorldState
-from recordings.codec import Prediction
-from recordings.history import EpisodeHistory, read_history
+from recordings.format.codec import Prediction
+from recordings.format.history import EpisodeHistory, read_history
 
 K_SIGMA = 3.0  # the belief errs when the truth lies outside its 3-sigma ellipsoid ...
 CHI2_4D_3SIGMA = 16.25  # ... the chi-squared(4) quantile of a one-dimensional 3-sigma miss (p = 0.9973)

@@ -19,8 +19,8 @@ from intersect.config import POLICIES, EpisodeConfig, with_overrides
 from intersect.geometry import EgoPath
 from intersect.policies.base import Decision
 from intersect.state import Belief
-from recordings.codec import RecordedDecision
-from recordings.history import EpisodeHistory, read_history
+from recordings.format.codec import RecordedDecision
+from recordings.format.history import EpisodeHistory, read_history
 
 REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
 

@@ -28,8 +28,8 @@ from analysis.failures import classify
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
 from intersect.seeds import episode_seed
-from recordings.history import read_history
-from recordings.mcap_writer import McapRecorder
+from recordings.format.history import read_history
+from recordings.format.mcap_writer import McapRecorder
 
 BLIND = {"world.idm.ignore_junction_foe_prob": 1.0}
 CONSTRUCTIONS: dict[str, tuple[str, dict[str, Any]]] = {

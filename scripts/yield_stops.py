@@ -19,7 +19,7 @@ warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
 from analysis.tables import recording_paths  # noqa: E402
 from intersect.state import CarState  # noqa: E402
-from recordings.history import read_history  # noqa: E402
+from recordings.format.history import read_history  # noqa: E402
 
 
 def nose_past_edge(car: CarState, lane_width: float) -> float:
@@ -36,9 +36,9 @@ def stops(path: Path) -> dict[str, float]:
     truth = {world.step: {c.id: c for c in world.cars} for world in history.truth}
     out: dict[str, float] = {}
     for row in history.interactions():
-        for c in row["cars"]:
-            if c["kind"] == "stopped":
-                out[c["id"]] = max(out.get(c["id"], -np.inf), nose_past_edge(truth[row["step"]][c["id"]], lane))
+        for c in row.cars:
+            if c.kind == "stopped":
+                out[c.id] = max(out.get(c.id, -np.inf), nose_past_edge(truth[row.step][c.id], lane))
     return out
 
 

@@ -13,7 +13,7 @@ import pytest
 from analysis.failures import CHI2_4D_3SIGMA, classify, track_check
 from intersect.seeds import episode_seed
 from intersect.state import CarState, Track
-from recordings.history import read_history
+from recordings.format.history import read_history
 from scripts.failure_labels import CONSTRUCTIONS, accuracy, record_episode
 
 # label -> episode seeds of its construction that fail (scripts/failure_labels.py --cases, seed 2026;

@@ -15,9 +15,10 @@ from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from cli.main import app
-from intersect.config import ConfigError, EpisodeConfig, with_overrides
-from intersect.policies.registry import PolicyError
-from recordings.schema import META_HEADER
+from intersect.config import BUILT_IN, ConfigError, EpisodeConfig, with_overrides
+from intersect.policies import make_policy
+from intersect.policies.registry import PolicyError, settle
+from recordings.format.schema import META_HEADER
 
 ROOT = Path(__file__).resolve().parent.parent
 CREEP = "examples.creep_policy:CreepPolicy"
@@ -81,7 +82,7 @@ def test_replan_says_it_cannot_replan_an_external_policy(creep_run: Path) -> Non
 
 
 def test_the_view_screenshot_of_the_example_policy(creep_run: Path, tmp_path: Path) -> None:
-    from recordings.viewer import vulkan_missing
+    from recordings.rerun.viewer import vulkan_missing
 
     if vulkan_missing() is not None:
         pytest.skip(f"headless viewer: {vulkan_missing()}")
@@ -100,7 +101,18 @@ def test_the_view_screenshot_of_the_example_policy(creep_run: Path, tmp_path: Pa
 ])
 def test_policy_config_is_checked_against_the_policy(override: dict, expected: str) -> None:
     with pytest.raises(ConfigError, match=re.escape(expected)):
-        with_overrides(EpisodeConfig(), {"policy": CREEP, **override})
+        settle(with_overrides(EpisodeConfig(), {"policy": CREEP, **override}))
+
+
+@pytest.mark.parametrize("name", list(BUILT_IN))
+def test_the_policy_table_gives_each_built_in_policy_its_class_section_and_period(name: str) -> None:
+    entry = BUILT_IN[name]
+    section, key = entry.period.split(".")
+    config = with_overrides(EpisodeConfig(), {"policy": name, entry.period: 0.5})
+    policy = make_policy(config)
+    assert f"{type(policy).__module__}:{type(policy).__name__}" == entry.target
+    assert policy.period == config.decision_period() == getattr(getattr(config, section), key) == 0.5
+    assert entry.section is None or hasattr(getattr(config, entry.section), "__dataclass_fields__")
 
 
 def test_a_builtin_policy_takes_no_policy_config() -> None:
@@ -159,7 +171,7 @@ def test_an_installed_entry_point_policy_is_found_by_name(tmp_path: Path, monkey
 
 def test_an_unknown_name_lists_the_ways_in() -> None:
     with pytest.raises(PolicyError, match=r"unknown policy 'nosuch': use one of ttc, .*package\.module:Name"):
-        with_overrides(EpisodeConfig(), {"policy": "nosuch"})
+        settle(with_overrides(EpisodeConfig(), {"policy": "nosuch"}))
 
 
 def test_the_agent_policy_is_refused_by_run(tmp_path: Path) -> None:

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from intersect.config import to_dict
-from recordings.lock import DirectoryLock, in_use
-from recordings.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text
+from recordings.format.lock import DirectoryLock, in_use
+from recordings.format.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text
 from recordings.runner.experiment import SWEEP_FORMAT, Experiment, ExperimentError, Point
 from recordings.runner.local import iter_tasks
 from recordings.runner.ray_backend import run_ray
@@ -63,6 +63,7 @@ def check_sweep_dir(experiment: Experiment, out: Path, points: Sequence[Point], 
             raise ExperimentError(f"{out / taken[0]} already holds a run: choose another --out")
     for point in points:
         run = RunDirectory(point_dir(out, point))
+        run.check_no_orphans()
         if run.exists() and not same_plan(run, point.config, point.seed, experiment.episodes):
             raise ExperimentError(f"{run.root} was run with other settings than point {point.name}")
 
