@@ -54,7 +54,6 @@ LATE_START = 5.0  # s before the timeout: an ego that first left the stop line s
 STAND = 5.0  # s the ego stood inside the junction before a timeout counts as stuck ...
 STUCK = 1.0  # m: ... standing: less progress than this along its path
 STANDOFF = 10.0  # m short of its conflict area within which a standing car waits for the ego
-WINDOW = 2.0  # s before a collision shown by the belief checks of --explain
 CLASSIFY_TOPICS = ("/truth", "/belief", "/decision", "/event", "/episode")
 EXPLAIN_TOPICS = ("/truth", "/belief", "/prediction", "/decision", "/event", "/episode")
 KINDS = ("collision", "timeout")
@@ -107,7 +106,7 @@ class TrackCheck:
 
     @property
     def wrong(self) -> bool:
-        """Erred beyond the belief's own 3-sigma uncertainty (or missed a car it could see)."""
+        """Erred beyond the belief's own K_SIGMA uncertainty (or missed a car it could see)."""
         if not self.tracked:
             return self.in_range and self.true_x is not None
         return self.nees is not None and self.nees > CHI2_4D_3SIGMA
@@ -140,16 +139,6 @@ T = TypeVar("T", CarState, Track)
 
 def find(items: Iterable[T], car_id: str | None) -> T | None:
     return next((c for c in items if c.id == car_id), None)
-
-
-def belief_checks(history: EpisodeHistory, car_id: str, t_from: float, t_to: float) -> list[TrackCheck]:
-    """The belief about `car_id` at every decision in [t_from, t_to], against the truth."""
-    truth = history.truth_by_step
-    checks = []
-    for step, belief in history.beliefs.items():
-        if t_from - 1e-9 <= belief.t <= t_to + 1e-9:
-            checks.append(track_check(belief.t, find(belief.tracks, car_id), find(truth[step].cars, car_id)))
-    return checks
 
 
 @dataclass(frozen=True)
@@ -217,7 +206,7 @@ def belief_verdict(history: EpisodeHistory, car_id: str, t: float) -> tuple[bool
     check = track_check(belief.t, find(belief.tracks, car_id), find(history.truth_by_step[step].cars, car_id),
                         history.config.sensor.range)
     if not check.wrong:
-        return False, "belief within 3 sigma"
+        return False, f"belief within {K_SIGMA:g} sigma"
     if not check.tracked:
         return True, f"at the deciding decision (t={check.t:.2f} s) no track of the car, within sensor range"
     return True, (f"at the deciding decision (t={check.t:.2f} s) the truth lay {math.sqrt(check.nees or 0):.1f} "

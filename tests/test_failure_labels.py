@@ -6,11 +6,12 @@ by hand."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from analysis.failures import CHI2_4D_3SIGMA, classify, track_check
+from analysis.failures import CHI2_4D_3SIGMA, CLASSES, classify, track_check
 from intersect.seeds import episode_seed
 from intersect.state import CarState, Track
 from recordings.format.history import read_history
@@ -49,6 +50,13 @@ def test_every_class_is_named_right_at_least_nine_times_in_ten(labelled: list[di
 def test_a_policy_blind_to_the_belief_is_never_belief_wrong(labelled: list[dict[str, str]]) -> None:
     go_and_ttc = [r for r in labelled if r["label"] in ("short_gap_accepted", "driver_did_not_yield")]
     assert go_and_ttc and all(r["class"] != "belief_wrong" for r in go_and_ttc)
+
+
+def test_every_class_given_is_one_docs_metrics_defines(labelled: list[dict[str, str]]) -> None:
+    docs = (Path(__file__).resolve().parent.parent / "docs" / "metrics.md").read_text()
+    section = docs[docs.index("## Failure classes"):docs.index("### The labelled set")]
+    assert all(f"`{name}`:" in section for name in CLASSES), [n for n in CLASSES if f"`{n}`:" not in section]
+    assert {r["class"] for r in labelled} <= set(CLASSES)
 
 
 def _track(error_sigmas: float) -> tuple[Track, CarState]:
