@@ -22,7 +22,7 @@ from intersect.config import (  # noqa: E402
     to_dict,
     with_overrides,
 )
-from recordings.run import RunDirectory  # noqa: E402
+from recordings.format.run import RunDirectory  # noqa: E402
 from recordings.runner.rundir import check_run_dir, open_run  # noqa: E402
 
 MAX_WORKERS = 256
@@ -41,11 +41,13 @@ def build_config(scenario: str | None, policy: str | None, density: float | None
         if value is not None:
             overrides[key] = value
     overrides.update(parse_overrides(sets))
-    return with_overrides(EpisodeConfig(), overrides)
+    from intersect.policies.registry import settle
+
+    return settle(with_overrides(EpisodeConfig(), overrides))
 
 
 def check_run_options(episodes: int, workers: int, seed: int) -> None:
-    from recordings.run import MAX_EPISODES, MAX_SEED
+    from recordings.format.run import MAX_EPISODES, MAX_SEED
 
     if not 1 <= episodes <= MAX_EPISODES:
         fail(f"--episodes {episodes}: give 1 to {MAX_EPISODES:,}")
@@ -77,7 +79,7 @@ def run(
     """Run episodes, record each to DIR/episodes/, then print the run's metrics table. One process
     at a time writes a run directory (a second is refused, naming the first); Ctrl-C or SIGTERM
     stops the workers and leaves a run that --resume finishes."""
-    from recordings.lock import exclusive, missing_parents
+    from recordings.format.lock import exclusive, missing_parents
 
     cfg = build_config(scenario, policy, density, config, set_ or [])
     if cfg.policy == "agent":
@@ -89,7 +91,7 @@ def run(
     check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
     with sigterm_as_interrupt(), exclusive(out):
         run_dir = RunDirectory(out)
-        check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True)  # again: no one else writes now
+        resuming = check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True)  # again: no one else writes now
         planned, rrd = open_run(run_dir, cfg, seed, episodes, rrd)
         try:
             _run_with_progress(cfg, out, planned, workers, quiet, rrd)
@@ -98,6 +100,10 @@ def run(
             left = len(run_dir.missing())
             fail(f"interrupted: {episodes - left} of {episodes} episodes are finished; finish with the same "
                  "command and --resume", INTERRUPTED_EXIT)
+        except Exception:
+            if not resuming:
+                run_dir.discard_if_unstarted()  # a policy that fails at once: the corrected command must not be refused
+            raise
     _print_metrics([out], "table", ["policy", "scenario", "density"])
 
 
@@ -124,10 +130,14 @@ def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: in
 
 def _print_metrics(dirs: list[Path], fmt: str, by: list[str], columns: str | None = None,
                    wide: bool = False) -> None:
-    from analysis.tables import metrics_table, parse_columns, render
+    from analysis.tables import metrics_table, parse_columns, render, split_fields
 
     chosen = parse_columns(columns) if columns is not None else None
     rows = metrics_table(dirs, by)
+    added = split_fields(dirs, by)
+    if added:
+        print(f"note: the runs differ in {', '.join(added)}: groups are split by {'it' if len(added) == 1 else 'them'} "
+              "too, so that no row mixes configurations", file=sys.stderr)
     sys.stdout.write(render(rows, fmt, chosen, wide))
 
 
@@ -135,8 +145,11 @@ def _print_metrics(dirs: list[Path], fmt: str, by: list[str], columns: str | Non
 @guarded
 def metrics(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
-    format: Annotated[str, typer.Option("--format", help="table, csv, json or markdown")] = "table",
-    by: Annotated[str, typer.Option(help="Comma-separated config fields to group by")] = "policy,scenario,density",
+    format: Annotated[str, typer.Option("--format", help="table, csv, json or markdown; json: JSON Lines, one "
+                                                          "object per group")] = "table",
+    by: Annotated[str, typer.Option(help="Comma-separated config fields to group by, or `run` (the run "
+                                         "directory); groups are split further by every config field that "
+                                         "differs within them, named on stderr")] = "policy,scenario,density",
     columns: Annotated[str | None, typer.Option(help="Table columns, comma-separated: collision, success, timeout, "
                                                      "time_to_cross, braking, waiting, duration, at_fault, min_ttc, "
                                                      "min_pet, peak_decel, braking_near, traffic_decel "

@@ -30,8 +30,8 @@ def bench_planner(
         fail(f"unknown policy {policy!r}: the planner bench takes pomcp or pomcpow")
     if not 0.0 <= blind <= 1.0 or (blind > 0.0 and policy != "pomcpow"):
         fail(f"--blind {blind}: give a probability in [0, 1], with --policy pomcpow")
-    from intersect.planner.bench import bench_planner as run
-    from intersect.planner.bench import bench_pomcpow, format_result
+    from intersect.policies.bench import bench_planner as run
+    from intersect.policies.bench import bench_pomcpow, format_result
 
     if policy == "pomcp":
         result = run(queries=queries, repeats=repeats, scenario=scenario, measure_cold=cold)

@@ -17,7 +17,7 @@ import numpy as np
 
 from analysis.tables import recording_paths
 from intersect.config import KINDS
-from recordings.history import read_history
+from recordings.format.history import read_history
 
 BLIND = KINDS.index("blind")
 

@@ -23,8 +23,8 @@ from intersect.planner.synthetic import car_track, ego_at, turn_path
 from intersect.policies.pomcpow import plan
 from intersect.state import Belief, Measurement, Observation
 from intersect.world import SumoWorld
-from recordings.history import read_history
-from recordings.mcap_writer import McapRecorder
+from recordings.format.history import read_history
+from recordings.format.mcap_writer import McapRecorder
 
 runner = CliRunner()
 

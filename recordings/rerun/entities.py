@@ -17,7 +17,7 @@ import numpy as np
 from intersect.config import KINDS
 from intersect.episode import Event, StepRecord
 from intersect.state import CarState
-from recordings.interactions import Interaction
+from recordings.format.interactions import Interaction
 from recordings.rerun.buffer import Batches, EpisodeBuffer, Series
 from recordings.rerun.shapes import (
     CAR_COLOUR,

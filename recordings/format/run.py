@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -130,6 +131,20 @@ class RunDirectory:
                     "versions": versions, "created_at": created_at, "rrd": rrd}
         atomic_write_text(self.manifest_path, manifest_text(manifest, planned))
 
+    def check_no_orphans(self) -> None:
+        """RunError when the directory holds recordings but no manifest (it was deleted, or the files
+        were copied in): a new run there would take them for its own episodes, by their names."""
+        if self.exists():
+            return
+        try:
+            orphans = sorted(e.name for e in os.scandir(self.root / "episodes")
+                             if e.name.endswith((".mcap", ".rrd", ".part")))
+        except (FileNotFoundError, NotADirectoryError):
+            return
+        if orphans:
+            raise RunError(f"{self.root} has no {MANIFEST} but {self.root / 'episodes'} holds {len(orphans)} "
+                           f"recordings ({orphans[0]}, ...) of another run: move them away or choose another --out")
+
     def manifest(self) -> dict[str, Any]:
         try:
             data = json.loads(self.manifest_path.read_text())
@@ -193,6 +208,16 @@ class RunDirectory:
     def missing(self) -> list[PlannedEpisode]:
         """Planned episodes with some file missing: `--resume` runs exactly these, same seeds."""
         return [p for p, done in self._status() if not done]
+
+    def discard_if_unstarted(self) -> None:
+        """Remove a new run that failed before any episode finished (its manifest, its partial files
+        and its empty episodes/), so that nothing of it blocks the corrected command."""
+        if not self.exists() or self.completed():
+            return
+        self.remove_partials()
+        self.manifest_path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            (self.root / "episodes").rmdir()  # only when empty
 
     def remove_partials(self) -> list[Path]:
         """Delete the `.part` files a killed run left behind; returns what it deleted."""
