@@ -14,6 +14,23 @@ from cli.errors import fail, guarded
 FORMATS = ("table", "json")
 
 
+MAX_ROUNDS = 100  # coordinate descent settles in a few rounds: more is a typo, not a request
+
+
+def held_out(train: list[Path], holdout: list[Path] | None) -> list[Path]:
+    """The held-out recordings, refused when any is also a training one (its error would be a
+    training error reported as held out)."""
+    from analysis.tables import recording_paths
+
+    held = recording_paths(holdout) if holdout else []
+    trained = {p.resolve() for p in train}
+    shared = [p for p in held if p.resolve() in trained]
+    if shared:
+        fail(f"--holdout: {shared[0]} is also a training recording ({len(shared)} of {len(held)} held-out "
+             "recordings are): hold out runs that are not trained on")
+    return held
+
+
 def _floats(text: str, name: str) -> list[float]:
     try:
         values = [float(v) for v in text.split(",") if v.strip()]
@@ -103,8 +120,9 @@ def fit_belief(
     if period is not None and period <= 0:
         fail(f"--period {period}: give a positive number of seconds")
     points = grid(_floats(sigma_cv, "--sigma-cv"), _floats(sigma_ca, "--sigma-ca"), _floats(p_stay, "--p-stay"))
-    result = fit(recording_paths(dirs), points, BeliefConfig(), recording_paths(holdout) if holdout else (),
-                 period=period, target=objective, seed=seed, workers=workers)
+    train = recording_paths(dirs)
+    result = fit(train, points, BeliefConfig(), held_out(train, holdout), period=period, target=objective, seed=seed,
+                 workers=workers)
     if json_out is not None:
         json_out.write_text(json.dumps(result, indent=1))
     ranked = sorted(result["rows"], key=lambda r: r["objective_m"])[:max(top, 1)]
@@ -136,11 +154,16 @@ def fit_model(
     from analysis.drivers import fit, overrides
     from analysis.tables import recording_paths
 
-    if rounds < 1:
-        fail(f"--rounds {rounds}: give at least 1")
+    if not 1 <= rounds <= MAX_ROUNDS:
+        fail(f"--rounds {rounds}: give 1 to {MAX_ROUNDS}")
     if out.suffix != ".json":
         fail(f"--out {out}: the model is written as JSON: give a path ending in .json")
-    result = fit(recording_paths(dirs), recording_paths(holdout) if holdout else (), rounds=rounds)
+    if out.is_dir():
+        fail(f"--out {out} is a directory: give a file path ending in .json")
+    if not out.parent.is_dir():
+        fail(f"--out {out}: the directory {out.parent} does not exist: create it first")
+    train = recording_paths(dirs)
+    result = fit(train, held_out(train, holdout), rounds=rounds)
     result["overrides"] = overrides(result)
     tmp = out.with_name(f".{out.name}.part")
     tmp.write_text(json.dumps(result, indent=1))

@@ -116,3 +116,19 @@ def test_compare_refuses_pairs_that_are_not_the_same_traffic(ttc_run: Path, tmp_
             (run / "manifest.json").write_text(json.dumps(manifest))
     code, lines = invoke(["compare", str(a), str(b)])
     assert code == USER and len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0]
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["fit-model", "{run}", "--holdout", "{run}", "--out", "{tmp}/m.json"], "is also a training recording"),
+    (["fit-belief", "{run}", "--holdout", "{run}"], "is also a training recording"),
+    (["fit-model", "{run}", "--rounds", str(10**12), "--out", "{tmp}/m.json"], "--rounds 1000000000000: give 1 to"),
+    (["fit-model", "{run}", "--out", "{tmp}/missing/m.json"], "does not exist"),
+    (["fit-model", "{run}", "--out", "{tmp}/dir.json"], "is a directory"),
+])
+def test_fits_refuse_what_they_cannot_honour_before_fitting(ttc_run: Path, tmp_path: Path, args: list[str],
+                                                            says: str) -> None:
+    (tmp_path / "dir.json").mkdir()
+    before = snapshot(tmp_path)
+    code, lines = invoke([a.format(run=ttc_run, tmp=tmp_path) for a in args])
+    assert code == USER and len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], lines
+    assert snapshot(tmp_path) == before
