@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import numbers
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +30,12 @@ from intersect.episode import DecisionPoint, EpisodeStepper, Event, Recorder
 from intersect.geometry import EgoPath
 from intersect.planner.model import action_costs
 from intersect.policies import Decision
-from intersect.policies.registry import settle
-from intersect.seeds import episode_seed
+from intersect.policies.registry import PolicyError, checked_decision, settle
+from intersect.seeds import MAX_SEED, episode_seed
 from intersect.state import Belief, Observation
 
 OBS_BOUND = 1e4  # every feature is clipped to [-OBS_BOUND, OBS_BOUND]
+MAX_CARS = 100  # nearest cars an observation may hold
 EGO_FEATURES = ("s", "speed", "to_exit")  # m along the path past the stop line, m/s, m to the junction's exit
 CAR_FEATURES = ("present", "dx", "dy", "vx", "vy")  # relative to the ego, world frame (x east, y north)
 TRACK_FEATURES = ("mean_dx", "mean_dy", "mean_vx", "mean_vy", "sigma_p", "mu_ca")
@@ -74,8 +76,10 @@ class IntersectionEnv(gym.Env):
         if render_mode is not None:
             raise ValueError(f"render_mode={render_mode!r}: IntersectionEnv renders nothing itself; record with "
                              "record_to=DIR and look with `intersect view`")
+        if isinstance(cars, bool) or not isinstance(cars, numbers.Integral) or not 0 <= cars <= MAX_CARS:
+            raise ValueError(f"cars={cars!r}: the nearest cars observed: an integer from 0 to {MAX_CARS}")
         self.config = settle(config if config is not None else EpisodeConfig(policy="agent"))
-        self.cars, self.with_belief = cars, belief
+        self.cars, self.with_belief = int(cars), belief
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(len(self.config.actions))
         size = len(feature_names(cars, belief))
@@ -95,6 +99,9 @@ class IntersectionEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral)
+                                 or not 0 <= seed <= MAX_SEED):
+            raise ValueError(f"seed={seed!r}: give an integer from 0 to {MAX_SEED} (2^63 - 1), as `run` takes")
         super().reset(seed=seed)
         self._close_episode()
         if seed is not None:
@@ -121,7 +128,12 @@ class IntersectionEnv(gym.Env):
 
     def step_decision(self, decision: Decision) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """`step` with a whole Decision (any acceleration, the policy's own info), as a policy
-        stepping the env gives it; its cost is the nearest action's."""
+        stepping the env gives it; its cost is the nearest action's. ValueError for a decision a
+        recording cannot hold (a NaN or non-numeric acceleration, info not a dict)."""
+        try:
+            decision = checked_decision("step_decision", decision)
+        except PolicyError as err:
+            raise ValueError(str(err)) from None
         nearest = int(np.argmin(np.abs(np.asarray(self.config.actions) - decision.accel)))
         return self._act(decision, self.costs[nearest])
 

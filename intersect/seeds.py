@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+MAX_SEED = 2**63 - 1  # run and experiment seeds: 0 to this
+
 
 def episode_seed(run_seed: int, index: int) -> int:
     """The seed of episode `index` of a run; independent of workers and completion order."""

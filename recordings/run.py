@@ -13,14 +13,13 @@ from pathlib import Path
 from typing import Any, overload
 
 from intersect.config import EpisodeConfig, to_dict
-from intersect.seeds import episode_seed
+from intersect.seeds import MAX_SEED, episode_seed  # noqa: F401 - MAX_SEED: the runner's bound too
 
 MANIFEST = "manifest.json"
 RUN_FORMAT = "intersect-run/1"
 MANIFEST_KEYS = ("run_seed", "config", "episodes")
 EPISODE_KEYS = {"index", "episode_id", "seed", "file"}
 MAX_EPISODES = 1_000_000  # per run directory: its manifest then holds ~110 MB
-MAX_SEED = 2**63 - 1  # run and experiment seeds: 0 to this
 
 
 class RunError(Exception):

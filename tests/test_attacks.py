@@ -5,17 +5,24 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
+import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
+from intersect.config import EpisodeConfig, with_overrides
+from intersect.env import IntersectionEnv
+from intersect.policies import Decision
+from intersect.policies.registry import checked_decision
 from recordings.history import read_history
 from recordings.rrd_reader import read_rrd
 
@@ -132,3 +139,33 @@ def test_fits_refuse_what_they_cannot_honour_before_fitting(ttc_run: Path, tmp_p
     code, lines = invoke([a.format(run=ttc_run, tmp=tmp_path) for a in args])
     assert code == USER and len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], lines
     assert snapshot(tmp_path) == before
+
+
+@pytest.fixture(scope="module")
+def env() -> Iterator[IntersectionEnv]:
+    short = {"policy": "agent", "world.warmup": 2.0, "world.timeout": 4.0}
+    environment = IntersectionEnv(with_overrides(EpisodeConfig(), short))
+    environment.reset(seed=1)
+    yield environment
+    environment.close()
+
+
+@pytest.mark.parametrize(("call", "says"), [
+    pytest.param(lambda env: env.step_decision(Decision(math.nan)), "not a finite number", id="nan-accel"),
+    pytest.param(lambda env: env.step_decision(Decision("2")), "not a finite number", id="str-accel"),
+    pytest.param(lambda env: env.step_decision(Decision(0.0, info=[1])), "not a dict", id="list-info"),
+    pytest.param(lambda env: env.reset(seed=2**64), "seed=18446744073709551616: give an integer from 0 to",
+                 id="seed-2^64"),
+    pytest.param(lambda env: env.reset(seed=-1), "seed=-1: give an integer from 0 to", id="negative-seed"),
+    pytest.param(lambda env: IntersectionEnv(cars=-1), "cars=-1", id="negative-cars"),
+    pytest.param(lambda env: IntersectionEnv(cars=10**9), "cars=1000000000", id="huge-cars"),
+])
+def test_the_gymnasium_env_refuses_what_a_run_refuses(env: IntersectionEnv, call: Callable[[IntersectionEnv], object],
+                                                      says: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(says)):
+        call(env)
+
+
+def test_a_numpy_integer_acceleration_is_a_number() -> None:
+    assert checked_decision("p", Decision(np.int64(-2))).accel == -2.0  # type: ignore[arg-type]
+    assert type(checked_decision("p", Decision(np.int64(-2))).accel) is float  # type: ignore[arg-type]

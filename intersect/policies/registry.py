@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import math
+import numbers
 import os
 import sys
 from importlib.metadata import entry_points
@@ -157,7 +158,7 @@ def checked_decision(name: str, decision: Any) -> Decision:
         raise PolicyError(f"policy {name!r}: decide() returned {type(decision).__name__}, not "
                           f"intersect.policies.Decision ({CONTRACT})")
     accel = decision.accel
-    if isinstance(accel, bool) or not isinstance(accel, (int, float, np.floating)) or not math.isfinite(accel):
+    if isinstance(accel, bool) or not isinstance(accel, numbers.Real) or not math.isfinite(accel):
         raise PolicyError(f"policy {name!r}: decide() returned accel={accel!r}, not a finite number of m/s^2")
     if not isinstance(decision.info, dict):
         raise PolicyError(f"policy {name!r}: decide() returned info of type {type(decision.info).__name__}, "
