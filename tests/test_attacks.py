@@ -23,8 +23,8 @@ from intersect.config import EpisodeConfig, with_overrides
 from intersect.env import IntersectionEnv
 from intersect.policies import Decision
 from intersect.policies.registry import checked_decision
-from recordings.history import read_history
-from recordings.rrd_reader import read_rrd
+from recordings.format.history import read_history
+from recordings.rerun.rrd_reader import read_rrd
 
 runner = CliRunner()
 QUICK_RRD = ["--set", "world.warmup=2", "--set", "world.timeout=4", "--quiet"]

@@ -1,5 +1,5 @@
 """Running a recorded episode again, from its config and episode seed (`intersect reproduce`; the
-comparison with the recording is `analysis.reproduce`'s)."""
+comparison with the recording is `recordings.runner.reproduce`'s)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 from intersect.config import EpisodeConfig
 from intersect.episode import EpisodeResult, EpisodeStepper, Recorder, StepRecord, run_episode
 from intersect.policies import Decision
-from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.memory import MemoryRecorder
 from recordings.rerun.recorder import RerunRecorder
 
 
