@@ -18,6 +18,7 @@ import numpy as np
 from intersect.config import POLICIES, EpisodeConfig, with_overrides
 from intersect.geometry import EgoPath
 from intersect.policies.base import Decision
+from intersect.policies.registry import settle
 from intersect.state import Belief
 from recordings.format.codec import RecordedDecision
 from recordings.format.history import EpisodeHistory, read_history
@@ -124,7 +125,7 @@ def replan(path: Path, at: float, overrides: dict[str, Any] | None = None, repea
     d = decision_at(history, at)
     config: EpisodeConfig = history.config
     if overrides:
-        config = with_overrides(config, overrides)
+        config = settle(with_overrides(config, overrides))  # an external policy's policy_config checked
     plan = planner_of(d.policy)
     assert plan is not None  # decision_at refused the others
     belief = belief_at(history, d.step)
