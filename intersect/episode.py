@@ -18,7 +18,7 @@ import numpy as np
 from intersect.belief import BeliefTracker, PredictionError, PredictionLedger, predict_tracks
 from intersect.config import EpisodeConfig, to_dict
 from intersect.geometry import EgoPath
-from intersect.kinds import KindTracker
+from intersect.planner.kinds import KindTracker
 from intersect.policies import Decision, Policy, make_policy
 from intersect.policies.registry import settle
 from intersect.seeds import EpisodeSeeds

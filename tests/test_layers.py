@@ -25,7 +25,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "intersect": (),
     "intersect.planner": ("intersect",),  # the compiled planners
     "intersect.policies": ("intersect", "intersect.planner"),  # the policies, the planners' among them
-    "intersect.episode": ("intersect", "intersect.policies"),  # the one episode loop
+    "intersect.episode": ("intersect", "intersect.planner", "intersect.policies"),  # the one episode loop
     "intersect.env": ("intersect", "intersect.planner", "intersect.policies", "intersect.episode"),  # Gymnasium
     "recordings": (),  # the package itself holds nothing
     "recordings.format": DOMAIN,  # what a recording is: schema, codec, history, files, run directories
