@@ -12,7 +12,7 @@ break the curve down by
 
 The second half replays the IMM tracker over the recorded true trajectories (/truth) on a grid of
 (sigma_cv, sigma_ca, p_stay) (`intersect.belief.prediction_rmse`) to choose those parameters by
-measurement (scripts/fit_belief.py, `intersect fit-belief`). docs/prediction.md, docs/belief.md.
+measurement (`intersect fit-belief`). docs/prediction.md, docs/belief.md.
 """
 
 from __future__ import annotations

@@ -305,7 +305,7 @@ class PomcpowConfig:
     # whose lane its path enters is at least this far away in time (traffic.time_to_path, the
     # rollout rule's TTC, on the belief's means); the search is unchanged, and so are its other
     # actions. SUMO's drivers brake for an ego that leaves the stop line 4-5 s ahead of them, harder
-    # than the imagined drivers do (docs/pomcpow.md, "The slow end"). 0: no rule.
+    # than the imagined drivers do (docs/pomcpow.md, "Decision rule"). 0: no rule.
     entry_gap: float = 0.0
     # Root actions whose Q lie within tie_margin standard errors of the best, or within
     # tie_tolerance of it (a fifth of one step's action cost), are ties: before the
