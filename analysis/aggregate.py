@@ -24,17 +24,18 @@ def rows_frame(rows: list[dict[str, Any]]) -> pl.DataFrame:
 
 
 DEFAULT_GROUPS = ("policy", "scenario", "density")
-RATES = ("collision", "success", "timeout", "ego_at_fault")
+RATES = ("collision", "success", "timeout", "ego_at_fault", "collision_unseen")
 NON_NEGATIVE = (0.0, math.inf)  # the support of every one of MEANS: times, gaps and magnitudes
 MEANS = ("time_to_cross", "braking_time", "waiting_time", "duration", "min_ttc", "min_pet", "ego_max_decel",
-         "ego_max_abs_jerk", "braking_near", "traffic_max_decel")
+         "ego_max_abs_jerk", "braking_near", "traffic_max_decel", "creep_time", "creep_distance",
+         "visible_eastbound", "visible_westbound")
 
 
 def config_defaults() -> dict[str, Any]:
     """Every config field's default as `config.<dotted key>`."""
     from intersect.config import EpisodeConfig, dotted, to_dict
 
-    return {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig())).items()}
+    return {f"config.{k}": v for k, v in dotted(to_dict(EpisodeConfig(), full=True)).items()}
 
 
 def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:

@@ -18,6 +18,10 @@ paper's wording.
   conflict area of the ego's path and each car's lane (analysis.conflict).
 - ego_at_fault / collision_type: who struck whom (nuPlan's at-fault collision).
 - ego comfort: peak deceleration and peak absolute jerk of the ego.
+- occluded junctions (beyond the paper; docs/occlusion.md): the commit (when the ego last stood
+  before its front left the junction), creep time and distance before it, the
+  visible distance along each main-road lane at the commit, and whether the car the ego collided
+  with was in sight at the commit.
 """
 
 from __future__ import annotations
@@ -33,11 +37,12 @@ from analysis.conflict import conflict_measures
 from intersect.config import dotted
 from intersect.episode import EpisodeResult
 from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
-from intersect.state import CarState, EgoState
+from intersect.state import CarState, EgoState, Visibility
 from recordings.codec import CarTracks, loads
 from recordings.history import EpisodeHistory, read_history
 
-METRIC_TOPICS = ("/truth", "/event", "/episode")
+METRIC_TOPICS = ("/truth", "/event", "/episode", "/visibility")
+CREEP_SPEED = 2.0  # m/s: up to this the ego creeps
 
 __all__ = ["BRAKING_THRESHOLD", "STOPPED_SPEED", "braking_time", "braking_time_near", "collided", "collision_type",
            "ego_comfort", "episode_metrics", "episode_row", "time_to_cross", "traffic_max_decel", "waiting_time"]
@@ -131,6 +136,62 @@ def collision_summary(history: EpisodeHistory) -> dict[str, Any]:
             "collision_ego_speed": world.ego.speed, "collision_relative_speed": hit.relative_speed}
 
 
+def commit_index(s: np.ndarray, speed: np.ndarray, s_exit: float, stopped: float = STOPPED_SPEED) -> int:
+    """The step index at which the ego committed: the last time it stood (slower than `stopped`)
+    before its front left the junction; from there it went without stopping again. (An ego that
+    creeps on without standing commits, by this account, where it last stood.)"""
+    standing = np.flatnonzero((s < s_exit) & (speed < stopped))
+    return int(standing[-1]) if standing.size else 0
+
+
+def creep_time(speed: np.ndarray, commit: int, dt: float, stopped: float = STOPPED_SPEED) -> float:
+    """Seconds before the commit that the ego moved, at no more than a creep."""
+    upto = speed[:commit]
+    return dt * int(np.count_nonzero((upto >= stopped) & (upto <= CREEP_SPEED)))
+
+
+def creep_distance(s: np.ndarray, commit: int) -> float:
+    """Metres past the stop line the ego's front had crept by the commit."""
+    return float(max(0.0, s[commit])) if s.size else 0.0
+
+
+def sight_at(history: EpisodeHistory, step: int) -> Visibility | None:
+    """The latest measurement's visibility at or before `step` (None on an open junction)."""
+    seen = [k for k in history.visibility if k <= step]
+    return history.visibility[max(seen)] if seen else None
+
+
+def occlusion_metrics(history: EpisodeHistory) -> dict[str, Any]:
+    """Creep time and distance, the visible distance per lane at the commit, and whether the car
+    collided with was in sight then; None where they do not apply (an open junction's sight)."""
+    ego, _ = history.tracks
+    dt = history.config.world.step_length
+    commit = commit_index(ego.s, ego.speed, history.ego_path.s_exit)
+    out: dict[str, Any] = {"commit_t": float(ego.t[commit]) if ego.t.size else None,
+                           "creep_time": creep_time(ego.speed, commit, dt),
+                           "creep_distance": creep_distance(ego.s, commit),
+                           "visible_eastbound": None, "visible_westbound": None, "collision_seen_at_commit": None,
+                           "collision_unseen": None}
+    if history.result.outcome == "timeout":
+        out["commit_t"] = None  # it never went: no commit
+    if not history.visibility:
+        return out
+    if out["commit_t"] is None:
+        out["collision_unseen"] = False
+        return out
+    sight = sight_at(history, int(ego.step[commit])) if ego.step.size else None
+    if sight is not None:
+        out["visible_eastbound"] = sight.visible_distance.get("eastbound")
+        out["visible_westbound"] = sight.visible_distance.get("westbound")
+    result = history.result
+    out["collision_unseen"] = False
+    if result.outcome == "collision":
+        seen = sight is not None and result.collision_with in sight.seen
+        out["collision_seen_at_commit"] = seen
+        out["collision_unseen"] = not seen
+    return out
+
+
 def episode_metrics(history: EpisodeHistory) -> dict[str, Any]:
     """One row of per-episode metrics with the config it was run under (key "config")."""
     config, world, result = history.config, history.config.world, history.result
@@ -148,7 +209,7 @@ def episode_metrics(history: EpisodeHistory) -> dict[str, Any]:
         "braking_near": braking_time_near(cars, dt, config.sensor.range),
         "traffic_max_decel": traffic_max_decel(cars, config.sensor.range),
         "waiting_time": waiting_time(cars, dt), **conflict, **ego_comfort(ego.accel, dt),
-        **collision_summary(history),
+        **collision_summary(history), **occlusion_metrics(history),
         "decisions": result.decisions, "wall_time": result.wall_time, "config": history.config_dict,
     }
 

@@ -74,6 +74,11 @@ COLUMNS: dict[str, tuple[str, str, bool]] = {
     "peak_decel": ("peak decel\n(m/s2)", "ego_max_decel_mean", False),
     "braking_near": ("braking\nnear (s)", "braking_near_mean", False),
     "traffic_decel": ("traffic peak\ndecel (m/s2)", "traffic_max_decel_mean", False),
+    "creep_time": ("creep\ntime (s)", "creep_time_mean", False),
+    "creep_distance": ("creep\ndist (m)", "creep_distance_mean", False),
+    "visible_east": ("in sight E-bound\nat commit (m)", "visible_eastbound_mean", False),
+    "visible_west": ("in sight W-bound\nat commit (m)", "visible_westbound_mean", False),
+    "collision_unseen": ("collision, unseen\nat commit %", "collision_unseen_rate", True),
 }
 PAPER_COLUMNS = ("collision", "success", "timeout", "time_to_cross", "braking", "waiting")
 WIDE_WIDTH = 260  # the table as it was before it fitted the terminal

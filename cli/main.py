@@ -153,7 +153,7 @@ def metrics(
 @app.command("config")
 def show_config() -> None:
     """Print the default configuration (every key `--set` accepts), as JSON."""
-    print(json.dumps(to_dict(EpisodeConfig()), indent=2))
+    print(json.dumps(to_dict(EpisodeConfig(), full=True), indent=2))
 
 
 @app.command("policies")

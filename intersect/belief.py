@@ -264,9 +264,10 @@ def _snapshot(track_id: str, track: _TrackFilter) -> Track:
 class BeliefTracker:
     """The belief updater: one IMM per car id, predicted and corrected at every observation."""
 
-    def __init__(self, belief: BeliefConfig, sensor: SensorConfig) -> None:
+    def __init__(self, belief: BeliefConfig, sensor: SensorConfig, coast_sigma: float = 0.0) -> None:
         self.config = belief
         self.sensor = sensor
+        self.coast_sigma = coast_sigma  # m; 0: a track ends when its car is not measured
         self._tracks: dict[str, _TrackFilter] = {}
         self._belief: Belief | None = None
 
@@ -274,7 +275,7 @@ class BeliefTracker:
         """Predict every track by dt, correct it with its car's measurement, start a track for each
         new id, and drop each track whose id is no longer measured (the car left the area)."""
         measured = {m.id: m for m in obs.measurements}
-        self._tracks = {i: t for i, t in self._tracks.items() if i in measured}
+        self._tracks = {i: t for i, t in self._tracks.items() if i in measured or self._coasts(t, dt)}
         for track_id, m in measured.items():
             track = self._tracks.get(track_id)
             if track is None:
@@ -285,6 +286,18 @@ class BeliefTracker:
         tracks = tuple(_snapshot(i, self._tracks[i]) for i in sorted(self._tracks))
         self._belief = Belief(t=obs.t, ego=obs.ego, tracks=tracks)
         return self._belief
+
+    def _coasts(self, track: _TrackFilter, dt: float) -> bool:
+        """Whether an unmeasured track is kept (on an occluded junction: its car may be hidden, not
+        gone): predicted by dt, kept while it is in range and its position's standard deviation is
+        within coast_sigma, dropped once its uncertainty says the car could be anywhere."""
+        if self.coast_sigma <= 0:
+            return False
+        _predict(track, dt, self.config)
+        mean = track.imm.x.ravel()
+        x, y = mean[0], mean[3]
+        spread = math.sqrt(max(track.imm.P[0, 0], track.imm.P[3, 3]))
+        return math.hypot(x, y) <= self.sensor.range and spread <= self.coast_sigma
 
     @property
     def belief(self) -> Belief:

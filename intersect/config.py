@@ -19,7 +19,8 @@ from typing import Any, Literal
 Scenario = Literal["right", "left"]
 
 SCENARIOS: tuple[str, ...] = ("right", "left")
-POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go", "pomcpow")  # built in, configured by their sections
+# built in, configured by their sections
+POLICIES: tuple[str, ...] = ("ttc", "random", "pomcp", "go", "pomcpow", "creep")
 # Any other policy is named `package.module:Name` or by an installed `intersect.policies` entry point
 # (intersect.policies.registry), and is configured by `policy_config`.
 POLICY_NAME = re.compile(r"^[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?$")
@@ -65,6 +66,53 @@ class WorldConfig:
     ego_width: float = 1.8  # m
     ego_max_speed: float = 13.88  # m/s, ego speed is kept in [0, ego_max_speed]
     idm: IDMConfig = field(default_factory=IDMConfig)
+    # Beyond the paper: static occluders at the junction's corners (intersect.occlusion,
+    # docs/occlusion.md). "none" is the paper's open junction; "icra2018" and "urban" are presets;
+    # "custom" draws from the `occlusion` section.
+    occlusion: Literal["none", "icra2018", "urban", "custom"] = "none"
+
+
+@dataclass(frozen=True)
+class OcclusionConfig:
+    """The distribution static occluders are drawn from, per episode (as ObstacleDistribution of
+    Bouton et al., ICRA 2018), what the sensor's line of sight counts as an obstacle, and the belief
+    over what it cannot see. Used as given when `world.occlusion = "custom"`; the presets fill it in
+    otherwise (intersect.occlusion.PRESETS). Distances are from the kerb of the road they face."""
+
+    building_prob: float = 0.75  # probability a building stands at each corner
+    building_width_min: float = 5.0  # m, along the main road
+    building_width_max: float = 20.0
+    building_depth_min: float = 10.0  # m, along the minor road
+    building_depth_max: float = 20.0
+    setback_main_min: float = 0.0  # m from the main road's kerb
+    setback_main_max: float = 0.0
+    setback_minor_min: float = 0.0  # m from the minor road's kerb
+    setback_minor_max: float = 15.0
+    # ICRA 2018's widths: fractions of building_width_max, drawn uniformly, each building centred in
+    # its corner's space (set-back from the minor road = its share of the space left); empty: uniform
+    width_fractions: tuple[float, ...] = ()
+    far_side: bool = False  # a building across the main road too (it hides nothing the ego needs)
+    parked_prob: float = 0.0  # probability each parking bay along the near kerb holds a car
+    parked_from: float = 8.0  # m from the junction centre to the first bay
+    parked_to: float = 40.0  # m to the end of the last bay
+    vehicles_occlude: bool = False  # other cars hide the cars behind them
+    rays: int = 180  # rays of the recorded visibility polygon
+    # The belief: an unseen track is predicted on until its position's standard deviation exceeds
+    # this; hidden cars ("phantoms") may stand wherever a lane is out of sight, at the traffic's density.
+    coast_sigma: float = 5.0  # m
+    phantoms: int = 8  # most hidden cars drawn per lane per decision
+    # What the planners (pomcpow) imagine behind the obstacles, beside the belief's tracks: "edge", a
+    # car at each lane's occlusion edge at the speed limit (the worst case nearest the junction);
+    # "births", this decision's hidden cars drawn from the birth model (one draw, shared by every
+    # particle); "none", nothing.
+    planner_phantoms: Literal["none", "edge", "births"] = "edge"
+    # The creep-and-go rule (policy "creep"): creep at creep_speed until the main road is in sight
+    # for (ttc.threshold + view_margin) s of travel at the speed limit on each lane, or the ego's
+    # front is creep_limit m past the stop line; then the TTC rule, counting a car at each lane's
+    # occlusion edge at the speed limit.
+    creep_speed: float = 1.5  # m/s
+    creep_limit: float = 4.5  # m past the stop line (the front at the main road's kerb)
+    view_margin: float = 1.0  # s
 
 
 @dataclass(frozen=True)
@@ -286,14 +334,15 @@ class EpisodeConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     pomcpow: PomcpowConfig = field(default_factory=PomcpowConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     # An external policy's settings (docs/policies.md), `period` among them; empty for the built-in
     # policies, and then left out of `to_dict`, so their recordings are as before.
     policy_config: dict[str, Any] = field(default_factory=dict)
 
     def decision_period(self) -> float:
         """Seconds between the active policy's decisions (and sensor measurements)."""
-        builtin = {"ttc": self.ttc.period, "go": self.ttc.period, "random": self.random.period,
-                   "pomcp": self.planner.period, "pomcpow": self.planner.period}
+        builtin = {"ttc": self.ttc.period, "go": self.ttc.period, "creep": self.ttc.period,
+                   "random": self.random.period, "pomcp": self.planner.period, "pomcpow": self.planner.period}
         if self.policy in builtin:
             return builtin[self.policy]
         if "period" not in self.policy_config:
@@ -322,11 +371,16 @@ class EpisodeConfig:
         return self
 
 
-def to_dict(config: Any) -> dict[str, Any]:
-    """The config as plain JSON-able data (tuples become lists); an empty policy_config left out."""
+def to_dict(config: Any, full: bool = False) -> dict[str, Any]:
+    """The config as plain JSON-able data (tuples become lists); an empty policy_config left out,
+    and the occlusion keys while they hold the open junction's defaults (unless `full`)."""
     data = json.loads(json.dumps(dataclasses.asdict(config)))
     if isinstance(config, EpisodeConfig) and not config.policy_config:
         del data["policy_config"]
+    if full:
+        return data
+    if isinstance(config, EpisodeConfig) and config.world.occlusion == "none" and config.occlusion == OcclusionConfig():
+        del data["world"]["occlusion"], data["occlusion"]  # the open junction's recordings are as before
     return data
 
 
@@ -398,7 +452,7 @@ def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeC
     policy is imported and its policy_config checked and completed with its defaults."""
     from intersect.policies.registry import settle
 
-    data = to_dict(config)
+    data = to_dict(config, full=True)
     data.setdefault("policy_config", {})
     if "policy" in overrides and overrides["policy"] != data["policy"]:
         data["policy_config"] = {}  # another policy: the previous one's settings do not carry over

@@ -18,10 +18,12 @@ import numpy as np
 from intersect.belief import BeliefTracker, PredictionError, PredictionLedger, predict_tracks
 from intersect.config import EpisodeConfig, to_dict
 from intersect.geometry import EgoPath
+from intersect.occlusion import Obstacle, episode_obstacles, occlusion_model
 from intersect.policies import Decision, Policy, make_policy
 from intersect.policies.registry import settle
 from intersect.seeds import EpisodeSeeds
 from intersect.sensor import Sensor
+from intersect.sight import LineOfSight
 from intersect.state import Belief, Observation, WorldState
 from intersect.world import SumoWorld, collisions
 
@@ -50,6 +52,8 @@ class EpisodeHeader:
     path: EgoPath
     versions: dict[str, str]
     started_at: float  # unix time
+    obstacles: tuple[Obstacle, ...] = ()  # an occluded junction's static occluders
+    occlusion_seeds: tuple[int, int] | None = None  # (obstacles, phantoms) streams, when occluded
 
 
 @dataclass(frozen=True)
@@ -161,10 +165,19 @@ class EpisodeStepper:
         self.seeds = EpisodeSeeds.derive(seed)
         self.period = config.decision_period()
         self.every = int(round(self.period / config.world.step_length))
-        self.world = SumoWorld(config, self.seeds.sumo)
+        self.occlusion_seeds: tuple[int, int] | None = None
+        self.obstacles: tuple[Obstacle, ...] = ()
+        sight, coast = None, 0.0
+        model = occlusion_model(config)
+        if model is not None:
+            self.occlusion_seeds = self.seeds.occlusion()
+            self.obstacles = episode_obstacles(config, self.occlusion_seeds[0])
+            sight = LineOfSight(config, model, self.obstacles, np.random.default_rng(self.occlusion_seeds[1]))
+            coast = model.coast_sigma
+        self.world = SumoWorld(config, self.seeds.sumo, self.obstacles)
         self.path = self.world.path
-        self.sensor = Sensor(config.sensor, np.random.default_rng(self.seeds.sensor))
-        self.tracker = BeliefTracker(config.belief, config.sensor)
+        self.sensor = Sensor(config.sensor, np.random.default_rng(self.seeds.sensor), sight)
+        self.tracker = BeliefTracker(config.belief, config.sensor, coast)
         self.ledger = PredictionLedger(config.belief.prediction_dt)
         self.n_decisions = 0
         self.result: EpisodeResult | None = None
@@ -181,7 +194,7 @@ class EpisodeStepper:
     def start(self) -> DecisionPoint | None:
         """Hand the header to the recorders and run to the first decision point."""
         header = EpisodeHeader(self.episode_id, to_dict(self.config), self.seeds, self.path, software_versions(),
-                               time.time())
+                               time.time(), self.obstacles, self.occlusion_seeds)
         for r in self.recorders:
             r.begin(header)
         return self._advance(self.world.state())

@@ -145,9 +145,31 @@ LIMITS: dict[str, Range] = {
     "pomcpow.drivers.yield_spread": at_least(0.0, 50.0, "m"),
     "pomcpow.drivers.yield_decel_limit": at_least(0.0, 100.0, "m/s^2"),
     "pomcpow.drivers.reaction_steps": at_least(1, 100, "steps"),
+    "occlusion.building_prob": PROBABILITY,
+    "occlusion.building_width_min": at_least(0.0, 500.0, "m"),
+    "occlusion.building_width_max": at_least(0.0, 500.0, "m"),
+    "occlusion.building_depth_min": at_least(0.0, 500.0, "m"),
+    "occlusion.building_depth_max": at_least(0.0, 500.0, "m"),
+    "occlusion.setback_main_min": at_least(0.0, 500.0, "m"),
+    "occlusion.setback_main_max": at_least(0.0, 500.0, "m"),
+    "occlusion.setback_minor_min": at_least(0.0, 500.0, "m"),
+    "occlusion.setback_minor_max": at_least(0.0, 500.0, "m"),
+    "occlusion.width_fractions": Range(0.0, 1.0, low_open=True),
+    "occlusion.parked_prob": PROBABILITY,
+    "occlusion.parked_from": at_least(0.0, 1000.0, "m"),
+    "occlusion.parked_to": at_least(0.0, 1000.0, "m"),
+    "occlusion.rays": at_least(8, 10_000, "rays"),
+    "occlusion.coast_sigma": at_least(0.0, 1000.0, "m"),
+    "occlusion.phantoms": at_least(0, 1000, "cars"),
+    "occlusion.creep_speed": positive(20.0, "m/s"),
+    "occlusion.creep_limit": at_least(0.0, 20.0, "m"),
+    "occlusion.view_margin": at_least(0.0, 100.0, "s"),
     **{f"reward.{name}": Range(-1e6, 1e6) for name in
        ("collision", "accelerate", "maintain", "moderate_brake", "strong_brake", "crossing")},
 }
+
+
+MAY_BE_EMPTY = frozenset({"occlusion.width_fractions"})  # lists whose empty value means "not used"
 
 
 def leaves(config: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
@@ -168,7 +190,7 @@ def is_number(value: Any) -> bool:
 def field_problem(key: str, value: Any, limits: dict[str, Range] = LIMITS) -> str | None:
     """Why this field's value is refused (one line naming key, value and what is allowed), or None."""
     if isinstance(value, tuple):
-        if not value:
+        if not value and key not in MAY_BE_EMPTY:
             return f"{key}=[] is empty: give at least one value"
         for item in value:
             problem = field_problem(key, item, limits)
@@ -228,7 +250,19 @@ def _decelerations(config: Any) -> Iterator[str]:
                "the emergency deceleration must be at least the comfortable one")
 
 
-RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _policy_period, _actions, _decelerations]
+def _occlusion_ranges(config: Any) -> Iterator[str]:
+    """Each drawn occlusion quantity's minimum at most its maximum."""
+    occ = config.occlusion
+    for low, high in (("building_width_min", "building_width_max"), ("building_depth_min", "building_depth_max"),
+                      ("setback_main_min", "setback_main_max"), ("setback_minor_min", "setback_minor_max"),
+                      ("parked_from", "parked_to")):
+        if getattr(occ, low) > getattr(occ, high):
+            yield (f"occlusion.{low}={getattr(occ, low)} is above occlusion.{high}={getattr(occ, high)}: "
+                   "give a minimum at most the maximum")
+
+
+RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _policy_period, _actions, _decelerations,
+                                                   _occlusion_ranges]
 
 
 def problems(config: Any) -> Iterator[str]:

@@ -26,3 +26,10 @@ class EpisodeSeeds:
 
     def to_dict(self) -> dict[str, int]:
         return asdict(self)
+
+    def occlusion(self) -> tuple[int, int]:
+        """The streams of an occluded junction: its obstacles, and the hidden cars the belief imagines.
+        The next words of the episode's own sequence, so the three above are unchanged (and recorded
+        with the obstacles, in the episode's header, only when there are obstacles)."""
+        words = np.random.SeedSequence(self.episode).generate_state(5, np.uint32)
+        return int(words[3]), int(words[4])

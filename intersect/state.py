@@ -63,11 +63,43 @@ class Measurement:
 
 
 @dataclass(frozen=True)
+class Phantom:
+    """A hypothesis of a car nobody has seen: on `lane`, somewhere it is out of sight."""
+
+    lane: str
+    x: float
+    y: float
+    heading: float
+    speed: float
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """What the sensor could see at one measurement, on an occluded junction.
+
+    `polygon`: the region the sensor's rays reach, (K, 2); `seen`/`hidden`: ids of the cars in
+    range that a line of sight reaches / does not; `visible_distance`: per main-road lane, the
+    metres from the junction centre out along the lane (towards its oncoming traffic) that are in
+    sight without a break; `occluded_length`: per lane, the metres in range that are out of sight;
+    `phantoms`: hidden-car hypotheses drawn from the birth model over the occluded stretches."""
+
+    sensor: tuple[float, float]
+    polygon: np.ndarray
+    seen: tuple[str, ...]
+    hidden: tuple[str, ...]
+    visible_distance: dict[str, float]
+    occluded_length: dict[str, float]
+    occlusion_edge: dict[str, float | None]  # m from the centre to the nearest out-of-sight point
+    phantoms: tuple[Phantom, ...] = ()
+
+
+@dataclass(frozen=True)
 class Observation:
     t: float
     step: int
     ego: EgoState  # exact
     measurements: tuple[Measurement, ...]
+    visibility: Visibility | None = None  # set only on an occluded junction
 
 
 @dataclass(frozen=True)

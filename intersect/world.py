@@ -20,9 +20,11 @@ import numpy as np
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath, rectangle_corners, rectangles_overlap, resample_polyline
 from intersect.network import build_network, routes_xml, sumo_home
+from intersect.occlusion import Obstacle
 from intersect.state import CarState, EgoState, WorldState
 
 EGO_ID = "ego"
+OBSTACLE_COLORS = {"building": (150, 150, 160, 255), "parked": (90, 110, 160, 255)}
 PATH_BACK = 20.0  # m of the approach lane kept on the path behind the stop line
 
 
@@ -45,7 +47,7 @@ def import_libsumo():
 class SumoWorld:
     """One episode's SUMO simulation. `step(accel)` advances one SUMO step with the ego's command."""
 
-    def __init__(self, config: EpisodeConfig, sumo_seed: int) -> None:
+    def __init__(self, config: EpisodeConfig, sumo_seed: int, obstacles: tuple[Obstacle, ...] = ()) -> None:
         self.config = config
         self.dt = config.world.step_length
         self.sumo = import_libsumo()
@@ -58,11 +60,19 @@ class SumoWorld:
                          "--collision.action", "none", "--collision.check-junctions", "false",
                          "--time-to-teleport", "-1",
                          "--duration-log.disable", "true"])
+        self._draw(obstacles)
         self._warm_up()
         self.path = self._insert_ego()
         self.step_index = 0
         self.t0 = self.sumo.simulation.getTime()
         self.ego_accel = 0.0
+
+    def _draw(self, obstacles: tuple[Obstacle, ...]) -> None:
+        """The obstacles as SUMO polygons (filled, typed by kind), so SUMO's own tools show them;
+        they hide nothing from SUMO's drivers, only from the ego's sensor."""
+        for ob in obstacles:
+            self.sumo.polygon.add(ob.id, list(ob.corners), OBSTACLE_COLORS[ob.kind], fill=True,
+                                  polygonType=ob.kind, layer=1)
 
     def _warm_up(self) -> None:
         steps = int(round(self.config.world.warmup / self.dt))

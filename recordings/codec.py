@@ -20,8 +20,19 @@ import orjson
 
 from intersect.belief import PredictionError
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
+from intersect.occlusion import Obstacle
 from intersect.policies.base import Decision
-from intersect.state import Belief, CarState, EgoState, Measurement, Observation, Track, WorldState
+from intersect.state import (
+    Belief,
+    CarState,
+    EgoState,
+    Measurement,
+    Observation,
+    Phantom,
+    Track,
+    Visibility,
+    WorldState,
+)
 from recordings.interactions import Interaction, InteractionTracker
 from recordings.provenance import git_commit, path_json
 from recordings.schema import FORMAT
@@ -61,6 +72,8 @@ def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any
         rows = rounded([_measurement_values(m) for m in ms], len(_MEASUREMENT_KEYS) - 1)
         out.append(("/observation", {**rstamp, "measurements": [
             dict(zip(_MEASUREMENT_KEYS, (m.id, *row), strict=True)) for m, row in zip(ms, rows, strict=True)]}))
+    if rec.observation is not None and rec.observation.visibility is not None:
+        out.append(("/visibility", visibility_message(rec.observation.visibility, rstamp, rec.decision_index)))
     if rec.belief is not None:
         ego = rec.belief.ego
         out.append(("/belief", {**stamp, "decision": rec.decision_index, "ego": {
@@ -86,6 +99,46 @@ def step_messages(rec: StepRecord, policy: str) -> list[tuple[str, dict[str, Any
         out.append(("/event", {**stamp, "kind": ev.kind, "other_id": ev.other_id, "x": ev.x, "y": ev.y,
                                "relative_speed": ev.relative_speed, "detail": ev.detail}))
     return out
+
+
+def visibility_message(v: Visibility, stamp: dict[str, Any], decision: int | None) -> dict[str, Any]:
+    """/visibility: what the sensor could see at one measurement (intersect.state.Visibility)."""
+    polygon = np.round(v.polygon, 3)
+    return {**stamp, "decision": decision, "sensor": {"x": round(v.sensor[0], 4), "y": round(v.sensor[1], 4)},
+            "polygon": {"x": polygon[:, 0].tolist(), "y": polygon[:, 1].tolist()},
+            "seen": list(v.seen), "hidden": list(v.hidden),
+            "lanes": [{"lane": lane, "visible_distance": v.visible_distance[lane],
+                       "occluded_length": v.occluded_length[lane], "occlusion_edge": v.occlusion_edge[lane]}
+                      for lane in sorted(v.visible_distance)],
+            "phantoms": [{"lane": p.lane, "x": round(p.x, 4), "y": round(p.y, 4), "heading": p.heading,
+                          "speed": round(p.speed, 4)} for p in v.phantoms]}
+
+
+def decode_visibility(m: dict[str, Any]) -> Visibility:
+    lanes = m["lanes"]
+    return Visibility(
+        sensor=(m["sensor"]["x"], m["sensor"]["y"]),
+        polygon=np.column_stack([m["polygon"]["x"], m["polygon"]["y"]]).astype(float).reshape(-1, 2),
+        seen=tuple(m["seen"]), hidden=tuple(m["hidden"]),
+        visible_distance={r["lane"]: r["visible_distance"] for r in lanes},
+        occluded_length={r["lane"]: r["occluded_length"] for r in lanes},
+        occlusion_edge={r["lane"]: r["occlusion_edge"] for r in lanes},
+        phantoms=tuple(Phantom(p["lane"], p["x"], p["y"], p["heading"], p["speed"]) for p in m["phantoms"]))
+
+
+def obstacles_json(obstacles: tuple[Obstacle, ...], seeds: tuple[int, int] | None) -> str:
+    """The header's "occlusion" record: the episode's obstacles and the streams they and the
+    hidden-car hypotheses were drawn from."""
+    assert seeds is not None
+    return json.dumps({"obstacles": [ob.to_dict() for ob in obstacles], "obstacle_seed": seeds[0],
+                       "phantom_seed": seeds[1]})
+
+
+def decode_obstacles(text: str | None) -> tuple[Obstacle, ...]:
+    """The header's obstacles (none on an open junction, whose header has no "occlusion" record)."""
+    if text is None:
+        return ()
+    return tuple(Obstacle.from_dict(d) for d in loads(text)["obstacles"])
 
 
 def interaction_messages(rec: StepRecord, current: tuple[Interaction, ...],
@@ -126,9 +179,12 @@ class EpisodeEncoder:
 
     def header_metadata(self) -> dict[str, str]:
         h = self.header
-        return {"format": FORMAT, "episode_id": h.episode_id, "config": json.dumps(h.config),
-                "seeds": json.dumps(h.seeds.to_dict()), "path": path_json(h.path),
-                "versions": json.dumps(h.versions), "git_commit": git_commit(), "started_at": repr(h.started_at)}
+        fields = {"format": FORMAT, "episode_id": h.episode_id, "config": json.dumps(h.config),
+                  "seeds": json.dumps(h.seeds.to_dict()), "path": path_json(h.path),
+                  "versions": json.dumps(h.versions), "git_commit": git_commit(), "started_at": repr(h.started_at)}
+        if h.occlusion_seeds is not None:
+            fields["occlusion"] = obstacles_json(h.obstacles, h.occlusion_seeds)
+        return fields
 
     def step(self, record: StepRecord) -> list[tuple[str, dict[str, Any]]]:
         current, onsets = self.interactions.update(record.truth)

@@ -9,6 +9,7 @@ topic that was not read from the file is an error naming it, not an empty answer
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Iterable
 from pathlib import Path
@@ -18,8 +19,9 @@ from intersect.belief import PredictionError
 from intersect.config import EpisodeConfig, from_dict
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
+from intersect.occlusion import Obstacle
 from intersect.seeds import EpisodeSeeds
-from intersect.state import Belief, Observation, WorldState
+from intersect.state import Belief, Observation, Visibility, WorldState
 from recordings.codec import (
     CarTracks,
     EgoTrack,
@@ -31,10 +33,12 @@ from recordings.codec import (
     decode_episode,
     decode_event,
     decode_observation,
+    decode_obstacles,
     decode_prediction,
     decode_prediction_errors,
     decode_truth,
     decode_truth_tracks,
+    decode_visibility,
     encode,
     episode_message,
     loads,
@@ -107,9 +111,23 @@ class EpisodeHistory:
         return _ego_path(self.header_fields["path"])
 
     @property
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """The occluded junction's obstacles (none on the open junction)."""
+        return decode_obstacles(self.header_fields.get("occlusion"))
+
+    @property
+    def occlusion_seeds(self) -> tuple[int, int] | None:
+        text = self.header_fields.get("occlusion")
+        if text is None:
+            return None
+        record = _parsed(text)
+        return int(record["obstacle_seed"]), int(record["phantom_seed"])
+
+    @property
     def header(self) -> EpisodeHeader:
         h = self.recording.header
-        return EpisodeHeader(h["episode_id"], h["config"], self.seeds, self.ego_path, h["versions"], h["started_at"])
+        return EpisodeHeader(h["episode_id"], h["config"], self.seeds, self.ego_path, h["versions"], h["started_at"],
+                             self.obstacles, self.occlusion_seeds)
 
     @property
     def ended_at(self) -> float:
@@ -153,9 +171,18 @@ class EpisodeHistory:
         return decode_truth_tracks(self._messages("/truth"))
 
     @functools.cached_property
+    def visibility(self) -> dict[int, Visibility]:
+        """What the sensor could see at each measurement, by step (empty on an open junction)."""
+        return {v["step"]: decode_visibility(v) for v in self._messages("/visibility")}
+
+    @functools.cached_property
     def observations(self) -> dict[int, Observation]:
         truth = self.truth_by_step
-        return {o["step"]: decode_observation(o, truth[o["step"]].ego) for o in self._messages("/observation")}
+        seen = self.visibility if "/visibility" in self.topics else {}
+        out = {o["step"]: decode_observation(o, truth[o["step"]].ego) for o in self._messages("/observation")}
+        for step, visibility in seen.items():
+            out[step] = dataclasses.replace(out[step], visibility=visibility)
+        return out
 
     @functools.cached_property
     def beliefs(self) -> dict[int, Belief]:

@@ -49,13 +49,18 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                     "relative_speed": NUM_OR_NULL, "detail": STR}),
     "/interaction": _obj({**STAMP, "cars": _arr(_obj(
         {"id": STR, "kind": STR, "gap": NUM, "speed": NUM, "accel": NUM}))}),
+    "/visibility": _obj({**STAMP, "decision": {"type": ["integer", "null"]}, "sensor": _obj({"x": NUM, "y": NUM}),
+                         "polygon": _obj({"x": _arr(NUM), "y": _arr(NUM)}), "seen": _arr(STR), "hidden": _arr(STR),
+                         "lanes": _arr(_obj({"lane": STR, "visible_distance": NUM, "occluded_length": NUM,
+                                             "occlusion_edge": NUM_OR_NULL})),
+                         "phantoms": _arr(_obj({"lane": STR, "x": NUM, "y": NUM, "heading": NUM, "speed": NUM}))}),
     "/episode": _obj({"episode_id": STR, "outcome": STR, "t_end": NUM, "time_to_cross": NUM_OR_NULL,
                       "collision_with": STR_OR_NULL, "steps": INT, "decisions": INT, "wall_time": NUM}),
 }
 
 TOPICS = tuple(SCHEMAS)
 # Metadata records (string -> string maps; values that are structures are JSON text).
-META_HEADER = "episode"  # format, episode_id, config, seeds, path, versions, git_commit, started_at
+META_HEADER = "episode"  # format, episode_id, config, seeds, path, versions, git_commit, started_at[, occlusion]
 META_RESULT = "result"  # outcome, ended_at: written last, so its presence marks a finished episode
 
 

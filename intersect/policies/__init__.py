@@ -1,4 +1,4 @@
-"""Policies: TTC threshold, random, always-go, POMCP and POMCPOW, all behind one interface; any
+"""Policies: TTC threshold, random, always-go, creep-and-go, POMCP and POMCPOW, all behind one interface; any
 other by `package.module:Name` or an installed entry point (intersect.policies.registry)."""
 
 from __future__ import annotations
@@ -26,6 +26,10 @@ def make_policy(config: EpisodeConfig) -> Policy:
         from intersect.policies.simple import GoPolicy
 
         return GoPolicy(config)
+    if config.policy == "creep":
+        from intersect.policies.creep import CreepPolicy
+
+        return CreepPolicy(config)
     if config.policy == "pomcpow":
         from intersect.policies.pomcpow import PomcpowPolicy
 

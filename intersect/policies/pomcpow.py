@@ -13,7 +13,8 @@ from intersect.planner.pomcpow_search import RootEstimate, rest_and_cruise, root
 from intersect.planner.traffic import CAR_SIZE, Scene, belief_lane_states, scene_of, time_to_path
 from intersect.policies.base import Decision
 from intersect.policies.pomcp import SEED_BOUND, TreeSearchPolicy
-from intersect.state import Belief
+from intersect.sight import imagined_belief
+from intersect.state import Belief, Observation
 
 
 def root_of(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
@@ -82,6 +83,15 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
 
 
 class PomcpowPolicy(TreeSearchPolicy):
-    """POMCPOW with the reactive driver model, deciding every `planner.period` seconds."""
+    """POMCPOW with the reactive driver model, deciding every `planner.period` seconds; on an
+    occluded junction it also plans over the cars it imagines behind the obstacles
+    (`occlusion.planner_phantoms`, intersect.sight.imagined_belief)."""
 
     plan = staticmethod(plan)
+
+    def decide(self, belief: Belief, observation: Observation) -> Decision:
+        imagined = imagined_belief(belief, observation.visibility, self.config)
+        decision = super().decide(imagined, observation)
+        if imagined is not belief:
+            decision.info["phantoms"] = len(imagined.tracks) - len(belief.tracks)
+        return decision

@@ -20,6 +20,7 @@ from recordings.interactions import InteractionTracker
 from recordings.rerun import private_api
 from recordings.rerun.buffer import send_buffer
 from recordings.rerun.entities import KeptSteps, build_buffer
+from recordings.rerun.occlusion import log_obstacles, send_visibility
 from recordings.rerun.properties import APP_ID, recording_id, send_metadata
 from recordings.rerun.scene import log_static_map
 from recordings.schema import part_path
@@ -61,7 +62,9 @@ class RerunRecorder:
             save_with_blueprint(rec, self.part)
             rec.send_recording_name(header.episode_id)
             log_static_map(rec, header.path, header.config)
+            log_obstacles(rec, header.obstacles)
             send_buffer(rec, buffer)
+            send_visibility(rec, [r for r, _, _ in self._steps])
             send_metadata(rec, header, result, self.ended_at)
             rec.flush()
             rec.disconnect()
