@@ -26,7 +26,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from analysis.metrics import collision_type
+from analysis.metrics import collision_type, commit_index, sight_at
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD
 from intersect.state import CarState, EgoState, Track, WorldState
@@ -37,7 +37,7 @@ WINDOW = 2.0  # s before a collision in which the belief is checked
 CHI2_2D_95 = 5.991  # 95% quantile of chi-squared with 2 degrees of freedom: the 2-sigma-like ellipse
 STOP_LINE_TOL = 0.5  # m past the stop line that still counts as waiting at it
 LATE_START = 5.0  # s before the timeout: an ego that first left the stop line since then is still crossing
-CLASSIFY_TOPICS = ("/truth", "/belief", "/event", "/episode")
+CLASSIFY_TOPICS = ("/truth", "/belief", "/event", "/episode", "/visibility")
 EXPLAIN_TOPICS = ("/truth", "/belief", "/prediction", "/decision", "/event", "/episode")
 KINDS = ("collision", "timeout")
 
@@ -130,6 +130,23 @@ def collision_class(ego: EgoState, car: CarState | None, checks: list[TrackCheck
     return "planner_chose_go", f"belief within 2 sigma at all {len(checks)} decisions of the last {WINDOW:g} s"
 
 
+def out_of_sight(history: EpisodeHistory, car_id: str | None) -> tuple[str, str] | None:
+    """On an occluded junction, ("came_out_of_occlusion", detail) when the car the ego collided with
+    was out of its sight when it committed (it last stood); None otherwise."""
+    if not history.visibility or car_id is None:
+        return None
+    ego, _ = history.tracks
+    commit = commit_index(ego.s, ego.speed, history.ego_path.s_exit)
+    sight = sight_at(history, int(ego.step[commit]))
+    if sight is None or car_id in sight.seen:
+        return None
+    later = [step for step, v in sorted(history.visibility.items()) if step > ego.step[commit] and car_id in v.seen]
+    seen = f"first seen at t={history.truth_by_step[later[0]].t:.2f} s" if later else "never seen before the collision"
+    lanes = ", ".join(f"{lane} {d:.0f} m" for lane, d in sorted(sight.visible_distance.items()))
+    return ("came_out_of_occlusion",
+            f"{car_id} out of sight when the ego committed at t={ego.t[commit]:.2f} s (in sight: {lanes}); {seen}")
+
+
 def nearest_car(world: WorldState) -> str | None:
     ego = world.ego
     if not world.cars:
@@ -166,6 +183,8 @@ def classify(history: EpisodeHistory) -> Failure | None:
         car_id = event.other_id
         checks = belief_checks(history, car_id, event.t - WINDOW, event.t)  # type: ignore[arg-type]
         cls, detail = collision_class(ego, find(final.cars, car_id), checks)
+        if cls != "hit_while_stopped":
+            cls, detail = out_of_sight(history, car_id) or (cls, detail)
     else:
         car_id = nearest_car(final)
         cls, detail = timeout_class(ego, history.ego_path, left_stop_line(history), event.t)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from analysis.failures import classify
 from analysis.metrics import commit_index, creep_distance, creep_time, episode_metrics
 from intersect.belief import BeliefTracker
 from intersect.config import ConfigError, EpisodeConfig, to_dict, with_overrides
@@ -259,6 +260,8 @@ def test_going_blind_collides_with_a_hidden_car_and_creeping_first_does_not(poli
     phases = [r.decision.info["phase"] for r in memory.records if r.decision is not None]
     if policy == "ttc":  # TTC on the visible cars goes at once, and a car it could not see hits it
         assert result.outcome == "collision" and row["collision_unseen"] is True
+        failure = classify(read_history(mcap))
+        assert failure is not None and failure.failure_class == "came_out_of_occlusion"
         assert row["creep_distance"] < 0.1 and row["creep_time"] == 0.0
         return
     assert result.outcome != "collision"

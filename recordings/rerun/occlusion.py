@@ -16,8 +16,8 @@ from recordings.rerun.shapes import box_strips
 OBSTACLE_COLOUR = {"building": (110, 110, 125, 255), "parked": (80, 100, 150, 255)}
 HATCH = 0.5  # m: half the spacing of the segments that fill an obstacle
 REGION_COLOUR = (255, 230, 90, 255)
-FAN_COLOUR = (255, 230, 90, 40)
-FAN_EVERY = 3  # one fan line per this many polygon corners
+FAN_COLOUR = (255, 230, 90, 22)
+FAN_EVERY = 6  # one fan line per this many polygon corners
 HIDDEN_COLOUR = (70, 70, 70, 255)
 PHANTOM_COLOUR = (170, 90, 255, 255)
 
