@@ -132,11 +132,11 @@ def collision_class(ego: EgoState, car: CarState | None, checks: list[TrackCheck
 
 def out_of_sight(history: EpisodeHistory, car_id: str | None) -> tuple[str, str] | None:
     """On an occluded junction, ("came_out_of_occlusion", detail) when the car the ego collided with
-    was out of its sight when it committed (it last stood); None otherwise."""
+    was out of its sight when it committed (analysis.metrics.commit_index); None otherwise."""
     if not history.visibility or car_id is None:
         return None
     ego, _ = history.tracks
-    commit = commit_index(ego.s, ego.speed, history.ego_path.s_exit)
+    commit = commit_index(ego.s, ego.speed, ego.accel, history.ego_path.s_exit)
     sight = sight_at(history, int(ego.step[commit]))
     if sight is None or car_id in sight.seen:
         return None

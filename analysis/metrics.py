@@ -18,8 +18,8 @@ paper's wording.
   conflict area of the ego's path and each car's lane (analysis.conflict).
 - ego_at_fault / collision_type: who struck whom (nuPlan's at-fault collision).
 - ego comfort: peak deceleration and peak absolute jerk of the ego.
-- occluded junctions (beyond the paper; docs/occlusion.md): the commit (when the ego last stood
-  before its front left the junction), creep time and distance before it, the
+- occluded junctions (beyond the paper; docs/occlusion.md): the commit (where the ego's last
+  acceleration from rest or a creep began), creep time and distance before it, the
   visible distance along each main-road lane at the commit, and whether the car the ego collided
   with was in sight at the commit.
 """
@@ -43,6 +43,7 @@ from recordings.history import EpisodeHistory, read_history
 
 METRIC_TOPICS = ("/truth", "/event", "/episode", "/visibility")
 CREEP_SPEED = 2.0  # m/s: up to this the ego creeps
+ACCEL_EPS = 0.05  # m/s^2: a creep held at constant speed counts as not accelerating
 
 __all__ = ["BRAKING_THRESHOLD", "STOPPED_SPEED", "braking_time", "braking_time_near", "collided", "collision_type",
            "ego_comfort", "episode_metrics", "episode_row", "time_to_cross", "traffic_max_decel", "waiting_time"]
@@ -136,12 +137,13 @@ def collision_summary(history: EpisodeHistory) -> dict[str, Any]:
             "collision_ego_speed": world.ego.speed, "collision_relative_speed": hit.relative_speed}
 
 
-def commit_index(s: np.ndarray, speed: np.ndarray, s_exit: float, stopped: float = STOPPED_SPEED) -> int:
-    """The step index at which the ego committed: the last time it stood (slower than `stopped`)
-    before its front left the junction; from there it went without stopping again. (An ego that
-    creeps on without standing commits, by this account, where it last stood.)"""
-    standing = np.flatnonzero((s < s_exit) & (speed < stopped))
-    return int(standing[-1]) if standing.size else 0
+def commit_index(s: np.ndarray, speed: np.ndarray, accel: np.ndarray, s_exit: float,
+                 creep: float = CREEP_SPEED) -> int:
+    """The step index at which the ego committed: where its last acceleration from rest or from a
+    creep began, before its front left the junction (the last step before the exit at which it was
+    no faster than `creep` and not accelerating, ACCEL_EPS aside)."""
+    holding = np.flatnonzero((s < s_exit) & (speed <= creep) & (accel <= ACCEL_EPS))
+    return int(holding[-1]) if holding.size else 0
 
 
 def creep_time(speed: np.ndarray, commit: int, dt: float, stopped: float = STOPPED_SPEED) -> float:
@@ -166,7 +168,7 @@ def occlusion_metrics(history: EpisodeHistory) -> dict[str, Any]:
     collided with was in sight then; None where they do not apply (an open junction's sight)."""
     ego, _ = history.tracks
     dt = history.config.world.step_length
-    commit = commit_index(ego.s, ego.speed, history.ego_path.s_exit)
+    commit = commit_index(ego.s, ego.speed, ego.accel, history.ego_path.s_exit)
     out: dict[str, Any] = {"commit_t": float(ego.t[commit]) if ego.t.size else None,
                            "creep_time": creep_time(ego.speed, commit, dt),
                            "creep_distance": creep_distance(ego.s, commit),

@@ -234,13 +234,16 @@ def test_the_metrics_read_the_commit_and_the_sight_then(occluded_episode: tuple[
 
 def test_commit_creep_time_and_distance_on_a_known_trajectory() -> None:
     dt = 0.5
-    speed = np.array([0, 0, 1, 1.5, 0, 0, 1, 3, 5, 7, 9, 9, 0], float)  # creeps, stands, goes, stops past the exit
+    # creeps, stands, creeps on at a constant 1 m/s, then accelerates away (and stops past the exit)
+    speed = np.array([0, 0, 1, 1.5, 0, 0, 1, 1, 3, 5, 7, 9, 9, 0], float)
+    accel = np.append(np.diff(speed) / dt, 0.0)
     s = np.cumsum(speed) * dt - 1.0
-    commit = commit_index(s, speed, s_exit=15.0)
-    assert commit == 5  # it last stood at index 5 before its front passed the exit
+    commit = commit_index(s, speed, accel, s_exit=17.0)
+    assert commit == 6  # holding 1 m/s there; from there it accelerated out of the junction
     assert creep_time(speed, commit, dt) == pytest.approx(1.0)  # two creeping steps before it
-    assert creep_distance(s, commit) == pytest.approx(0.25)
-    assert commit_index(s, speed + 1.0, s_exit=15.0) == 0  # never stood: committed from the start
+    assert creep_distance(s, commit) == pytest.approx(s[6])
+    rolling = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8], float)  # accelerates from rest without a pause
+    assert commit_index(np.cumsum(rolling) * dt, rolling, np.full(9, 2.0), s_exit=100.0) == 0
 
 
 # --- the scenario: going blind collides, creeping first does not --------------------------------------
