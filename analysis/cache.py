@@ -22,7 +22,7 @@ from recordings.run import RunDirectory, RunError
 
 CACHE_DIR = ".cache"
 CACHE_FILE = "episodes.parquet"
-CACHE_VERSION = 5  # bump when episode_row's columns or definitions change
+CACHE_VERSION = 6  # bump when episode_row's columns or definitions change
 PARALLEL_FROM = 64  # fewer files than this are read in-process (no pool start-up)
 KEY_COLUMNS = ("_name", "_size", "_mtime_ns", "_version")
 
