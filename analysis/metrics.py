@@ -38,8 +38,8 @@ from intersect.config import dotted
 from intersect.episode import EpisodeResult
 from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
 from intersect.state import CarState, EgoState, Visibility
-from recordings.codec import CarTracks, loads
-from recordings.history import EpisodeHistory, read_history
+from recordings.format.codec import CarTracks, loads
+from recordings.format.history import EpisodeHistory, read_history
 
 METRIC_TOPICS = ("/truth", "/event", "/episode", "/visibility")
 CREEP_SPEED = 2.0  # m/s: up to this the ego creeps

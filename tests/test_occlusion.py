@@ -27,11 +27,11 @@ from intersect.sight import (
     visibility_polygon,
 )
 from intersect.state import CarState, EgoState, Measurement, Observation, WorldState
-from recordings.history import read_history
-from recordings.mcap_writer import McapRecorder
-from recordings.memory import MemoryRecorder
+from recordings.format.history import read_history
+from recordings.format.mcap_writer import McapRecorder
+from recordings.format.memory import MemoryRecorder
 from recordings.rerun.recorder import RerunRecorder
-from recordings.rrd_reader import read_rrd
+from recordings.rerun.rrd_reader import read_rrd
 
 WALL = (Obstacle("wall", "building", box(4.0, -1.0, 5.0, 1.0)),)  # 1 m thick, from y = -1 to 1, x = 4..5
 ORIGIN = np.zeros(2)

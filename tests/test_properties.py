@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 
 from intersect.config import ConfigError, EpisodeConfig, parse_overrides, with_overrides
 from intersect.limits import LIMITS, is_number, leaves, problems
-from recordings.mcap_reader import RecordingError, read_episode
-from recordings.rrd_reader import read_rrd
+from intersect.policies.registry import settle
+from recordings.format.mcap_reader import RecordingError, read_episode
+from recordings.rerun.rrd_reader import read_rrd
 
 KEYS = [key for key, _ in leaves(EpisodeConfig())]
 SCALARS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**12, 10**12), st.booleans(),
@@ -35,7 +36,7 @@ def assert_in_range(config: EpisodeConfig) -> None:
 @given(st.dictionaries(st.sampled_from(KEYS), VALUES, min_size=1, max_size=4))
 def test_any_override_is_accepted_in_range_or_refused_in_one_line(overrides: dict[str, Any]) -> None:
     try:
-        config = with_overrides(EpisodeConfig(), overrides)
+        config = settle(with_overrides(EpisodeConfig(), overrides))
     except ConfigError as err:
         assert str(err) and "\n" not in str(err)
         return
@@ -46,7 +47,7 @@ def test_any_override_is_accepted_in_range_or_refused_in_one_line(overrides: dic
 @given(st.sampled_from(KEYS), st.text(max_size=20))
 def test_any_set_text_is_accepted_in_range_or_refused_in_one_line(key: str, text: str) -> None:
     try:
-        config = with_overrides(EpisodeConfig(), parse_overrides([f"{key}={text}"]))
+        config = settle(with_overrides(EpisodeConfig(), parse_overrides([f"{key}={text}"])))
     except ConfigError as err:
         assert str(err) and "\n" not in str(err)
         return

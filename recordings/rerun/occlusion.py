@@ -9,7 +9,7 @@ import rerun as rr
 
 from intersect.episode import StepRecord
 from intersect.occlusion import Obstacle
-from recordings.blueprint import WORLD
+from recordings.rerun.blueprint import WORLD
 from recordings.rerun.buffer import Batches, send_shapes
 from recordings.rerun.shapes import box_strips
 

@@ -18,14 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from recordings.mcap_reader import RecordingError
+from recordings.format.mcap_reader import RecordingError
+from recordings.rerun.binary import ViewerError, viewer_binary
 
 VULKAN_PACKAGES = ("mesa-vulkan-drivers", "libvulkan1")
 LOAD_TIMEOUT = 60.0  # s
-
-
-class ViewerError(Exception):
-    """The viewer could not be started or did not answer; the message says why."""
 
 
 @dataclass(frozen=True)
@@ -45,21 +42,11 @@ def rrd_for(episode: str | Path) -> Path:
             return candidate
     for mcap in ([] if path.suffix == ".rrd" else [path.with_suffix(".mcap"), Path(f"{path}.mcap")]):
         if mcap.is_file():
-            from recordings.rebuild import rebuilt_rrd
+            from recordings.rerun.rebuild import rebuilt_rrd
 
             return rebuilt_rrd(mcap)
     raise RecordingError(f"{path}: no recording of this episode (neither .rrd nor .mcap): give an episode file "
                          "of a run directory")
-
-
-def viewer_binary() -> Path:
-    """The real viewer executable shipped in rerun-sdk's `rerun_cli` package."""
-    from recordings.rerun.private_api import viewer_binary_path
-
-    binary = viewer_binary_path()
-    if not binary.is_file():
-        raise ViewerError(f"the rerun viewer binary is missing ({binary}): reinstall rerun-sdk")
-    return binary
 
 
 def vulkan_missing() -> str | None:
@@ -149,7 +136,7 @@ def view_reports(client: Any) -> dict[str, list[str]]:
 
 def screenshot(episode: str | Path, at: float, size: str = "1600x900", ghost: str | Path | None = None) -> Screenshot:
     """Render the episode at `at` seconds of simulation time in a headless viewer (with `ghost`:
-    the second episode's ego drawn in the first's scene, recordings.ghost)."""
+    the second episode's ego drawn in the first's scene, recordings.rerun.ghost)."""
     rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
     with headless_viewer(size) as client:
         started = time.monotonic()
@@ -176,7 +163,7 @@ def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0
 
 
 def ghost_rrd_for(episode: str | Path, ghost: str | Path) -> Path:
-    from recordings.ghost import ghost_rrd
+    from recordings.rerun.ghost import ghost_rrd
 
     return ghost_rrd(rrd_for(episode), ghost)
 
