@@ -99,7 +99,8 @@ def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS) ->
                 row[name] = values[0] if len(values) == 1 else "mixed"
         row["episodes"] = n
         for name in RATES:
-            row.update(rate_fields(name, group[name], n))
+            if name in group.columns:  # collision_unseen: rows made by other tools may lack it
+                row.update(rate_fields(name, group[name], n))
         for name in MEANS:
             if name in group.columns:
                 row.update(mean_fields(name, group[name]))
