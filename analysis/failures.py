@@ -3,6 +3,8 @@ mechanism that made it fail (docs/metrics.md, "Failure classes"), and the decisi
 account of the last seconds before one failure.
 
 Collision classes, for the car the ego collided with, checked in this order:
+- came_out_of_occlusion (occluded junctions only): the car was out of the ego's sight when it
+  committed (analysis.metrics.commit_index).
 - belief_wrong: at the deciding decision (the last one before the ego's front passed the stop line,
   else the last before the collision) the belief about the car erred beyond its own stated
   uncertainty: its true (x, vx, y, vy) outside the track's K_SIGMA ellipsoid, or no track of a car
@@ -37,6 +39,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from analysis.conflict import car_conflict, distance_to_conflict
+from analysis.metrics import commit_index, sight_at
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
 from intersect.state import CarState, EgoState, Track, WorldState
@@ -54,7 +57,7 @@ LATE_START = 5.0  # s before the timeout: an ego that first left the stop line s
 STAND = 5.0  # s the ego stood inside the junction before a timeout counts as stuck ...
 STUCK = 1.0  # m: ... standing: less progress than this along its path
 STANDOFF = 10.0  # m short of its conflict area within which a standing car waits for the ego
-CLASSIFY_TOPICS = ("/truth", "/belief", "/decision", "/event", "/episode")
+CLASSIFY_TOPICS = ("/truth", "/belief", "/decision", "/event", "/episode", "/visibility")
 EXPLAIN_TOPICS = ("/truth", "/belief", "/prediction", "/decision", "/event", "/episode")
 KINDS = ("collision", "timeout")
 COLLISION_CLASSES = ("belief_wrong", "short_gap_accepted", "stopped_in_lane", "driver_did_not_yield", "unknown")
@@ -318,6 +321,23 @@ def left_stop_line(history: EpisodeHistory) -> float | None:
     return history.truth[entered].t if entered is not None else None
 
 
+def out_of_sight(history: EpisodeHistory, car_id: str | None) -> tuple[str, str] | None:
+    """On an occluded junction, ("came_out_of_occlusion", detail) when the car the ego collided with
+    was out of its sight when it committed (analysis.metrics.commit_index); None otherwise."""
+    if not history.visibility or car_id is None:
+        return None
+    ego, _ = history.tracks
+    commit = commit_index(ego.s, ego.speed, ego.accel, history.ego_path.s_exit)
+    sight = sight_at(history, int(ego.step[commit]))
+    if sight is None or car_id in sight.seen:
+        return None
+    later = [step for step, v in sorted(history.visibility.items()) if step > ego.step[commit] and car_id in v.seen]
+    seen = f"first seen at t={history.truth_by_step[later[0]].t:.2f} s" if later else "never seen before the collision"
+    lanes = ", ".join(f"{lane} {d:.0f} m" for lane, d in sorted(sight.visible_distance.items()))
+    return ("came_out_of_occlusion",
+            f"{car_id} out of sight when the ego committed at t={ego.t[commit]:.2f} s (in sight: {lanes}); {seen}")
+
+
 def nearest_car(world: WorldState) -> str | None:
     ego = world.ego
     if not world.cars:
@@ -341,7 +361,7 @@ def classify(history: EpisodeHistory) -> Failure | None:
     ego = final.ego
     if outcome == "collision":
         car_id = event.other_id
-        cls, detail = collision_class(history, car_id, event.t)
+        cls, detail = out_of_sight(history, car_id) or collision_class(history, car_id, event.t)
         car = find(final.cars, car_id)
         kind = car.kind if car is not None else None
     else:

@@ -1,4 +1,4 @@
-"""Policies: TTC threshold, random, always-go, POMCP and POMCPOW, all behind one interface; any
+"""Policies: TTC threshold, random, always-go, creep-and-go, POMCP and POMCPOW, all behind one interface; any
 other by `package.module:Name` or an installed entry point (intersect.policies.registry)."""
 
 from __future__ import annotations
