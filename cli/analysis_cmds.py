@@ -88,8 +88,8 @@ def replan(
     from analysis.replan import replan as run_replan
     from intersect.config import parse_overrides
 
-    if repeats < 1:
-        fail(f"--repeats {repeats}: give at least 1")
+    if not 1 <= repeats <= 10_000:
+        fail(f"--repeats {repeats}: give 1 to 10000")
     if not (math.isfinite(at) and at >= 0):
         fail(f"--at {at}: give a time in seconds, 0 or more")
     if format not in ("table", "json"):

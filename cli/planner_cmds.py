@@ -21,8 +21,10 @@ def bench_planner(
     """Median and p95 planning latency from a fixed 6-track belief, after compilation."""
     if format not in ("table", "json"):
         fail(f"--format {format}: use table or json")
-    if queries < 1 or repeats < 1:
-        fail("--queries and --repeats must be at least 1")
+    if not 1 <= queries <= 100_000:
+        fail(f"--queries {queries}: give 1 to 100000 (planner.queries' range)")
+    if not 1 <= repeats <= 10_000:
+        fail(f"--repeats {repeats}: give 1 to 10000")
     if scenario not in ("right", "left"):
         fail(f"unknown scenario {scenario!r}: use right or left")
     if policy not in ("pomcp", "pomcpow"):

@@ -70,10 +70,10 @@ def bench_recording(
 
     if format not in ("table", "json"):
         fail(f"--format {format}: use table or json")
-    if episodes < 2:
-        fail(f"--episodes {episodes}: give at least 2 (the interval resamples episodes)")
-    if repeats < 1:
-        fail(f"--repeats {repeats}: give at least 1")
+    if not 2 <= episodes <= 10_000:
+        fail(f"--episodes {episodes}: give 2 to 10000 (the interval resamples episodes)")
+    if not 1 <= repeats <= 1_000:
+        fail(f"--repeats {repeats}: give 1 to 1000")
     config = EpisodeConfig(scenario=scenario, policy=policy).validate()  # type: ignore[arg-type]
     report = measure_overhead(config, episodes, seed, repeats)
     if format == "json":

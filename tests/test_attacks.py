@@ -169,3 +169,15 @@ def test_the_gymnasium_env_refuses_what_a_run_refuses(env: IntersectionEnv, call
 def test_a_numpy_integer_acceleration_is_a_number() -> None:
     assert checked_decision("p", Decision(np.int64(-2))).accel == -2.0  # type: ignore[arg-type]
     assert type(checked_decision("p", Decision(np.int64(-2))).accel) is float  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["bench", "planner", "--queries", str(10**9)], "--queries 1000000000: give 1 to 100000"),
+    (["bench", "planner", "--repeats", str(10**9)], "--repeats 1000000000: give 1 to 10000"),
+    (["bench", "recording", "--repeats", str(10**9)], "--repeats 1000000000: give 1 to 1000"),
+    (["bench", "recording", "--episodes", str(10**9)], "--episodes 1000000000: give 2 to 10000"),
+    (["replan", "{episode}", "--at", "1", "--repeats", str(10**9)], "--repeats 1000000000: give 1 to 10000"),
+])
+def test_numeric_options_are_bounded_up_front(ttc_run: Path, args: list[str], says: str) -> None:
+    code, lines = invoke([a.format(episode=ttc_run / "episodes" / "ep-00000.mcap") for a in args])
+    assert code == USER and len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], lines
