@@ -76,9 +76,13 @@ class Failure:
     ego_accel: float
     failure_class: str
     detail: str
+    driver_kind: str | None = None  # the collided car's true driver kind, in a world with a mix of kinds
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        if self.driver_kind is None:
+            del out["driver_kind"]  # one-kind worlds: the rows of before
+        return out
 
     @property
     def key(self) -> str:
@@ -338,13 +342,16 @@ def classify(history: EpisodeHistory) -> Failure | None:
     if outcome == "collision":
         car_id = event.other_id
         cls, detail = collision_class(history, car_id, event.t)
+        car = find(final.cars, car_id)
+        kind = car.kind if car is not None else None
     else:
         stood = stood_since(history)
         waiting = waiting_car(history, stood) if stood is not None else None
         car_id = waiting or nearest_car(final)
         cls, detail = timeout_class(ego, history.ego_path, left_stop_line(history), event.t, stood, waiting)
+        kind = None
     return Failure(run_of(history.path), history.episode_id, str(history.path), outcome, event.t, car_id, ego.s,
-                   ego.speed, ego.accel, cls, detail)
+                   ego.speed, ego.accel, cls, detail, kind)
 
 
 def failures(paths: list[Path], kind: str | None = None) -> list[Failure]:
