@@ -166,7 +166,7 @@ def test_other_bad_input(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         (["sweep", str(experiment), "--backend", "slurm"], "use local or ray"),
         (["sweep", str(experiment), "--points", "nothing*"], "matches no point"),
         (["sweep", str(experiment), "--out", str(out), "--resume", "--episodes", "2"], "not 2"),
-        (["report", str(tmp_path)], "holds no run"),
+        (["report", str(tmp_path), "--out", str(tmp_path / "R.md")], "holds no run"),
     ]
     for args, words in cases:
         result = runner.invoke(app, args)
