@@ -142,7 +142,7 @@ class BeliefConfig:
     # does (a car braking at 4 m/s^2 from 10 m/s is "predicted" 20 m behind where it stops, 3.75 s
     # on). The IMM filter itself stays linear. False = the paper's linear CV/CA model.
     no_reversing: bool = False
-    # Beyond the paper: the belief over each driver's kind (intersect.kinds, docs/drivers.md), kept
+    # Beyond the paper: the belief over each driver's kind (intersect.policies.kinds, docs/drivers.md), kept
     # while the world's mix has drivers of another kind than yielding; prior: world.kinds' shares.
     # Bayes on each car's measured acceleration against what each kind would do given the ego.
     kind_sigma_a: float = 1.0  # m/s^2: spread of a driver's acceleration about its kind's model

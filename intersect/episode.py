@@ -18,8 +18,8 @@ import numpy as np
 from intersect.belief import BeliefTracker, PredictionError, PredictionLedger, predict_tracks
 from intersect.config import EpisodeConfig, to_dict
 from intersect.geometry import EgoPath
-from intersect.kinds import KindTracker
 from intersect.policies import Decision, Policy, make_policy
+from intersect.policies.kinds import KindTracker
 from intersect.policies.registry import settle
 from intersect.seeds import EpisodeSeeds
 from intersect.sensor import Sensor

@@ -84,7 +84,7 @@ class Track:
     length: float
     width: float
     age: int = 0  # updates since the track started
-    # Pr(kind) per config.KINDS, the belief over the driver's kind (intersect.kinds); None where the
+    # Pr(kind) per config.KINDS, the belief over the driver's kind (intersect.policies.kinds); None where the
     # world has one kind only (every driver yields)
     kinds: np.ndarray | None = None
 

@@ -17,9 +17,9 @@ from cli.main import app
 from intersect.config import KINDS, EpisodeConfig, with_overrides
 from intersect.episode import run_episode
 from intersect.geometry import EgoPath
-from intersect.kinds import KindTracker, bayes_step, kind_likelihoods
 from intersect.network import routes_xml
 from intersect.planner.synthetic import car_track, ego_at, turn_path
+from intersect.policies.kinds import KindTracker, bayes_step, kind_likelihoods
 from intersect.policies.pomcpow import plan
 from intersect.state import Belief, Measurement, Observation
 from intersect.world import SumoWorld

@@ -464,7 +464,7 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
 @njit(cache=True)
 def kind_accelerations(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> np.ndarray:
     """(cars, 3): each car's acceleration `drive` would choose as a yielding and as a blind driver
-    (the belief over kinds, intersect.kinds; give a scene without noise), and whether the two kinds
+    (the belief over kinds, intersect.policies.kinds; give a scene without noise), and whether the two kinds
     are told apart by it (1.0) or not (0.0): only while the ego is on the junction and would still
     be in the car's lane when the car, going on, reached its path (a driver that would arrive after
     the ego has left has nothing to yield to, and SUMO's drivers then go on, whatever the ego's body

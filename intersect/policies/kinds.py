@@ -1,4 +1,6 @@
-"""The belief over each driver's kind (beyond the paper; docs/drivers.md).
+"""The belief over each driver's kind (beyond the paper; docs/drivers.md). It lives beside the
+policies because its model of each kind is the `pomcpow` planner's (the layers: intersect.planner
+below, the episode loop above).
 
 Which driver yields to the ego is an internal state the sensor does not see (the paper's premise,
 Section III). Each track carries Pr(kind) over config.KINDS, its prior the world's configured mix
