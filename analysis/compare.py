@@ -19,6 +19,7 @@ from typing import Any
 import polars as pl
 
 from analysis.statistics import t95
+from intersect.config import dotted
 from recordings.format.run import RunDirectory
 
 DIFF_METRICS = ("time_to_cross", "braking_time", "waiting_time", "duration", "braking_near", "traffic_max_decel")
@@ -165,21 +166,11 @@ def same_traffic(run_a: Path, run_b: Path) -> None:
     traffic): not one directory twice, and no `world` field different (its density, say)."""
     if Path(run_a).resolve() == Path(run_b).resolve():
         raise CompareError(f"{run_a} and {run_b} are the same run: compare two different runs")
-    world_a, world_b = (_flat(RunDirectory(Path(r)).manifest()["config"].get("world", {})) for r in (run_a, run_b))
+    world_a, world_b = (dotted(RunDirectory(Path(r)).manifest()["config"].get("world", {})) for r in (run_a, run_b))
     for key in sorted(set(world_a) | set(world_b)):
         if world_a.get(key) != world_b.get(key):
             raise CompareError(f"{run_a} and {run_b} were not run on the same traffic: world.{key} is "
                                f"{world_a.get(key)!r} in A and {world_b.get(key)!r} in B; compare runs of one world")
-
-
-def _flat(section: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in section.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 def compare_runs(run_a: Path, run_b: Path) -> Comparison:

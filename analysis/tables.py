@@ -116,9 +116,21 @@ def _cell(row: dict[str, Any], key: str, percent: bool, intervals: bool) -> str:
     return text
 
 
+PLAIN_GROUPS = 3  # policy, scenario, density: beyond them (configuration fields split out) room runs short
+
+
+def shared_keys(rows: list[dict[str, Any]]) -> list[str]:
+    """The group keys every row shares, when the rows are split by more keys than PLAIN_GROUPS (the
+    table then names them once, in its title, to keep the splitting fields and the metrics legible)."""
+    keys = group_keys(rows[0])
+    if len(keys) <= PLAIN_GROUPS:
+        return []
+    return [k for k in keys if len({str(r[k]) for r in rows}) == 1]
+
+
 def terminal_rows(rows: list[dict[str, Any]], columns: Sequence[str],
                   intervals: bool) -> tuple[list[str], list[list[str]]]:
-    keys = group_keys(rows[0])
+    keys = [k for k in group_keys(rows[0]) if k not in shared_keys(rows)]
     header = keys + ["N"] + [COLUMNS[c][0] for c in columns]
     body = [[str(r[k]) for k in keys] + [str(r["episodes"])]
             + [_cell(r, COLUMNS[c][1], COLUMNS[c][2], intervals) for c in columns] for r in rows]
@@ -157,10 +169,13 @@ def render(rows: list[dict[str, Any]], fmt: str, columns: Sequence[str] | None =
     else:
         header, body = terminal_rows(rows, columns or PAPER_COLUMNS, intervals=wide)
         title = "Metrics (95% intervals)" if wide else "Metrics (means; --wide for 95% intervals)"
+        shared = ", ".join(f"{k} {rows[0][k]}" for k in shared_keys(rows))
+        title += f"\n{shared}" if shared else ""
     old = wide and columns is None
     table = Table(title=title) if old else Table(title=title, box=box.HEAVY_HEAD, show_edge=False, pad_edge=False)
+    groups = header.index("N") if "N" in header else PLAIN_GROUPS  # the group columns, left-justified
     for i, h in enumerate(header):
-        table.add_column(h, overflow="ellipsis" if old else "fold", justify="left" if old or i < 3 else "right")
+        table.add_column(h, overflow="ellipsis" if old else "fold", justify="left" if old or i < groups else "right")
     for row in body:
         table.add_row(*row)
     console = Console(file=io.StringIO(), width=WIDE_WIDTH if wide else (width or terminal_width()),

@@ -119,7 +119,7 @@ def test_bench_recording_reports_both_measures_and_the_file_sizes() -> None:
 
 def test_bench_recording_rejects_too_few_episodes() -> None:
     result = runner.invoke(app, ["bench", "recording", "--episodes", "1"])
-    assert result.exit_code == 2 and "at least 2" in result.stderr
+    assert result.exit_code == 2 and "give 2 to 10000" in result.stderr
 
 
 def test_a_config_file_keeps_its_policy_and_scenario(tmp_path: Path) -> None:

@@ -17,9 +17,8 @@ import math
 import numpy as np
 
 from intersect.config import EpisodeConfig
-from intersect.geometry import EgoPath
 from intersect.policies.base import Decision
-from intersect.policies.ttc import idm_accel, leader_on_path, time_to_line
+from intersect.policies.ttc import TTCPolicy, idm_accel, leader_on_path, time_to_line
 from intersect.sight import edge_phantoms
 from intersect.state import Belief, EgoState, Measurement, Observation, Visibility
 
@@ -48,25 +47,16 @@ def kept_tracks(belief: Belief, observation: Observation) -> tuple[Measurement, 
     return tuple(out)
 
 
-class CreepPolicy:
+class CreepPolicy(TTCPolicy):
+    """The TTC rule's state and crossing phase, with a creeping phase before it."""
+
     def __init__(self, config: EpisodeConfig) -> None:
-        self.cfg = config.ttc
+        super().__init__(config)
         self.occ = config.occlusion
-        self.period = config.ttc.period
-        self.v0 = config.world.ego_max_speed
         self.lane_width = config.world.lane_width
         self.speed_limit = config.world.speed_limit
         self.car_size = (config.world.idm.length, config.world.idm.width)
         self.needed_view = config.world.speed_limit * (config.ttc.threshold + config.occlusion.view_margin)
-        self.accel_bounds = (min(config.actions), max(config.actions))
-        self.path: EgoPath | None = None
-        self.crossing = False
-        self.clear_count = 0
-
-    def reset(self, path: EgoPath, rng: np.random.Generator) -> None:
-        self.path = path
-        self.crossing = False
-        self.clear_count = 0
 
     def view_ok(self, visibility: Visibility | None) -> bool:
         """Whether every lane is in sight as far as the TTC rule needs (always, on an open junction)."""
