@@ -12,16 +12,18 @@ import functools
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
-from types import FrameType
 from typing import Any, TypeVar
 
 import typer
 from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer 0.29 vendors click
 from typer.core import TyperGroup
 
+from cli import startup
+from intersect import interrupts
 from intersect.config import ConfigError
 from recordings.format.mcap_reader import RecordingError
 from recordings.format.run import RunError
@@ -60,7 +62,9 @@ def user_errors() -> Iterator[None]:
              "finish with the same command and --resume", ENVIRONMENT_EXIT)
     except OSError as err:
         fail(environment_message(err), ENVIRONMENT_EXIT)
-    except (typer.Exit, typer.Abort, ClickException, KeyboardInterrupt, SystemExit):
+    except KeyboardInterrupt:
+        fail("interrupted", INTERRUPTED_EXIT)
+    except (typer.Exit, typer.Abort, ClickException, SystemExit):
         raise
     except Exception as err:  # noqa: BLE001 - a bug: one line unless asked for the traceback
         if os.environ.get("INTERSECT_DEBUG"):
@@ -68,18 +72,23 @@ def user_errors() -> Iterator[None]:
         fail(f"unexpected {type(err).__name__}: {err} (set INTERSECT_DEBUG=1 for the traceback)", ENVIRONMENT_EXIT)
 
 
-def _interrupt(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
-
-
 @contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM handled as Ctrl-C for the body's life (the workers stopped, the run left resumable)."""
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+def interruptible() -> Iterator[None]:
+    """Ctrl-C and SIGTERM alike raise KeyboardInterrupt for the command's life, never inside a
+    compiled planner decision (`intersect.interrupts`): the command stops its workers and leaves a
+    run that --resume finishes. Afterwards the program exits at once on a signal; the app run inside
+    another process gets that process's handlers back."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {signum: signal.getsignal(signum) for signum in interrupts.SIGNALS}
+    interrupts.install()
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if not startup.guard_exit():
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
 
 
 def guarded(fn: Callable[..., T]) -> Callable[..., T]:
@@ -99,7 +108,8 @@ class OneLineGroup(TyperGroup):
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
              complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
         try:
-            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            with interruptible():
+                code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except NoArgsIsHelpError as err:
             err.show()  # no arguments at all: the help, as before
             code = err.exit_code
@@ -108,6 +118,7 @@ class OneLineGroup(TyperGroup):
             say(f"{command}{err.format_message()}")
             code = err.exit_code
         except typer.Abort:
+            say("interrupted")
             code = INTERRUPTED_EXIT
         if not standalone_mode:
             return code

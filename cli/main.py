@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
-import json
-import sys
-import warnings
-from pathlib import Path
-from typing import Annotated, Any
+from cli.startup import guard_startup
 
-import typer
+guard_startup(__name__)  # before the heavy imports: a signal while they load is one line, exit 130
+
+import json  # noqa: E402
+import sys  # noqa: E402
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Annotated, Any  # noqa: E402
+
+import typer  # noqa: E402
 
 warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
-from cli.errors import INTERRUPTED_EXIT, OneLineGroup, fail, guarded, sigterm_as_interrupt  # noqa: E402
+from cli.errors import INTERRUPTED_EXIT, OneLineGroup, fail, guarded  # noqa: E402
 from intersect.config import (  # noqa: E402
     POLICIES,
     SCENARIOS,
@@ -89,22 +93,29 @@ def run(
     check_run_options(episodes, workers, seed)
     missing_parents(out)
     check_run_dir(RunDirectory(out), cfg, seed, episodes, resume)  # refusals first: no lock file written
-    with sigterm_as_interrupt(), exclusive(out):
+    with exclusive(out):
         run_dir = RunDirectory(out)
         resuming = check_run_dir(run_dir, cfg, seed, episodes, resume, locked=True)  # again: no one else writes now
-        planned, rrd = open_run(run_dir, cfg, seed, episodes, rrd)
         try:
+            planned, rrd = open_run(run_dir, cfg, seed, episodes, rrd)
             _run_with_progress(cfg, out, planned, workers, quiet, rrd)
         except KeyboardInterrupt:
-            run_dir.remove_partials()
-            left = len(run_dir.missing())
-            fail(f"interrupted: {episodes - left} of {episodes} episodes are finished; finish with the same "
-                 "command and --resume", INTERRUPTED_EXIT)
+            _interrupted(run_dir, episodes)
         except Exception:
             if not resuming:
                 run_dir.discard_if_unstarted()  # a policy that fails at once: the corrected command must not be refused
             raise
     _print_metrics([out], "table", ["policy", "scenario", "density"])
+
+
+def _interrupted(run_dir: RunDirectory, episodes: int) -> None:
+    """Ctrl-C or SIGTERM during a run: its partial files go, and the one line says how to finish it."""
+    run_dir.remove_partials()
+    if not run_dir.exists():
+        fail("interrupted before the run began: nothing was written; run the command again", INTERRUPTED_EXIT)
+    left = len(run_dir.missing())
+    fail(f"interrupted: {episodes - left} of {episodes} episodes are finished; finish with the same "
+         "command and --resume", INTERRUPTED_EXIT)
 
 
 def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: int, quiet: bool,

@@ -12,7 +12,7 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.errors import INTERRUPTED_EXIT, fail, guarded, sigterm_as_interrupt
+from cli.errors import INTERRUPTED_EXIT, fail, guarded
 
 OUTCOMES = ("success", "collision", "timeout")
 
@@ -95,7 +95,7 @@ def sweep(
     if resume and not (root / sw.SWEEP_FILE).exists():
         fail(f"--resume: {root} holds no sweep to finish (no {sw.SWEEP_FILE}): run without --resume")
     sw.check_sweep_dir(exp, root, chosen, resume)  # refusals first: they write nothing, not even a lock
-    with sigterm_as_interrupt(), exclusive(root), ExitStack() as point_locks:
+    with exclusive(root), ExitStack() as point_locks:
         todo = sw.prepare(exp, root, chosen, resume, point_locks)
         _sweep(sw, exp, root, chosen, todo, SweepArgs(experiment, backend, workers, address, episodes, points, quiet,
                                                        allow_remote))

@@ -9,6 +9,7 @@ import numpy as np
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
+from intersect.interrupts import compiled_decision
 from intersect.planner.budget import Budget
 from intersect.planner.model import model_of, root_belief_of
 from intersect.planner.pomcp_search import SearchTree, run_search
@@ -18,6 +19,7 @@ from intersect.state import Belief, Observation
 SEED_BOUND = 2**32  # numba's generator (pomcpow's) takes a 32-bit seed; pomcp's seeds keep the same range
 
 
+@compiled_decision
 def search_tree(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
                 queries: int | None = None) -> SearchTree:
     """The whole tree POMCP builds from this belief (for tests and analysis)."""

@@ -8,6 +8,7 @@ import numpy as np
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
+from intersect.interrupts import compiled_decision
 from intersect.planner.budget import Budget
 from intersect.planner.pomcpow_search import RootEstimate, rest_and_cruise, root_estimate, search
 from intersect.planner.traffic import CAR_SIZE, Scene, belief_lane_states, scene_of, time_to_path
@@ -23,6 +24,7 @@ def root_of(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
     return search_belief(belief, path, config, seed, queries)[0]
 
 
+@compiled_decision
 def search_belief(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
                   queries: int | None = None) -> tuple[RootEstimate, Scene, np.ndarray]:
     """The root estimate, the decision's scene and the belief's along-lane means."""
@@ -38,6 +40,7 @@ def search_belief(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: in
     return root_estimate(tree, scene, float(belief.ego.speed), rest, cruise), scene, means
 
 
+@compiled_decision
 def entry_time(scene: Scene, means: np.ndarray, ego_s: float) -> float:
     """The courtesy rule's measure: the least time of a car whose lane the ego's path enters to
     the line through the ego's front, at the belief's mean position and speed (a car already

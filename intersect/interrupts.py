@@ -1,0 +1,78 @@
+"""Ctrl-C and SIGTERM as a KeyboardInterrupt, never inside compiled code.
+
+A Python signal handler runs whenever the interpreter next executes bytecode, and a compiled
+(numba) search does call back into Python: to build the namedtuples it returns. An exception raised
+there unwinds through code that does not expect one and can crash the process. So while a planner
+decides (`compiled_decision`), a signal only sets a flag; the KeyboardInterrupt is raised the
+moment the decision returns, between decisions, where every caller is ready for it. Outside a
+decision the handler raises at once, as Python's own does.
+"""
+
+from __future__ import annotations
+
+import functools
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from types import FrameType
+from typing import ParamSpec, TypeVar
+
+P = ParamSpec("P")
+T = TypeVar("T")
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _State:
+    depth = 0  # nested compiled decisions now running
+    pending: int | None = None  # the signal that arrived during one
+
+
+def on_signal(signum: int, frame: FrameType | None) -> None:
+    """The handler: defer inside a compiled decision, raise outside one."""
+    if _State.depth:
+        _State.pending = signum
+        return
+    _State.pending = None
+    raise KeyboardInterrupt
+
+
+def install() -> None:
+    """Handle Ctrl-C and SIGTERM alike for the rest of the process (main thread only)."""
+    for signum in SIGNALS:
+        signal.signal(signum, on_signal)
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """The body runs deaf to Ctrl-C and SIGTERM; one that arrived is raised when it returns. Where
+    nobody installed the handler, Ctrl-C's (Python's default) is replaced for the body's life."""
+    swapped = _in_main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    if swapped:
+        signal.signal(signal.SIGINT, on_signal)
+    _State.depth += 1
+    try:
+        yield
+    finally:
+        _State.depth -= 1
+        if swapped:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+    if not _State.depth and _State.pending is not None:
+        _State.pending = None
+        raise KeyboardInterrupt
+
+
+def compiled_decision(fn: Callable[P, T]) -> Callable[P, T]:
+    """Decorate a function that runs compiled code: it is never interrupted midway."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> T:
+        with deferred():
+            return fn(*args, **kwargs)
+        raise AssertionError("unreachable")
+
+    return wrapper
