@@ -131,3 +131,22 @@ def outcomes(run: Path) -> list[dict[str, object]]:
     return [json.loads(json.dumps({"episode": h.episode_id, "outcome": h.result.outcome, "t_end": h.result.t_end,
                                    "accels": [d.accel for d in h.decisions]}))
             for h in map(read_history, sorted((run / "episodes").glob("*.mcap")))]
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3])
+def test_sigterm_while_a_huge_manifest_is_written_leaves_nothing_half_written(tmp_path: Path, delay: float) -> None:
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "cli.main", "run", "--policy", "ttc", "--episodes", "1000000", "--out", str(out),
+               "--quiet", "--no-rrd"]  # a manifest of ~110 MB: seconds to write
+    process = subprocess.Popen(command, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    after(process, lambda: any(tmp_path.glob("run/.manifest.json.*")), delay)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert process.returncode == 130 and len(lines) == 1 and lines[0].startswith("error: interrupted"), stderr
+    left = sorted(p.name for p in tmp_path.rglob("*"))
+    if (out / "manifest.json").exists():  # the signal came after the rename: a whole manifest
+        assert len(json.loads((out / "manifest.json").read_text())["episodes"]) == 1_000_000
+        assert "--resume" in lines[0]
+    else:
+        assert left == [] and "nothing was written" in lines[0], left
