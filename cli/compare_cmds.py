@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from cli.errors import fail, guarded
+from cli.errors import check_output_file, fail, guarded
 
 
 def compare(
@@ -51,20 +51,32 @@ def browse(
     from analysis.browse import COLUMNS, BrowseError, dataset_names, episode_table, label, metrics_of, select
     from recordings.rerun.catalog import RANK, CatalogEpisode, serve, wait_forever
     from recordings.rerun.properties import recording_id
+    from recordings.rerun.rrd_reader import damage
     from recordings.rerun.viewer import ViewerError, open_url, rrd_for, screenshot_url
 
+    if screenshot is not None:
+        check_output_file("--screenshot", screenshot)
     runs: dict[str, list[CatalogEpisode]] = {}
+    skipped = 0
     try:
         for name, run in zip(dataset_names(dirs), dirs, strict=True):
             table = select(episode_table(run), where, sort)
-            runs[name] = [CatalogEpisode(rrd_for(row["file"]), recording_id(row["episode_id"], row["seed"]),
-                                         {RANK: rank, **metrics_of(row)})
-                          for rank, row in enumerate(table.iter_rows(named=True))]
+            runs[name] = []
+            for rank, row in enumerate(table.iter_rows(named=True)):
+                rrd = rrd_for(row["file"])
+                if (problem := damage(rrd)) is not None:
+                    print(f"warning: {rrd}: {problem}: skipped (re-record the episode, or delete the .rrd to "
+                          "view it rebuilt from its .mcap)", file=sys.stderr)
+                    skipped += 1
+                    continue
+                runs[name].append(CatalogEpisode(rrd, recording_id(row["episode_id"], row["seed"]),
+                                                 {RANK: rank, **metrics_of(row)}))
     except BrowseError as err:
         fail(str(err))
     runs = {name: episodes for name, episodes in runs.items() if episodes}
     if not runs:
-        fail(f"no episode of {', '.join(map(str, dirs))} matches --where {where!r}")
+        why = f"every matching episode's .rrd is damaged ({skipped})" if skipped else f"none matches --where {where!r}"
+        fail(f"no episode of {', '.join(map(str, dirs))} to show: {why}")
     try:
         with serve(runs, preview, {c: label(c) for c in COLUMNS}) as catalog:
             first = next(iter(catalog.datasets.values()))

@@ -16,6 +16,7 @@ import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
@@ -48,6 +49,18 @@ def environment_message(err: OSError) -> str:
     where = f"{err.filename}: " if err.filename else ""
     reason = err.strerror or str(err) or type(err).__name__
     return f"{where}{reason}"
+
+
+def check_output_file(option: str, path: Path) -> None:
+    """Refuse, before any work, an output file that cannot be written where it is asked for: a
+    directory, or a path running through a regular file."""
+    if path.is_dir():
+        fail(f"{option} {path} is a directory: give a file path")
+    for parent in path.parents:
+        if parent.is_dir():
+            return
+        if parent.exists() or parent.is_symlink():
+            fail(f"{option} {path}: {parent} is a file, not a directory: give a path in a directory")
 
 
 @contextmanager

@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from cli.errors import fail, guarded
+from cli.errors import check_output_file, fail, guarded
 from cli.groups import bench_group
 
 
@@ -33,8 +33,13 @@ def view(
     if len(episodes) > 2:
         fail(f"{len(episodes)} episodes given: view takes one, or two of the same seed")
     episode, ghost = episodes[0], (episodes[1] if len(episodes) == 2 else None)
-    if at is not None and not (math.isfinite(at) and at >= 0):
-        fail(f"--at {at}: give a time in seconds, 0 or more")
+    from intersect.limits import LIMITS
+
+    longest = LIMITS["world.timeout"].high  # no episode lasts longer
+    if at is not None and not (math.isfinite(at) and 0 <= at <= longest):
+        fail(f"--at {at}: give a time in seconds from 0 to {longest:g} (the longest episode)")
+    if screenshot is not None:
+        check_output_file("--screenshot", screenshot)
     if allow_remote and screenshot is not None:
         fail("--allow-remote is for the windowed viewer; --screenshot never listens beyond 127.0.0.1")
     try:

@@ -46,10 +46,10 @@ def _key(path: Path) -> str:
     return f"{path.stem}-{st.st_size}-{st.st_mtime_ns}"
 
 
-def ghost_rrd(rrd_a: Path, episode_b: str | Path) -> Path:
-    """The .rrd of A (`rrd_a`, beside its .mcap) with B's ego as a ghost; refused when the two
-    episodes do not share their seed."""
-    mcap_a, mcap_b = mcap_of(rrd_a), mcap_of(episode_b)
+def ghost_rrd(rrd_a: Path, episode_b: str | Path, mcap_a: Path | None = None) -> Path:
+    """The .rrd of A (`rrd_a`, beside its .mcap unless `mcap_a` is given) with B's ego as a ghost;
+    refused when the two episodes do not share their seed."""
+    mcap_a, mcap_b = mcap_of(rrd_a) if mcap_a is None else mcap_a, mcap_of(episode_b)
     target = cache_dir() / "ghost" / f"{_key(mcap_a)}+{_key(mcap_b)}-{_key(Path(rrd_a))}.rrd"
     if target.is_file():
         return target

@@ -82,6 +82,19 @@ def verify_rrd(path: str | Path) -> None:
                              "episode, or rebuild it from its .mcap")
 
 
+def damage(path: str | Path) -> str | None:
+    """What is wrong with an .rrd at a glance (no decoding: an empty, cut or foreign file lacks the
+    footer every finished recording ends with), or None when it looks whole."""
+    from recordings.rerun.private_api import rrd_is_whole
+
+    path = Path(path)
+    try:
+        whole = rrd_is_whole(path)
+    except OSError as err:
+        return f"unreadable ({err.strerror or err})"
+    return None if whole else "not a whole Rerun recording (empty, cut short, or not an .rrd)"
+
+
 def verify_reason(text: str) -> str:
     """The one line of `rerun rrd verify`'s output that says what is wrong (a panic's message, or
     the last line)."""

@@ -90,14 +90,14 @@ def _connect(port: int, process: subprocess.Popen[bytes], kind: str = "headless 
             time.sleep(0.2)
 
 
-def _wait_loaded(client) -> None:  # noqa: ANN001 - experimental type
+def _wait_loaded(client, rrd: Path) -> None:  # noqa: ANN001 - experimental type
     deadline = time.monotonic() + LOAD_TIMEOUT
     while True:
         state = client.get_state()
         if not state.loading and state.recordings and state.views:
             return
         if time.monotonic() > deadline:
-            raise ViewerError("the viewer did not finish loading the recording")
+            raise ViewerError(f"the viewer did not finish loading {rrd} in {LOAD_TIMEOUT:g} s")
         time.sleep(0.1)
 
 
@@ -137,11 +137,11 @@ def view_reports(client: Any) -> dict[str, list[str]]:
 def screenshot(episode: str | Path, at: float, size: str = "1600x900", ghost: str | Path | None = None) -> Screenshot:
     """Render the episode at `at` seconds of simulation time in a headless viewer (with `ghost`:
     the second episode's ego drawn in the first's scene, recordings.rerun.ghost)."""
-    rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
+    rrd = viewable_rrd(episode, ghost)
     with headless_viewer(size) as client:
         started = time.monotonic()
         client.open(str(rrd))
-        _wait_loaded(client)
+        _wait_loaded(client, rrd)
         client.set_time("sim_time", duration=float(at), play_state="paused")
         settle(client, started)  # also: the first frame after a time change can still show the old time
         png = client.take_screenshot()
@@ -162,10 +162,25 @@ def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0
         return png, len(client.get_state().recordings)
 
 
-def ghost_rrd_for(episode: str | Path, ghost: str | Path) -> Path:
-    from recordings.rerun.ghost import ghost_rrd
+def viewable_rrd(episode: str | Path, ghost: str | Path | None = None) -> Path:
+    """The .rrd the viewer opens, checked first: a damaged file is refused, naming it, before any
+    viewer starts (the viewer itself would only wait for it)."""
+    from recordings.rerun.rrd_reader import damage, verify_rrd
 
-    return ghost_rrd(rrd_for(episode), ghost)
+    rrd = rrd_for(episode)
+    if (problem := damage(rrd)) is not None:
+        raise RecordingError(f"{rrd}: damaged Rerun recording ({problem}): re-record the episode, or delete the "
+                             ".rrd to view it rebuilt from its .mcap")
+    verify_rrd(rrd)
+    return (rrd if ghost is None else ghost_rrd_for(episode, ghost, rrd)).resolve()
+
+
+def ghost_rrd_for(episode: str | Path, ghost: str | Path, rrd: Path | None = None) -> Path:
+    """A's .rrd (given, or found) with B's ego as a ghost; A's .mcap is the one beside the episode
+    given, also when its .rrd was rebuilt into the cache (a --no-rrd run)."""
+    from recordings.rerun.ghost import ghost_rrd, mcap_of
+
+    return ghost_rrd(rrd_for(episode) if rrd is None else rrd, ghost, mcap_of(episode))
 
 
 def _stop(process: subprocess.Popen[bytes]) -> None:
@@ -204,12 +219,12 @@ def open_viewer(episode: str | Path, at: float | None = None, host: str = LOOPBA
     """Open the episode (with `ghost`'s ego riding along, if given) in a Rerun viewer (a window;
     `headless` for tests) whose server listens on `host` only, at `at` seconds if given; returns
     the viewer's pid. The viewer runs on after this process exits, as `rerun FILE` does."""
-    rrd = (rrd_for(episode) if ghost is None else ghost_rrd_for(episode, ghost)).resolve()
+    rrd = viewable_rrd(episode, ghost)
     client, process = spawn_viewer(host, headless)
     try:
         client.open(str(rrd))
         if at is not None:
-            _wait_loaded(client)
+            _wait_loaded(client, rrd)
             client.set_time("sim_time", duration=float(at), play_state="paused")
     except Exception as err:  # noqa: BLE001 - no display, no GPU: say so in one line
         _stop(process)
