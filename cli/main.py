@@ -185,14 +185,19 @@ def show_config() -> None:
 def show_policies() -> None:
     """List the policies `--policy` takes by name: built in, and installed (entry points of the group
     `intersect.policies`); any other as package.module:Name (docs/policies.md)."""
-    from intersect.policies.registry import BUNDLED, ENTRY_POINT_GROUP, installed
+    from intersect.policies.registry import BUNDLED, ENTRY_POINT_GROUP, installed, shadowed
 
     for name in POLICIES:
         print(f"{name:<12} built in")
     for name, target in BUNDLED.items():
         print(f"{name:<12} built in ({target}: a Gymnasium agent's decisions, through intersect.env)")
+    hidden = shadowed()
     for name, target in sorted(installed().items()):
-        print(f"{name:<12} installed ({target})")
+        if name not in hidden:
+            print(f"{name:<12} installed ({target})")
+    for name, target in sorted(hidden.items()):
+        print(f"warning: the installed policy {name!r} ({target}) is ignored: {name} is a built-in policy's name "
+              f"(run it as --policy {target})", file=sys.stderr)
     if not installed():
         print(f"(no installed policy: a package adds one with an entry point in the group {ENTRY_POINT_GROUP})")
 

@@ -26,10 +26,12 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 class _State:
     depth = 0  # nested compiled decisions now running
     pending: int | None = None  # the signal that arrived during one
+    received: int | None = None  # the last signal this handler answered
 
 
 def on_signal(signum: int, frame: FrameType | None) -> None:
     """The handler: defer inside a compiled decision, raise outside one."""
+    _State.received = signum
     if _State.depth:
         _State.pending = signum
         return
@@ -37,8 +39,15 @@ def on_signal(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
+def signalled() -> bool:
+    """Whether Ctrl-C or SIGTERM reached this handler: a KeyboardInterrupt is then the user's, not
+    one that some code raised itself."""
+    return _State.received is not None
+
+
 def install() -> None:
-    """Handle Ctrl-C and SIGTERM alike for the rest of the process (main thread only)."""
+    """Handle Ctrl-C and SIGTERM alike from now on (main thread only)."""
+    _State.received = _State.pending = None
     for signum in SIGNALS:
         signal.signal(signum, on_signal)
 

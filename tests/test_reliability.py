@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import io
+import json
 import os
 import shutil
 from pathlib import Path
@@ -138,3 +139,125 @@ def test_view_a_b_where_a_is_a_no_rrd_episode(ttc_run: Path, no_rrd_run: Path, t
     assert code == 0, lines
     assert "0 with reports" in stdout
     assert Image.open(io.BytesIO(out.read_bytes())).size == (1600, 900)
+
+
+# --- plugin policies -------------------------------------------------------------------------------
+
+POLICY = '''
+import time
+from intersect.policies.base import Decision
+{prelude}
+class Policy:
+    period = 0.1
+    def __init__(self, config):
+        {init}
+    def reset(self, path, rng):
+        pass
+    def decide(self, belief, observation):
+        {decide}
+        return Decision(0.5, {info})
+'''
+
+
+def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, module: str, prelude: str = "", init: str = "pass",
+           decide: str = "pass", info: str = "{}") -> str:
+    (tmp_path / f"{module}.py").write_text(POLICY.format(prelude=prelude, init=init, decide=decide, info=info))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return f"{module}:Policy"
+
+
+PLUGIN_QUICK = ["--episodes", "1", "--set", "world.warmup=2", "--set", "world.timeout=3", "--quiet", "--no-rrd"]
+IMPORT_FAULTS = {
+    "exit": ("import sys\nsys.exit(3)", "importing plugin_exit called sys.exit(3)"),
+    "interrupt": ("raise KeyboardInterrupt", "importing plugin_interrupt raised KeyboardInterrupt"),
+    "base": ("class Boom(BaseException):\n    pass\nraise Boom('no')", "importing plugin_base raised Boom: no"),
+}
+
+
+@pytest.mark.parametrize("fault", sorted(IMPORT_FAULTS))
+def test_a_plugin_that_exits_or_raises_a_base_exception_on_import_is_one_line(
+        fault: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    prelude, expected = IMPORT_FAULTS[fault]
+    name = plugin(tmp_path, monkeypatch, f"plugin_{fault}", prelude=prelude)
+    out = tmp_path / "run"
+    code, lines, _ = invoke(["run", "--policy", name, "--out", str(out), *PLUGIN_QUICK])
+    line = one_error(lines)
+    assert code == 2 and line.startswith(f"error: policy '{name}'") and expected in line, line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("where", ["init", "decide"])
+def test_a_plugin_that_exits_while_running_is_one_line_and_leaves_no_run(where: str, tmp_path: Path,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    name = plugin(tmp_path, monkeypatch, f"plugin_exit_in_{where}", prelude="import sys", **{where: "sys.exit(4)"})
+    out = tmp_path / "run"
+    code, lines, _ = invoke(["run", "--policy", name, "--out", str(out), *PLUGIN_QUICK])
+    line = one_error(lines)
+    assert code == 2 and line.startswith(f"error: policy '{name}'") and "called sys.exit(4)" in line, line
+    assert not (out / "manifest.json").exists()  # the corrected command is not refused
+
+
+def test_non_json_info_is_refused_naming_the_policy(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    name = plugin(tmp_path, monkeypatch, "plugin_info", info="{'when': time}")
+    out = tmp_path / "run"
+    code, lines, _ = invoke(["run", "--policy", name, "--out", str(out), *PLUGIN_QUICK])
+    line = one_error(lines)
+    assert code == 2 and line.startswith(f"error: policy '{name}': decide() returned info that a recording cannot "
+                                         "hold"), line
+    assert "unexpected" not in line and not (out / "manifest.json").exists()
+
+
+def test_a_plugin_that_prints_does_not_corrupt_json_on_stdout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    name = plugin(tmp_path, monkeypatch, "plugin_prints", prelude="print('importing')", init="print('built')",
+                  decide="print('deciding')", info="{'count': 1}")
+    out = tmp_path / "run"
+    code, lines, _ = invoke(["run", "--policy", name, "--out", str(out), *PLUGIN_QUICK])
+    assert code == 0, lines
+    result = CliRunner().invoke(app, ["reproduce", str(out / "episodes" / "ep-00000.mcap"), "--format", "json"])
+    assert result.exit_code == 0, result.stderr
+    records = [json.loads(line) for line in result.stdout.splitlines()]  # nothing but JSON
+    assert len(records) == 1 and records[0]["identical"] is True
+    assert "deciding" in result.stderr and "deciding" not in result.stdout
+
+
+def test_a_decide_timeout_ends_a_hung_decide_naming_the_policy(tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    name = plugin(tmp_path, monkeypatch, "plugin_hangs", decide="time.sleep(600)")
+    out = tmp_path / "run"
+    code, lines, _ = invoke(["run", "--policy", name, "--out", str(out), "--set", "policy_config.decide_timeout=0.2",
+                             *PLUGIN_QUICK])
+    line = one_error(lines)
+    assert code == 2 and line == (f"error: policy '{name}': decide() took longer than policy_config.decide_timeout "
+                                  "= 0.2 s"), line
+    for bad, why in (("0", "decide_timeout"), ("-1", "decide_timeout"), ("1e9", "decide_timeout")):
+        code, lines, _ = invoke(["run", "--policy", name, "--out", str(out), "--set",
+                                 f"policy_config.decide_timeout={bad}", *PLUGIN_QUICK])
+        assert code == 2 and why in one_error(lines)
+
+
+def test_a_decide_timeout_is_recorded_and_off_by_default(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from recordings.format.history import read_history
+
+    name = plugin(tmp_path, monkeypatch, "plugin_quick")
+    for timeout, run in ((None, tmp_path / "plain"), (30.0, tmp_path / "timed")):
+        extra = [] if timeout is None else ["--set", f"policy_config.decide_timeout={timeout}"]
+        code, lines, _ = invoke(["run", "--policy", name, "--out", str(run), *extra, *PLUGIN_QUICK])
+        assert code == 0, lines
+        recorded = read_history(run / "episodes" / "ep-00000.mcap").config.policy_config
+        assert recorded.get("decide_timeout") == timeout
+
+
+def test_an_entry_point_shadowing_a_built_in_is_named_as_ignored(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    site = tmp_path / "site"
+    (site / "shadow_pkg").mkdir(parents=True)
+    (site / "shadow_pkg" / "__init__.py").write_text(POLICY.format(prelude="", init="pass", decide="pass", info="{}"))
+    info = site / "shadow_pkg-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: shadow_pkg\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[intersect.policies]\nttc = shadow_pkg:Policy\n")
+    monkeypatch.syspath_prepend(str(site))
+    code, lines, stdout = invoke(["policies"])
+    assert code == 0 and lines == ["warning: the installed policy 'ttc' (shadow_pkg:Policy) is ignored: ttc is a "
+                                   "built-in policy's name (run it as --policy shadow_pkg:Policy)"]
+    assert "shadow_pkg" not in stdout and "ttc          built in" in stdout
