@@ -12,7 +12,7 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.errors import INTERRUPTED_EXIT, fail, guarded
+from cli.errors import INTERRUPTED_EXIT, fail, guarded, say
 
 OUTCOMES = ("success", "collision", "timeout")
 
@@ -131,8 +131,8 @@ def _sweep(sw: Any, exp: Any, root: Path, chosen: list[Any], todo: dict[int, lis
         for p in chosen:
             sw.RunDirectory(sw.point_dir(root, p)).remove_partials()
         done = sum(t.seen - t.outcomes["error"] for t in tallies.values())
-        print(f"interrupted: {done} of {len(tasks)} episodes finished; finish with: "
-              f"{_resume_command(experiment, root, episodes, points)}", file=sys.stderr)
+        say(f"interrupted: {done} of {len(tasks)} episodes finished; finish with: "
+            f"{_resume_command(experiment, root, episodes, points)}")
         raise typer.Exit(code=INTERRUPTED_EXIT) from None
     elapsed = time.perf_counter() - started
     _summary(tallies, tasks, elapsed, root, exp, experiment, episodes, points)
@@ -160,9 +160,8 @@ def _run(outcomes: Any, tallies: dict[int, PointTally], total: int, quiet: bool)
                     tally.outcomes["error"] += 1
                     counts["error"] += 1
                     text = str(outcome).strip()
-                    progress.console.print(f"error in {task.root}/{task.planned['file']}: "
-                                           f"{text.splitlines()[-1] if text else type(outcome).__name__}",
-                                           soft_wrap=True)
+                    say(f"{task.root}/{task.planned['file']}: "
+                        f"{text.splitlines()[-1] if text else type(outcome).__name__}")
                 else:
                     tally.outcomes[outcome["outcome"]] += 1
                     counts[outcome["outcome"]] += 1
@@ -188,8 +187,8 @@ def _summary(tallies: dict[int, PointTally], tasks: list[Any], elapsed: float, r
     keys = sorted({k for p in exp.points for k in p.settings} | {"policy", "scenario"})
     print(f"metrics: intersect metrics {root}/* --by {','.join(keys)}", file=sys.stderr)
     if errors:
-        print(f"error: {errors} episodes raised (see above); rerun them with: "
-              f"{_resume_command(experiment, root, episodes, points)}", file=sys.stderr)
+        say(f"{errors} episodes raised (see above); rerun them with: "
+            f"{_resume_command(experiment, root, episodes, points)}")
         raise typer.Exit(code=1)
 
 

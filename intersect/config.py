@@ -16,6 +16,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
+from intersect.limits import MAX_NESTING, nesting_problem
+
 Scenario = Literal["right", "left"]
 
 SCENARIOS: tuple[str, ...] = ("right", "left")
@@ -500,6 +502,9 @@ def from_dict(data: dict[str, Any]) -> EpisodeConfig:
 
 def parse_value(text: str) -> Any:
     """A `--set` value: TOML scalar or array syntax, else a bare string."""
+    problem = nesting_problem(text, keys=False)
+    if problem is not None:
+        raise ConfigError(f"--set value {text[:40]!r}... nests too deeply ({problem}; at most {MAX_NESTING} levels)")
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -555,7 +560,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 def read_text(path: Path, what: str) -> str:
     """A user-given text file's contents, or a one-line ConfigError naming it and what is wrong."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{what} {path} does not exist") from None
     except IsADirectoryError:
@@ -564,6 +569,11 @@ def read_text(path: Path, what: str) -> str:
         raise ConfigError(f"{what} {path} is not UTF-8 text (byte {err.start}): give a .toml file") from None
     except OSError as err:
         raise ConfigError(f"{what} {path} cannot be read: {err.strerror}") from None
+    problem = nesting_problem(text)
+    if problem is not None:
+        raise ConfigError(f"{what} {path} nests too deeply ({problem}; at most {MAX_NESTING} levels): a config "
+                          "is a few tables of keys")
+    return text
 
 
 def load_toml(path: Path) -> dict[str, Any]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -46,6 +47,35 @@ def positive(high: float, unit: str = "") -> Range:
 
 def at_least(low: float, high: float, unit: str = "") -> Range:
     return Range(low, high, unit=unit)
+
+
+MAX_NESTING = 32  # levels of tables, dotted keys and arrays in a config or experiment file (they use 4)
+MAX_ACTIONS = 64  # the planners' action set (the paper's has 4)
+_TOML_STRINGS = re.compile(r'"""[\s\S]*?"""|\'\'\'[\s\S]*?\'\'\'|"(?:\\.|[^"\\\n])*"|\'[^\'\n]*\'|#[^\n]*')
+
+
+_TOML_HEADER = re.compile(r"^\s*\[\[?[^\[\],=]*\]\]?\s*$")
+
+
+def nesting_problem(text: str, keys: bool = True) -> str | None:
+    """Why a TOML (or JSON) text nests too deeply to be a config, or None; read before parsing it
+    (Python's TOML parser takes quadratic time and memory on long dotted keys, and recurses on
+    nested arrays and tables until RecursionError). `keys=False`: a value alone (`--set`)."""
+    code = _TOML_STRINGS.sub('""', text)
+    depth = deepest = 0
+    for char in code:
+        if char in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif char in "]}":
+            depth -= 1
+    if deepest > MAX_NESTING:
+        return f"arrays or tables nested {deepest} deep"
+    for line in code.splitlines() if keys else ():
+        key = line.partition("=")[0] if "=" in line else line if _TOML_HEADER.match(line) else ""
+        if key.count(".") >= MAX_NESTING:
+            return f"a key of {key.count('.') + 1} dotted parts"
+    return None
 
 
 PROBABILITY = Range(0.0, 1.0)
@@ -175,6 +205,7 @@ LIMITS: dict[str, Range] = {
 }
 
 
+MAX_ITEMS = {"actions": MAX_ACTIONS}  # the longest list a field may hold (every episode header carries it)
 MAY_BE_EMPTY = frozenset({"occlusion.width_fractions"})  # lists whose empty value means "not used"
 
 
@@ -198,6 +229,8 @@ def field_problem(key: str, value: Any, limits: dict[str, Range] = LIMITS) -> st
     if isinstance(value, tuple):
         if not value and key not in MAY_BE_EMPTY:
             return f"{key}=[] is empty: give at least one value"
+        if len(value) > MAX_ITEMS.get(key, len(value)):
+            return f"{key} has {len(value):,} values: give at most {MAX_ITEMS[key]}"
         for item in value:
             problem = field_problem(key, item, limits)
             if problem is not None:

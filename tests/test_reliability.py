@@ -261,3 +261,88 @@ def test_an_entry_point_shadowing_a_built_in_is_named_as_ignored(tmp_path: Path,
     assert code == 0 and lines == ["warning: the installed policy 'ttc' (shadow_pkg:Policy) is ignored: ttc is a "
                                    "built-in policy's name (run it as --policy shadow_pkg:Policy)"]
     assert "shadow_pkg" not in stdout and "ttc          built in" in stdout
+
+
+# --- bounds ----------------------------------------------------------------------------------------
+
+def test_a_sweep_grid_of_a_million_points_is_refused_even_dry(tmp_path: Path) -> None:
+    axis = ", ".join(str(1.0 + i / 1000) for i in range(1000))
+    experiment = tmp_path / "big.toml"
+    experiment.write_text(f'name = "big"\nseed = 1\nepisodes = 1\n[base]\npolicy = "ttc"\n[grid]\n'
+                          f'"ttc.threshold" = [{axis}]\n"world.density" = [{axis.replace("1.", "0.")}]\n')
+    for extra in (["--dry-run"], []):
+        code, lines, stdout = invoke(["sweep", str(experiment), "--out", str(tmp_path / "out"), *extra])
+        assert code == 2 and "1,000,000 points (1000 x 1000)" in one_error(lines) and "at most 10,000" in lines[0]
+        assert not stdout and not (tmp_path / "out").exists()
+
+
+def test_sweep_failure_lines_each_start_with_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    name = plugin(tmp_path, monkeypatch, "plugin_fails_later", decide="raise ValueError('first line\\nsecond line')")
+    experiment = tmp_path / "fails.toml"
+    experiment.write_text(f'name = "fails"\nseed = 1\nepisodes = 2\n[base]\npolicy = "{name}"\n'
+                          '"world.warmup" = 2.0\n"world.timeout" = 3.0\n')
+    code, lines, _ = invoke(["sweep", str(experiment), "--out", str(tmp_path / "out"), "--workers", "1", "--quiet"])
+    failures = [line for line in lines if "raised" in line or "ep-0000" in line]
+    assert code == 1 and len(failures) == 3, lines  # each episode, then the summary
+    assert all(line.startswith("error: ") for line in failures), failures
+    assert "second line" in failures[0] and "2 episodes raised" in failures[-1]
+
+
+@pytest.mark.parametrize("count", [65, 100_000])
+def test_the_actions_list_is_bounded(tmp_path: Path, count: int) -> None:
+    config = tmp_path / "actions.toml"
+    config.write_text(f"actions = [{', '.join(str(-2.0 + i / count) for i in range(count))}]\n")
+    code, lines, _ = invoke(["run", "--config", str(config), "--out", str(tmp_path / "run"), "--episodes", "1"])
+    line = one_error(lines)
+    assert code == 2 and line == f"error: actions has {count:,} values: give at most 64"
+    assert not (tmp_path / "run").exists()
+
+
+DEEP = {
+    "dotted key": "a" + ".a" * 100_000 + " = 1\n",
+    "arrays": "x = " + "[" * 100_000 + "]" * 100_000 + "\n",
+    "inline tables": "x = " + "{a = " * 5_000 + "1" + "}" * 5_000 + "\n",
+    "tables": "[" + ".".join(["t"] * 40) + "]\nx = 1\n",
+}
+
+
+@pytest.mark.parametrize("shape", sorted(DEEP))
+@pytest.mark.parametrize("where", ["config", "experiment", "set"])
+def test_deeply_nested_input_is_refused_in_one_line(tmp_path: Path, shape: str, where: str) -> None:
+    path = tmp_path / "deep.toml"
+    if where == "config":
+        path.write_text(DEEP[shape])
+        args = ["run", "--config", str(path), "--out", str(tmp_path / "out")]
+    elif where == "experiment":
+        path.write_text('name = "deep"\nseed = 1\nepisodes = 1\n' + DEEP[shape])
+        args = ["sweep", str(path), "--out", str(tmp_path / "out"), "--dry-run"]
+    else:
+        if shape not in ("arrays", "inline tables"):
+            pytest.skip("a --set value holds no keys")
+        args = ["run", "--set", "actions=" + DEEP[shape].removeprefix("x = ").strip(), "--out", str(tmp_path / "out")]
+    code, lines, _ = invoke(args)
+    line = one_error(lines)
+    assert code == 2 and "nests too deeply" in line and "at most 32 levels" in line and len(line) < 300, line
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027])
+def test_manifest_and_sweep_plan_respect_the_umask(tmp_path: Path, umask: int) -> None:
+    experiment = tmp_path / "small.toml"
+    experiment.write_text('name = "small"\nseed = 1\nepisodes = 1\n[base]\npolicy = "random"\n'
+                          '"world.warmup" = 2.0\n"world.timeout" = 2.0\n')
+    previous = os.umask(umask)
+    try:
+        code, lines, _ = invoke(["run", "--policy", "random", "--episodes", "1", "--out", str(tmp_path / "run"),
+                                 "--set", "world.warmup=2", "--set", "world.timeout=2", "--quiet", "--no-rrd"])
+        assert code == 0, lines
+        code, lines, _ = invoke(["sweep", str(experiment), "--out", str(tmp_path / "sweep"), "--workers", "1",
+                                 "--quiet"])
+        assert code == 0, lines
+    finally:
+        os.umask(previous)
+    expected = 0o666 & ~umask
+    recording = (tmp_path / "run" / "episodes" / "ep-00000.mcap").stat().st_mode & 0o777
+    for path in (tmp_path / "run" / "manifest.json", tmp_path / "sweep" / ".sweep.json",
+                 tmp_path / "sweep" / "base" / "manifest.json"):
+        assert path.stat().st_mode & 0o777 == expected == recording, oct(path.stat().st_mode)

@@ -26,11 +26,25 @@ class RunError(Exception):
     """A run directory is unusable; the message says why and what to do."""
 
 
+def current_umask() -> int:
+    """The process's file-mode mask (read from /proc where it can be, without changing it)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path: Path, text: str | Iterable[str]) -> None:
     """Write via a temporary file and a rename: the file is whole or absent (on a full disk the
     temporary file is removed, and the error raised)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
+        os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp's 0600 is for secrets: this file is shared as any other
         with os.fdopen(fd, "w") as f:
             for piece in [text] if isinstance(text, str) else text:
                 f.write(piece)

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import fnmatch
 import itertools
+import math
 import re
 import tomllib
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +28,7 @@ from intersect.seeds import episode_seed
 from recordings.format.run import MAX_EPISODES, MAX_SEED
 
 SWEEP_FORMAT = "intersect-sweep/1"  # of a sweep directory's plan, which `Experiment.plan` writes
+MAX_POINTS = 10_000  # points per experiment file: each is a run directory
 TOP_KEYS = ("name", "description", "seed", "episodes", "rrd", "paired", "base", "grid", "points")
 NAME_CHARS = re.compile(r"[^A-Za-z0-9._=,+-]")
 
@@ -104,6 +107,10 @@ def _grid_points(block: Any, where: str) -> list[tuple[str, dict[str, Any]]]:
     axes = _axes(block, where)
     if not axes:
         raise ExperimentError(f"{where} has no axes: give at least one key = [values, ...]")
+    size = math.prod(len(values) for _, values in axes)
+    if size > MAX_POINTS:
+        raise ExperimentError(f"{where} has {size:,} points ({' x '.join(str(len(v)) for _, v in axes)}): an "
+                              f"experiment holds at most {MAX_POINTS:,}; split it into several files")
     out = []
     for combo in itertools.product(*(values for _, values in axes)):
         settings: dict[str, Any] = {}
@@ -152,6 +159,12 @@ def _require_int(data: dict[str, Any], key: str, source: Path, minimum: int, max
     return value
 
 
+def _check_points(raw: list[Any], source: Path) -> None:
+    if len(raw) > MAX_POINTS:
+        raise ExperimentError(f"{source}: {len(raw):,} points or more: an experiment holds at most {MAX_POINTS:,}; "
+                              "split it into several files")
+
+
 def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = None) -> Experiment:
     """An experiment from its file's data; `episodes` overrides the file's (a quick look)."""
     unknown = sorted(set(data) - set(TOP_KEYS))
@@ -178,8 +191,10 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
     raw: list[tuple[str, dict[str, Any]]] = []
     for n, block in enumerate(grids):
         raw += _grid_points(block, f"{source}: grid[{n}]" if len(grids) > 1 else f"{source}: grid")
+        _check_points(raw, source)
     if "points" in data:
         raw += _listed_points(data["points"], f"{source}: points")
+        _check_points(raw, source)
     if not raw:
         raw = [("base", {})]
     names = [name for name, _ in raw]
@@ -187,7 +202,8 @@ def parse_experiment(data: dict[str, Any], source: Path, episodes: int | None = 
     if hidden is not None:
         raise ExperimentError(f"{source}: point name {hidden!r} is not a directory name of its own (it is empty, "
                               "'.', '..' or hidden): name the point with letters or digits first")
-    duplicate = next((n for n in names if names.count(n) > 1), None)
+    counts = Counter(names)
+    duplicate = next((n for n in names if counts[n] > 1), None)
     if duplicate is not None:
         raise ExperimentError(f"{source}: two points are both named {duplicate!r}: name them apart")
     try:
