@@ -22,12 +22,15 @@ def invoke(args: list[str]) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The same seeds under TTC 4.5 s and TTC 1.0 s (3 s episodes: all time out), and a go run (which collides)."""
+    """The same seeds under TTC 4.5 s and TTC 1.0 s (3 s episodes: all time out), a go run, and a go run
+    among drivers blind to the junction (which collides)."""
     root = tmp_path_factory.mktemp("runs")
-    out = {"ttc45": root / "ttc45", "ttc10": root / "ttc10", "go": root / "go"}
+    out = {"ttc45": root / "ttc45", "ttc10": root / "ttc10", "go": root / "go", "blind": root / "blind"}
     for name, extra in (("ttc45", ["--policy", "ttc", "--set", "world.timeout=3"]),
                         ("ttc10", ["--policy", "ttc", "--set", "ttc.threshold=1.0", "--set", "world.timeout=3"]),
-                        ("go", ["--policy", "go", "--set", "world.density=0.6", "--episodes", "6"])):
+                        ("go", ["--policy", "go", "--set", "world.density=0.6", "--episodes", "6"]),
+                        ("blind", ["--policy", "go", "--set", "world.density=0.6", "--set", "world.kinds.blind=1.0", "--set", "world.warmup=20",
+                                   "--episodes", "4"])):
         code, errors, _ = invoke(["run", *QUICK, *extra, "--out", str(out[name])])
         assert code == 0, errors
     return out
@@ -60,6 +63,17 @@ def test_failures_name_the_run_and_explain_takes_run_slash_episode(runs: dict[st
     assert code == 0, errors
     assert text.splitlines()[0].startswith(f"{first['run']}/{first['episode_id']}: {first['kind']}")
     assert all(len(line) <= 100 for line in text.splitlines()[:-1])
+
+
+def test_explain_names_the_class_of_every_collision(runs: dict[str, Path]) -> None:
+    code, errors, out = invoke(["failures", str(runs["blind"]), "--kind", "collision", "--format", "json"])
+    assert code == 0, errors
+    found = [json.loads(line) for line in out.splitlines()]
+    assert found, "going at once among blind drivers at density 0.6 should collide"
+    for failure in found:
+        code, errors, text = invoke(["failures", str(runs["blind"]), "--explain", failure["episode_id"], "--seconds", "1"])
+        assert code == 0, errors
+        assert f"class {failure['failure_class']}" in text
 
 
 def test_a_bare_episode_id_held_by_two_runs_is_refused_naming_both(runs: dict[str, Path]) -> None:
