@@ -29,8 +29,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     for name, extra in (("ttc45", ["--policy", "ttc", "--set", "world.timeout=3"]),
                         ("ttc10", ["--policy", "ttc", "--set", "ttc.threshold=1.0", "--set", "world.timeout=3"]),
                         ("go", ["--policy", "go", "--set", "world.density=0.6", "--episodes", "6"]),
-                        ("blind", ["--policy", "go", "--set", "world.density=0.6", "--set", "world.kinds.blind=1.0", "--set", "world.warmup=20",
-                                   "--episodes", "4"])):
+                        ("blind", ["--policy", "go", "--set", "world.density=0.6", "--set", "world.kinds.blind=1.0",
+                                   "--set", "world.warmup=20", "--episodes", "4"])):
         code, errors, _ = invoke(["run", *QUICK, *extra, "--out", str(out[name])])
         assert code == 0, errors
     return out
@@ -71,7 +71,8 @@ def test_explain_names_the_class_of_every_collision(runs: dict[str, Path]) -> No
     found = [json.loads(line) for line in out.splitlines()]
     assert found, "going at once among blind drivers at density 0.6 should collide"
     for failure in found:
-        code, errors, text = invoke(["failures", str(runs["blind"]), "--explain", failure["episode_id"], "--seconds", "1"])
+        code, errors, text = invoke(["failures", str(runs["blind"]), "--explain", failure["episode_id"],
+                                     "--seconds", "1"])
         assert code == 0, errors
         assert f"class {failure['failure_class']}" in text
 
