@@ -144,13 +144,15 @@ def measurement_noise(heading: float, sensor: SensorConfig, config: BeliefConfig
     known heading u = (cos h, sin h), so Cov(v) = sigma_v^2 u u^T, plus sigma_cross^2 n n^T across
     it (n = u rotated by 90 deg) so R stays positive definite and absorbs the small mismatch between
     a car's heading and its direction of travel. R is the paper's diagonal R in (x, y, speed),
-    rotated into Cartesian velocity.
+    rotated into Cartesian velocity. The noise is the one the belief assumes: the sensor's times
+    belief.noise_scale (1 by default: the sensor's own).
     """
     u = np.array([math.cos(heading), math.sin(heading)])
     n = np.array([-u[1], u[0]])
     r = np.zeros((4, 4))
-    r[0, 0] = r[1, 1] = sensor.sigma_p**2
-    r[2:, 2:] = sensor.sigma_v**2 * np.outer(u, u) + config.sigma_v_cross**2 * np.outer(n, n)
+    sigma_p, sigma_v = sensor.sigma_p * config.noise_scale, sensor.sigma_v * config.noise_scale
+    r[0, 0] = r[1, 1] = sigma_p**2
+    r[2:, 2:] = sigma_v**2 * np.outer(u, u) + config.sigma_v_cross**2 * np.outer(n, n)
     return r
 
 

@@ -183,6 +183,10 @@ class BeliefConfig:
     mu0_cv: float = 0.5  # prior probability of the CV model for a new track
     prior_sigma_a: float = 2.0  # m/s^2, prior std of a new track's acceleration
     sigma_v_cross: float = 0.05  # m/s, velocity noise floor across the (exact) heading
+    # The measurement noise the IMM assumes, as a multiple of the sensor's (sensor.sigma_p, sigma_v):
+    # 1 = the noise the sensor truly has; below 1 the belief trusts its measurements more than they
+    # deserve and its stated uncertainty is too small (a belief wrong by construction, docs/metrics.md).
+    noise_scale: float = 1.0
     horizons: int = 15  # prediction horizons in planner steps
     prediction_dt: float = 0.25  # s per horizon step
     # Beyond the paper: the motion model's predictions (the belief's, and the planner's imagined

@@ -90,6 +90,7 @@ LIMITS: dict[str, Range] = {
     "belief.mu0_cv": PROBABILITY,
     "belief.prior_sigma_a": positive(100.0, "m/s^2"),
     "belief.sigma_v_cross": positive(100.0, "m/s"),
+    "belief.noise_scale": positive(100.0),
     "belief.horizons": at_least(1, 200, "steps"),
     "belief.prediction_dt": Range(0.01, 10.0, unit="s"),
     "belief.kind_sigma_a": positive(100.0, "m/s^2"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -101,6 +102,15 @@ def test_measurement_noise_is_speed_noise_along_heading() -> None:
     assert along @ r[2:, 2:] @ along == pytest.approx(SENSOR.sigma_v**2)
     assert across @ r[2:, 2:] @ across == pytest.approx(CONFIG.sigma_v_cross**2)
     np.testing.assert_allclose(np.diag(r)[:2], SENSOR.sigma_p**2)
+
+
+def test_measurement_noise_is_the_sensors_times_the_assumed_scale() -> None:
+    same = measurement_noise(HEADING, SENSOR, CONFIG)
+    assert np.array_equal(same, measurement_noise(HEADING, SENSOR, replace(CONFIG, noise_scale=1.0)))
+    tenth = measurement_noise(HEADING, SENSOR, replace(CONFIG, noise_scale=0.1))
+    along = np.array([math.cos(HEADING), math.sin(HEADING)])
+    np.testing.assert_allclose(np.diag(tenth)[:2], (0.1 * SENSOR.sigma_p) ** 2)
+    assert along @ tenth[2:, 2:] @ along == pytest.approx((0.1 * SENSOR.sigma_v) ** 2)
 
 
 def test_closed_form_likelihood_matches_scipy() -> None:
