@@ -22,8 +22,8 @@ Timeout classes:
 - never_found_gap: at the timeout the ego's front is at or behind the stop line (+ STOP_LINE_TOL).
 - late_start: the ego left the stop line only in the last LATE_START seconds and was still crossing.
 - deadlock: the ego stood (less than STUCK m of progress) inside the junction for the last STAND
-  seconds while a car stood at most STANDOFF m short of where its lane meets the ego's path: each
-  waits for the other.
+  seconds while a car stood at most STANDOFF m short of where its lane meets the ego's path all
+  those last STAND seconds (it may have come after the ego stopped): each waits for the other.
 - stopped_in_lane: the ego stood inside the junction with no car standing for it.
 - unknown: none of these.
 """
@@ -366,7 +366,8 @@ def classify(history: EpisodeHistory) -> Failure | None:
         kind = car.kind if car is not None else None
     else:
         stood = stood_since(history)
-        waiting = waiting_car(history, stood) if stood is not None else None
+        # a car that stood for the ego over the last STAND s waits for it, however late it came
+        waiting = waiting_car(history, max(stood, event.t - STAND)) if stood is not None else None
         car_id = waiting or nearest_car(final)
         cls, detail = timeout_class(ego, history.ego_path, left_stop_line(history), event.t, stood, waiting)
         kind = None

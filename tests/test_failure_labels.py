@@ -23,6 +23,8 @@ CASES = {
     "short_gap_accepted": (5492695125929133942, 5959592022951105135),
     "driver_did_not_yield": (8577556932213666844, 4358408267261260074),
     "stopped_in_lane": (5140608127797926299, 4707258319915498251),
+    "belief_wrong": (5492695125929133942, 4739820308868465158),
+    "stopped_in_lane_timeout": (5972952440663913667, 5079162714327252394),
     "never_found_gap": (5079162714327252394, 5413933645563854592),
     "deadlock": (episode_seed(11, 254),),
 }
@@ -35,7 +37,7 @@ def labelled(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, str]]:
     for label, seeds in CASES.items():
         for i, seed in enumerate(seeds):
             failure = classify(read_history(record_episode(label, seed, root / label / f"ep-{i:05d}.mcap")))
-            assert failure is not None and failure.kind == CONSTRUCTIONS[label][0], label
+            assert failure is not None and failure.kind == CONSTRUCTIONS[label].kind, label
             rows.append({"label": label, "class": failure.failure_class, "detail": failure.detail})
     return rows
 
@@ -50,6 +52,23 @@ def test_every_class_is_named_right_at_least_nine_times_in_ten(labelled: list[di
 def test_a_policy_blind_to_the_belief_is_never_belief_wrong(labelled: list[dict[str, str]]) -> None:
     go_and_ttc = [r for r in labelled if r["label"] in ("short_gap_accepted", "driver_did_not_yield")]
     assert go_and_ttc and all(r["class"] != "belief_wrong" for r in go_and_ttc)
+
+
+def test_the_wrong_belief_is_the_cause_the_same_episode_with_the_noise_assumed_right_does_not_collide(
+        tmp_path: Path) -> None:
+    seed = CASES["belief_wrong"][0]
+    path = record_episode("belief_wrong", seed, tmp_path / "ep-00000.mcap", {"belief.noise_scale": 1.0})
+    assert read_history(path, topics=("/episode",)).outcome != "collision"
+
+
+def test_a_driver_who_came_after_the_ego_stopped_and_stands_for_it_makes_a_deadlock(tmp_path: Path) -> None:
+    """The ego stands in the junction from t = 3 s; westbound.4 arrives, stops short of the ego's path
+    at t = 10 s and stands there to the timeout at 20 s: each waits for the other."""
+    yielding = {"world.idm.ignore_junction_foe_prob": 0.0, "world.density": 0.2}
+    path = record_episode("stopped_in_lane_timeout", episode_seed(2026, 0), tmp_path / "ep-00000.mcap", yielding)
+    failure = classify(read_history(path))
+    assert failure is not None and failure.kind == "timeout"
+    assert (failure.failure_class, failure.car) == ("deadlock", "westbound.4"), failure.detail
 
 
 def test_every_class_given_is_one_docs_metrics_defines(labelled: list[dict[str, str]]) -> None:
