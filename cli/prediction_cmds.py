@@ -151,7 +151,9 @@ def fit_model(
     holdout: Annotated[list[Path] | None, typer.Option(help="Held-out run directory (repeatable)")] = None,
     rounds: Annotated[int, typer.Option(help="Rounds of coordinate descent over the parameter grid")] = 2,
 ) -> None:
-    """Fit the pomcpow planner's driver model (IDM and the reaction to the ego) to recorded traffic."""
+    """Fit the pomcpow planner's driver model (IDM and the reaction to the ego) to recorded traffic;
+    with drivers of several kinds (world.kinds), also the mix and the kind belief's parameters."""
+    from analysis import kind_fit
     from analysis.drivers import fit, overrides
     from analysis.tables import recording_paths
 
@@ -164,8 +166,13 @@ def fit_model(
     if not out.parent.is_dir():
         fail(f"--out {out}: the directory {out.parent} does not exist: create it first")
     train = recording_paths(dirs)
-    result = fit(train, held_out(train, holdout), rounds=rounds)
+    held = held_out(train, holdout)
+    result = fit(train, held, rounds=rounds)
     result["overrides"] = overrides(result)
+    kinds = kind_fit.fit(train, held)
+    if kinds is not None:
+        result["kinds"] = kinds
+        result["overrides"].update(kind_fit.overrides(kinds))
     tmp = out.with_name(f".{out.name}.part")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(out)
@@ -181,6 +188,36 @@ def fit_model(
         sys.stdout.write(_table(result["holdout_breakdown"], "held out, mean error by kind of case and time ahead (m)"))
         sys.stdout.write(_table(result["holdout_runs"], "held out, the fitted model in each run (outside_90: "
                                                        "share of truths outside the samples' central 90%)"))
+    if kinds is not None:
+        kind_tables(kinds)
+
+
+def kind_tables(kinds: dict[str, Any]) -> None:
+    """The kinds' part of `fit-model`: the mix, the kind belief's parameters, each held-out run."""
+    mix = [{"kind": k, "drivers": m["drivers"], "share": m["share"], "low_95": m["low"], "high_95": m["high"]}
+           for k, m in kinds["mix"].items()]
+    sys.stdout.write(_table(mix, f"driver kinds: the mix of {kinds['train_drivers']} drivers in "
+                                 f"{kinds['train_episodes']} training episodes (95% Wilson intervals)"))
+    sigma, ignore = kinds["kind_sigma_a"], kinds["distracted_ignore"]
+    rows = [{"parameter": name, "fitted": _or_dash(fitted["value"]), "low_95": _or_dash(fitted.get("low")),
+             "high_95": _or_dash(fitted.get("high")), "steps": fitted["steps"], "recorded": _joined(fitted["recorded"])}
+            for name, fitted in (("belief.kind_sigma_a", sigma), ("world.kinds.distracted_ignore", ignore))]
+    sys.stdout.write(_table(rows, "the kind belief's parameters, fitted on the steps that tell the kinds apart "
+                                  "(steps: drivers x decisions)"))
+    for name, fitted in (("kind_sigma_a", sigma), ("distracted_ignore", ignore)):
+        if fitted["value"] is None:
+            print(f"{name} not identifiable: {fitted['why']}")
+    if "holdout_runs" in kinds:
+        sys.stdout.write(_table(kinds["holdout_runs"], "held out, each run: its mix (mix_inside: within the training "
+                                                       "intervals) and log-likelihood per step"))
+
+
+def _or_dash(value: Any) -> Any:
+    return "-" if value is None else value
+
+
+def _joined(values: list[Any]) -> str:
+    return ",".join(map(str, values))
 
 
 def heldout_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
