@@ -11,7 +11,8 @@ Each construction sets one cause and nothing else that fails:
   (tests.forced_policies:BeliefGo), among the same blind drivers, under a sensor with large noise
   (sigma_p 8 m, sigma_v 10 m/s) that the IMM assumes to be a hundredth of what it is
   (belief.noise_scale=0.01): the belief follows every noisy measurement and states a tiny
-  uncertainty. The same episodes with the noise assumed right (noise_scale 1) do not collide.
+  uncertainty. With the noise assumed right (noise_scale 1) few of the same episodes collide, and
+  none is belief_wrong (docs/metrics.md).
 - stopped_in_lane_timeout (class stopped_in_lane): EnterAndStop among blind drivers in sparse traffic
   (density 0.05, timeout 20 s): the ego stands in the near lane; a blind driver never stands for it
   (it drives into it: a collision, not counted), so every timeout is a stand with no car waiting.
