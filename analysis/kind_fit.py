@@ -15,7 +15,9 @@
   likelihood and q of the blind one; q is its maximum-likelihood value at the fitted s, identifiable
   only where the runs hold distracted drivers' telling steps (else None, with the reason).
 The held-out runs are scored each on its own: its drivers' shares against the training interval,
-and the mean log-likelihood per step of the true kind at the fitted spread and at the run's own.
+and the mean log-likelihood per step of the true kind at the fitted spread and at the run's own;
+and the kind posterior they recorded is checked for calibration (`calibration`): of the drivers
+given Pr(blind) = p, the share truly blind, over every decision and over each driver's last one.
 """
 
 from __future__ import annotations
@@ -221,19 +223,22 @@ def fit(train: Sequence[Path], holdout: Sequence[Path] = ()) -> dict[str, Any] |
         held = load(holdout)
         out["holdout_episodes"] = held.episodes
         out["holdout_runs"] = holdout_runs(held, out["mix"], sigma_a)
+        reliable = calibration(holdout)
+        if reliable is not None:
+            out["holdout_calibration"] = reliable
     return out
 
 
 def holdout_runs(held: KindData, train_mix: dict[str, dict[str, Any]], sigma_a: float) -> list[dict[str, Any]]:
     """Each held-out run on its own: its drivers' share of each kind (and whether the training
     interval holds it), and the mean log-likelihood per telling step at the fitted kind_sigma_a and
-    at the one it was recorded with."""
+    at the one it was recorded with (the parameters table's `recorded`)."""
     rows = []
     for run in dict.fromkeys(r for r, _ in held.drivers):
         shares = mix([d for d in held.drivers if d[0] == run])
         row: dict[str, Any] = {"run": run, "drivers": sum(s["drivers"] for s in shares.values())}
         for kind, share in shares.items():
-            row[f"{kind}_share"] = round(share["share"], 3)
+            row[kind] = round(share["share"], 3)  # the kind's share of the run's drivers
         row["mix_inside"] = all(train_mix[k]["low"] <= s["share"] <= train_mix[k]["high"]
                                 for k, s in shares.items() if train_mix[k]["drivers"] or s["drivers"])
         misses, sensor_sd = own_kind_misses([s for s in held.steps if s.run == run])
@@ -241,7 +246,6 @@ def holdout_runs(held: KindData, train_mix: dict[str, dict[str, Any]], sigma_a: 
         recorded = held.sigma_a[run]
         row["loglik_fitted"] = round(log_likelihood(misses, sensor_sd, sigma_a), 3) if len(misses) else None
         row["loglik_recorded"] = round(log_likelihood(misses, sensor_sd, recorded), 3) if len(misses) else None
-        row["recorded_sigma_a"] = recorded
         rows.append(row)
     return rows
 
@@ -251,3 +255,75 @@ def overrides(result: dict[str, Any]) -> dict[str, Any]:
     driver's ignore probability are the world's, `world.kinds`: reported, not applied)."""
     value = result["kind_sigma_a"]["value"]
     return {} if value is None else {"belief.kind_sigma_a": value}
+
+
+# ---------------------------------------------------------------------------------------------------
+# The kind posterior's calibration: of the drivers given Pr(blind) = p, the share truly blind
+# ---------------------------------------------------------------------------------------------------
+
+BLIND = KINDS.index("blind")
+
+
+@dataclass(frozen=True)
+class Forecasts:
+    """Pr(blind) of every (decision, track) of a set of runs and of each track's last decision, with
+    whether the driver was blind."""
+
+    every_p: np.ndarray
+    every_blind: np.ndarray
+    last_p: np.ndarray
+    last_blind: np.ndarray
+
+
+def forecasts(paths: Sequence[Path]) -> Forecasts:
+    every_p, every_y, last_p, last_y = [], [], [], []
+    for path in paths:
+        history = read_history(path, topics=("/truth", "/belief", "/episode"))
+        truth = drivers(history)
+        last: dict[str, float] = {}
+        for _, belief in sorted(history.beliefs.items()):
+            for track in belief.tracks:
+                if track.kinds is None or track.id not in truth:
+                    continue
+                every_p.append(float(track.kinds[BLIND]))
+                every_y.append(truth[track.id] == "blind")
+                last[track.id] = float(track.kinds[BLIND])
+        last_p += list(last.values())
+        last_y += [truth[car] == "blind" for car in last]
+    return Forecasts(np.array(every_p), np.array(every_y, float), np.array(last_p), np.array(last_y, float))
+
+
+def reliability(p: np.ndarray, blind: np.ndarray, bins: int = 5, interval: bool = False) -> list[dict[str, Any]]:
+    """One row per non-empty bin of Pr(blind): forecasts, their mean p, the share truly blind (with
+    its 95% Wilson interval when `interval`: for forecasts that are independent, one per driver)."""
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    index = np.clip(np.digitize(p, edges) - 1, 0, bins - 1)
+    rows = []
+    for b in range(bins):
+        inside = index == b
+        if not inside.any():
+            continue
+        row: dict[str, Any] = {"pr_blind": f"{edges[b]:.1f}-{edges[b + 1]:.1f}", "forecasts": int(inside.sum()),
+                               "blind": int(blind[inside].sum()), "mean_p": round(float(p[inside].mean()), 3),
+                               "share_blind": round(float(blind[inside].mean()), 3)}
+        if interval:
+            low, high = wilson(int(blind[inside].sum()), int(inside.sum()))
+            row |= {"low_95": round(low, 3), "high_95": round(high, 3)}
+        rows.append(row)
+    return rows
+
+
+def brier(p: np.ndarray, blind: np.ndarray) -> float:
+    return float(np.mean((p - blind) ** 2)) if len(p) else math.nan
+
+
+def calibration(paths: Sequence[Path], bins: int = 5) -> dict[str, Any] | None:
+    """The reliability tables of the recorded kind posterior in `paths` (None: no posterior recorded),
+    over every decision and over each driver's last decision."""
+    f = forecasts(paths)
+    if not len(f.every_p):
+        return None
+    return {"forecasts": len(f.every_p), "brier": round(brier(f.every_p, f.every_blind), 4),
+            "every_decision": reliability(f.every_p, f.every_blind, bins),
+            "drivers": len(f.last_p), "drivers_brier": round(brier(f.last_p, f.last_blind), 4),
+            "last_decision": reliability(f.last_p, f.last_blind, bins, interval=True)}

@@ -208,8 +208,14 @@ def kind_tables(kinds: dict[str, Any]) -> None:
         if fitted["value"] is None:
             print(f"{name} not identifiable: {fitted['why']}")
     if "holdout_runs" in kinds:
-        sys.stdout.write(_table(kinds["holdout_runs"], "held out, each run: its mix (mix_inside: within the training "
-                                                       "intervals) and log-likelihood per step"))
+        sys.stdout.write(_table(kinds["holdout_runs"], "held out, each run: each kind's share of its drivers "
+                                                       "(mix_inside: within the training intervals) and the "
+                                                       "log-likelihood per step, fitted and recorded kind_sigma_a"))
+    if "holdout_calibration" in kinds:
+        reliable = kinds["holdout_calibration"]
+        sys.stdout.write(_table(reliable["last_decision"], f"held out, the recorded kind posterior's calibration: of "
+                                f"{reliable['drivers']} drivers given Pr(blind) = p at their last decision, the share "
+                                f"blind (Brier {reliable['drivers_brier']})"))
 
 
 def _or_dash(value: Any) -> Any:

@@ -1,71 +1,67 @@
 """The kind posterior's calibration on recorded runs: of the drivers the belief gave Pr(blind) = p,
-what share were blind (docs/drivers.md).
+what share were blind (docs/drivers.md). Give runs the kind belief was not tuned on (it was tuned on
+run seed 123): the held-out check.
 
-    .venv/bin/python scripts/kind_calibration.py RUN_DIR... [--bins 10]
+    .venv/bin/python scripts/kind_calibration.py RUN_DIR... [--bins 5] [--markdown]
 
 Every (decision, track) of every episode is one forecast, its outcome the car's true kind in /truth;
 a table per bin of Pr(blind): forecasts, their mean p, the share truly blind; then the same over
-the tracks' last forecasts only (one per driver), and the Brier score of both.
+each driver's last forecast (one per driver, so the share's 95% Wilson interval holds), and the
+Brier score of both (analysis.kind_fit.calibration; `intersect fit-model --holdout` prints the same
+for its held-out runs).
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-
+from analysis.kind_fit import calibration
 from analysis.tables import recording_paths
-from intersect.config import KINDS
 from recordings.format.history import read_history
+from recordings.format.run import MANIFEST, RunDirectory
 
-BLIND = KINDS.index("blind")
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    head = list(rows[0])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(str(row[k]) for k in head) + " |" for row in rows]
+    return "\n".join(lines)
 
 
-def forecasts(paths: list[Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(p, blind) over every decision and track, and over each track's last decision."""
-    every_p, every_y, last_p, last_y = [], [], [], []
+def runs_line(paths: list[Path]) -> str:
+    """What the runs are: policy, turn, density, blind share, run seed and episodes per run directory."""
+    seen: dict[str, list[Any]] = {}
     for path in paths:
-        history = read_history(path, topics=("/truth", "/belief"))
-        truth = {c.id: c.kind for w in history.truth_by_step.values() for c in w.cars}
-        last: dict[str, float] = {}
-        for _, belief in sorted(history.beliefs.items()):
-            for track in belief.tracks:
-                if track.kinds is None or truth.get(track.id) is None:
-                    continue
-                every_p.append(float(track.kinds[BLIND]))
-                every_y.append(truth[track.id] == "blind")
-                last[track.id] = float(track.kinds[BLIND])
-        for car, p in last.items():
-            last_p.append(p)
-            last_y.append(truth[car] == "blind")
-    return np.array(every_p), np.array(every_y, float), np.array(last_p), np.array(last_y, float)
-
-
-def table(p: np.ndarray, y: np.ndarray, bins: int, title: str) -> str:
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    index = np.clip(np.digitize(p, edges) - 1, 0, bins - 1)
-    rows = [f"{title}: {len(p)} forecasts, Brier {np.mean((p - y) ** 2):.3f}",
-            "| Pr(blind) | forecasts | mean p | share blind |", "|---|---|---|---|"]
-    for b in range(bins):
-        inside = index == b
-        if inside.any():
-            rows.append(f"| {edges[b]:.1f}-{edges[b + 1]:.1f} | {int(inside.sum())} | {p[inside].mean():.3f} | "
-                        f"{y[inside].mean():.3f} |")
-    return "\n".join(rows)
+        run = str(path.parent.parent)
+        if run not in seen:
+            c = read_history(path, topics=("/episode",)).config
+            seed = RunDirectory(Path(run)).manifest()["run_seed"] if (Path(run) / MANIFEST).is_file() else "-"
+            seen[run] = [c.policy, c.scenario, c.world.density, c.world.kinds.blind, seed, 0]
+        seen[run][-1] += 1
+    return "\n".join(f"{run}: {p}, {s}, density {d}, blind {b}, run seed {seed}, {n} episodes"
+                     for run, (p, s, d, b, seed, n) in seen.items())
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--bins", type=int, default=10)
+    parser.add_argument("--bins", type=int, default=5)
+    parser.add_argument("--markdown", action="store_true", help="markdown tables (docs/drivers.md)")
     args = parser.parse_args()
-    every_p, every_y, last_p, last_y = forecasts(recording_paths(args.runs))
-    if not len(every_p):
+    if not 1 <= args.bins <= 100:
+        raise SystemExit(f"error: --bins {args.bins}: give 1 to 100")
+    paths = recording_paths(args.runs)
+    result = calibration(paths, args.bins)
+    if result is None:
         raise SystemExit("error: no kind posterior in these runs: record them in a world with a mix (world.kinds)")
-    print(table(every_p, every_y, args.bins, "every decision"))
-    print()
-    print(table(last_p, last_y, args.bins, "each driver's last decision"))
+    print(runs_line(paths))
+    for title, rows, n, score in (("every decision", result["every_decision"], result["forecasts"], result["brier"]),
+                                  ("each driver's last decision", result["last_decision"], result["drivers"],
+                                   result["drivers_brier"])):
+        print(f"\n{title}: {n} forecasts, Brier {score:.3f}")
+        print(markdown(rows) if args.markdown else "\n".join(str(row) for row in rows))
 
 
 if __name__ == "__main__":

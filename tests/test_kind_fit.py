@@ -14,11 +14,13 @@ from typer.testing import CliRunner
 
 from analysis.kind_fit import (
     KindStep,
+    calibration,
     density,
     drivers,
     fit,
     fit_ignore,
     fit_sigma_a,
+    forecasts,
     kind_steps,
     own_kind_misses,
 )
@@ -90,6 +92,22 @@ def test_the_mix_counts_each_driver_once_with_its_true_kind(runs: tuple[Path, Pa
     assert all(result["mix"][k]["low"] <= configured[k] <= result["mix"][k]["high"] for k in KINDS)
 
 
+def test_the_reliability_table_counts_each_forecast_against_the_drivers_true_kind(runs: tuple[Path, Path]) -> None:
+    paths = episodes(runs[0])
+    f = forecasts(paths)
+    assert len(f.every_p) > len(f.last_p) > 0 and set(np.unique(f.every_blind)) <= {0.0, 1.0}
+    result = calibration(paths, bins=5)
+    assert result is not None and result["forecasts"] == len(f.every_p)
+    rows = result["every_decision"]
+    assert sum(row["forecasts"] for row in rows) == len(f.every_p)
+    assert sum(row["blind"] for row in rows) == int(f.every_blind.sum())
+    assert all(row["share_blind"] == round(row["blind"] / row["forecasts"], 3) for row in rows)
+    for row in result["last_decision"]:
+        low, high = (float(x) for x in row["pr_blind"].split("-"))
+        assert low - 1e-9 <= row["mean_p"] <= high + 1e-9 and row["low_95"] <= row["share_blind"] <= row["high_95"]
+    assert result["drivers"] <= sum(len(drivers(read_history(path, topics=("/truth",)))) for path in paths)
+
+
 def _steps(kind: str, misses: np.ndarray, sensor_sd: float, apart: float = 0.0) -> list[KindStep]:
     """Steps of one kind whose measured acceleration misses its kind's model by `misses`; the blind
     model `apart` m/s^2 above the yielding one."""
@@ -136,6 +154,9 @@ def test_fit_model_prints_and_writes_the_kinds_fit_held_out_per_run(runs: tuple[
     assert set(kinds["mix"]) == set(KINDS) and kinds["kind_sigma_a"]["steps"] > 0
     assert [row["run"] for row in kinds["holdout_runs"]] == [str(runs[1])]
     assert kinds["holdout_runs"][0]["drivers"] > 0
+    reliable = kinds["holdout_calibration"]
+    assert "kind posterior's calibration" in result.output
+    assert sum(row["forecasts"] for row in reliable["last_decision"]) == reliable["drivers"] > 0
     overrides = load_toml(out)
     assert overrides["belief.kind_sigma_a"] == kinds["kind_sigma_a"]["value"]
     assert with_overrides(EpisodeConfig(), overrides).belief.kind_sigma_a == kinds["kind_sigma_a"]["value"]
