@@ -20,7 +20,7 @@ from typing import Any
 from analysis.kind_fit import calibration
 from analysis.tables import recording_paths
 from recordings.format.history import read_history
-from recordings.format.run import MANIFEST, RunDirectory
+from recordings.format.run import MANIFEST, RunDirectory, RunError
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
@@ -52,7 +52,10 @@ def main() -> None:
     args = parser.parse_args()
     if not 1 <= args.bins <= 100:
         raise SystemExit(f"error: --bins {args.bins}: give 1 to 100")
-    paths = recording_paths(args.runs)
+    try:
+        paths = recording_paths(args.runs)
+    except RunError as err:
+        raise SystemExit(f"error: {err}") from None
     result = calibration(paths, args.bins)
     if result is None:
         raise SystemExit("error: no kind posterior in these runs: record them in a world with a mix (world.kinds)")
