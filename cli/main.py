@@ -210,5 +210,9 @@ from cli import compare_cmds  # noqa: E402
 
 compare_cmds.register(app)
 
+from cli import api_cmds  # noqa: E402
+
+api_cmds.register(app)
+
 if __name__ == "__main__":
     app()

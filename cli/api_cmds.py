@@ -1,0 +1,72 @@
+"""`intersect episodes`: every episode's metrics and config as one table (analysis.api, docs/api.md)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli.errors import fail, guarded
+
+FORMATS = ("parquet", "csv", "json")
+
+
+def write_frame(frame: object, fmt: str, out: Path | None) -> None:
+    """The frame in `fmt` to `out` (whole or not at all: a temporary file, then a rename) or stdout."""
+    import polars as pl
+
+    from analysis.api import interval_columns
+
+    assert isinstance(frame, pl.DataFrame)
+    buf = io.BytesIO()
+    if fmt == "parquet":
+        frame.write_parquet(buf)
+    elif fmt == "csv":
+        interval_columns(frame).write_csv(buf)
+    else:
+        interval_columns(frame).write_ndjson(buf)
+    if out is None:
+        sys.stdout.buffer.write(buf.getvalue())
+        sys.stdout.flush()
+        return
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(buf.getvalue())
+        os.replace(tmp, out)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            Path(tmp).unlink()
+        raise
+
+
+def episodes(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
+    format: Annotated[str, typer.Option("--format", help="parquet, csv or json (JSON Lines, one object per "
+                                                          "episode)")] = "csv",
+    out: Annotated[Path | None, typer.Option(help="File to write (default: stdout; parquet needs a file)")] = None,
+) -> None:
+    """One row per episode: run, episode_id, every metric (docs/metrics.md), then every config field as
+    config.<key>; a fixed column order (docs/api.md). In csv and json an interval is two columns
+    (<name>_lo, <name>_hi) and any other list is JSON text."""
+    from analysis.api import episodes as episode_frame
+
+    if format not in FORMATS:
+        fail(f"--format {format}: use parquet, csv or json")
+    if format == "parquet" and out is None:
+        fail("--format parquet writes binary: give --out FILE")
+    if out is not None and out.is_dir():
+        fail(f"--out {out} is a directory: give a file name")
+    if out is not None and not out.parent.is_dir():
+        fail(f"--out {out}: its directory {out.parent} does not exist")
+    write_frame(episode_frame(dirs), format, out)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("episodes")(guarded(episodes))

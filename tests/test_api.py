@@ -1,0 +1,132 @@
+"""The per-episode, per-step and per-decision frames (analysis.api), `intersect episodes`, and the
+example script that compares two runs, all on small real runs."""
+
+from __future__ import annotations
+
+import json
+import runpy
+from pathlib import Path
+
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from analysis import api
+from cli.main import app
+from intersect.config import EpisodeConfig
+from recordings.format.history import read_history
+from recordings.format.run import RunDirectory
+from recordings.runner.local import run_batch
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def pomcpow_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two pomcpow episodes on a small search budget (a policy with Q values and a belief)."""
+    root = tmp_path_factory.mktemp("pomcpow-run")
+    config = EpisodeConfig(scenario="left", policy="pomcpow").validate()
+    from intersect.config import with_overrides
+
+    config = with_overrides(config, {"pomcpow.queries": 200})
+    run_batch(config, root, RunDirectory(root).create(config, run_seed=3, episodes=2, rrd=False), rrd=False)
+    return root
+
+
+def test_episodes_one_row_per_episode_with_metrics_and_config(ttc_run: Path, pomcpow_run: Path) -> None:
+    frame = api.episodes([ttc_run, pomcpow_run])
+    assert frame.height == 3 + 2
+    assert frame.columns[:len(api.EPISODE_COLUMNS)] == list(api.EPISODE_COLUMNS)
+    config = [c for c in frame.columns if c.startswith("config.")]
+    assert config == sorted(config) and "config.pomcpow.queries" in config and "config.actions" in config
+    assert frame.filter(pl.col("policy") == "pomcpow")["config.pomcpow.queries"].to_list() == [200, 200]
+    assert frame.filter(pl.col("policy") == "ttc")["config.pomcpow.queries"].to_list() == [2000] * 3  # the default
+    # every config field is filled, also those a recording of the open junction leaves out
+    assert not [c for c in config if frame[c].null_count()]
+    assert frame["run"].to_list() == [str(ttc_run)] * 3 + [str(pomcpow_run)] * 2
+    # each row is the recording's own: its outcome and duration as the history holds them
+    for row in frame.iter_rows(named=True):
+        history = read_history(row["file"], topics=("/episode",))
+        assert (row["episode_id"], row["outcome"], row["duration"]) == (
+            history.episode_id, history.result.outcome, history.result.t_end)
+
+
+def test_interval_columns_split_into_lo_and_hi() -> None:
+    frame = pl.DataFrame({"collision": [0.1], "collision_ci": [[0.0, 0.3]], "config.actions": [[-4.0, 2.0]]})
+    split = api.interval_columns(frame)
+    assert split.columns == ["collision", "collision_ci_lo", "collision_ci_hi", "config.actions"]
+    assert split.row(0) == (0.1, 0.0, 0.3, "[-4.0, 2.0]")
+
+
+def test_episodes_command_formats_agree(ttc_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "e.parquet"
+    result = runner.invoke(app, ["episodes", str(ttc_run), "--format", "parquet", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    parquet = pl.read_parquet(out)
+    csv = runner.invoke(app, ["episodes", str(ttc_run), "--format", "csv"])
+    lines = runner.invoke(app, ["episodes", str(ttc_run), "--format", "json"]).stdout.splitlines()
+    assert csv.exit_code == 0
+    header = csv.stdout.splitlines()[0].split(",")
+    assert header == parquet.columns  # no list in these columns but config.* lists, kept as JSON text
+    rows = [json.loads(line) for line in lines]
+    assert [r["episode_id"] for r in rows] == parquet["episode_id"].to_list()
+    assert [r["time_to_cross"] for r in rows] == parquet["time_to_cross"].to_list()
+    assert json.loads(rows[0]["config.actions"]) == parquet["config.actions"][0].to_list()
+
+
+def test_episodes_command_refuses_bad_input(ttc_run: Path, tmp_path: Path) -> None:
+    for args, says in ((["--format", "xml"], "--format xml"), (["--format", "parquet"], "give --out"),
+                       (["--out", str(tmp_path)], "is a directory"),
+                       (["--out", str(tmp_path / "no" / "e.csv")], "does not exist")):
+        result = runner.invoke(app, ["episodes", str(ttc_run), *args])
+        assert result.exit_code != 0 and says in result.output, result.output
+        assert "Traceback" not in result.output
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+
+
+def test_steps_one_row_per_car_per_step(pomcpow_run: Path) -> None:
+    frame = api.steps(pomcpow_run)
+    path = RunDirectory(pomcpow_run).completed()[0]
+    history = read_history(path)
+    one = frame.filter(pl.col("episode_id") == history.episode_id)
+    assert one.height == sum(1 + len(w.cars) for w in history.truth)
+    assert one.filter(pl.col("car") == "ego").height == len(history.truth)
+    # a measured car's observation and the belief at a decision, as the history holds them
+    step = sorted(history.beliefs)[4]
+    track = history.beliefs[step].tracks[0]
+    row = one.filter((pl.col("step") == step) & (pl.col("car") == track.id)).row(0, named=True)
+    assert (row["belief_x"], row["belief_vy"]) == (track.mean[0], track.mean[4])
+    measured = {m.id: m for m in history.observations[step].measurements}[track.id]
+    assert (row["obs_x"], row["obs_y"]) == (measured.x, measured.y)
+    truth = {c.id: c for c in history.truth_by_step[step].cars}[track.id]
+    assert (row["x"], row["speed"]) == (truth.x, truth.speed)
+    # the realised prediction errors, one column per horizon
+    err_step = sorted(history.prediction_errors)[-1]
+    error = history.prediction_errors[err_step][0]
+    got = one.filter((pl.col("step") == err_step) & (pl.col("car") == error.track_id))
+    assert got[f"pred_error_h{error.horizon}"].to_list() == [error.error_m]
+    assert f"pred_error_h{history.config.belief.horizons}" in frame.columns
+
+
+def test_decisions_carry_action_and_info(ttc_run: Path, pomcpow_run: Path) -> None:
+    frame = api.decisions([ttc_run, pomcpow_run])
+    history = read_history(RunDirectory(pomcpow_run).completed()[1], topics=("/decision", "/episode"))
+    mine = frame.filter(pl.col("episode_id") == history.episode_id, pl.col("run") == str(pomcpow_run))
+    assert mine["accel"].to_list() == [d.accel for d in history.decisions]
+    assert mine["info.q"].to_list() == [d.info["q"] for d in history.decisions]
+    assert frame.filter(pl.col("policy") == "ttc")["info.q"].null_count() == frame.filter(
+        pl.col("policy") == "ttc").height
+
+
+def test_compare_two_runs_example_runs(ttc_run: Path, pomcpow_run: Path, tmp_path: Path,
+                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """The example script, executed as a user runs it, on two tiny real runs."""
+    monkeypatch.setenv("INTERSECT_RUN_A", str(ttc_run))
+    monkeypatch.setenv("INTERSECT_RUN_B", str(pomcpow_run))
+    monkeypatch.setenv("INTERSECT_FIGURE", str(tmp_path / "compare.png"))
+    scope = runpy.run_path(str(ROOT / "examples" / "compare_two_runs.py"), run_name="__main__")
+    summary = scope["summary"]
+    assert summary["policy"].to_list() == ["ttc", "pomcpow"]
+    assert summary["N"].to_list() == [3, 2]
+    assert (tmp_path / "compare.png").stat().st_size > 10_000
