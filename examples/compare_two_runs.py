@@ -55,11 +55,11 @@ errors = steps.filter(pl.col(horizon).is_not_null()).group_by("run", maintain_or
 print(errors)
 
 # %% [markdown]
-# ## Per decision: the actions each policy chose
+# ## Per decision: the actions each policy chose (TTC's rule commands any acceleration: rounded to 1 m/s^2)
 
 # %%
-decisions = api.decisions([run_a, run_b])
-actions = decisions.group_by("run", "accel").len().sort("run", "accel")
+decisions = api.decisions([run_a, run_b]).with_columns(pl.col("accel").round(0).alias("action"))
+actions = decisions.group_by("run", "action").len().sort("run", "action")
 print(actions)
 
 # %% [markdown]
@@ -70,13 +70,13 @@ fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
 for k, (run, policy) in enumerate(summary.select("run", "policy").iter_rows()):
     times = episodes.filter(pl.col("run") == run)["time_to_cross"].drop_nulls().to_list()
     left.scatter([k] * len(times), times, label=f"{policy} (N={len(times)})")
-    share = decisions.filter(pl.col("run") == run)["accel"].value_counts(normalize=True).sort("accel")
-    right.bar([a + 0.3 * (k - 0.5) for a in share["accel"].to_list()], share["proportion"].to_list(), width=0.3,
+    share = decisions.filter(pl.col("run") == run)["action"].value_counts(normalize=True).sort("action")
+    right.bar([a + 0.3 * (k - 0.5) for a in share["action"].to_list()], share["proportion"].to_list(), width=0.3,
               label=policy)
 left.set(xticks=range(summary.height), xticklabels=summary["policy"].to_list(), ylabel="time to cross (s)",
          title="time to cross per successful episode")
 left.legend(loc="best")
-right.set(xlabel="action: acceleration (m/s$^2$)", ylabel="share of decisions", title="actions chosen")
+right.set(xlabel="action: acceleration, rounded (m/s$^2$)", ylabel="share of decisions", title="actions chosen")
 right.legend(loc="best")
 fig.tight_layout()
 fig.savefig(figure, dpi=100)
