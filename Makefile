@@ -17,12 +17,13 @@ $(STAMP): requirements.lock pyproject.toml
 	rm -f $(VENV)/.installed-*
 	touch $(STAMP)
 
-# The main job: a small batch of recorded POMCP and TTC episodes, then their metrics table.
+# The main job: a small batch of recorded TTC and pomcpow (the toolkit's best planner) right turns,
+# then their metrics table. The paper's POMCP is `--policy pomcp` (several times slower to run).
 run: $(STAMP)
-	rm -rf runs/demo-ttc runs/demo-pomcp
+	rm -rf runs/demo-ttc runs/demo-pomcpow
 	$(BIN)/intersect run --scenario right --policy ttc --episodes $(EPISODES) --seed 1 --workers $(WORKERS) --out runs/demo-ttc
-	$(BIN)/intersect run --scenario right --policy pomcp --episodes $(EPISODES) --seed 1 --workers $(WORKERS) --out runs/demo-pomcp
-	$(BIN)/intersect metrics runs/demo-ttc runs/demo-pomcp
+	$(BIN)/intersect run --scenario right --policy pomcpow --episodes $(EPISODES) --seed 1 --workers $(WORKERS) --out runs/demo-pomcpow
+	$(BIN)/intersect metrics runs/demo-ttc runs/demo-pomcpow
 
 test: $(STAMP) vulkan
 	$(BIN)/ruff check intersect recordings analysis cli tests scripts
