@@ -68,5 +68,46 @@ def episodes(
     write_frame(episode_frame(dirs), format, out)
 
 
+def bench_analysis(
+    dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
+    repeats: Annotated[int, typer.Option(help="Passes per path, interleaved; the best counts")] = 5,
+    format: Annotated[str, typer.Option("--format", help="text or json")] = "text",
+) -> None:
+    """Microseconds per recorded step for the per-episode metrics: cold (every recording decoded, the
+    truth the JSON way and the typed way) and cached (the run's parquet cache), in one run; the
+    two cold ways must give the same rows (docs/api.md)."""
+    import json
+
+    from analysis.speed import bench_analysis as measure
+
+    if format not in ("text", "json"):
+        fail(f"--format {format}: use text or json")
+    if not 1 <= repeats <= 100:
+        fail(f"--repeats {repeats}: give 1 to 100")
+    for d in dirs:
+        if not d.is_dir():
+            fail(f"{d} is not a directory: give run directories written by `intersect run`")
+    try:
+        result = measure(dirs, repeats)
+    except ValueError as err:
+        fail(str(err))
+    if format == "json":
+        print(json.dumps(result))
+        return
+    print(f"{result['episodes']} episodes, {result['steps']} steps, best of {repeats}")
+    print(f"cold, truth as JSON   {result['cold_json_us_per_step']:7.1f} us/step")
+    print(f"cold, truth typed     {result['cold_typed_us_per_step']:7.1f} us/step "
+          f"({result['speedup']:.2f}x)")
+    print(f"cached                {result['cached_us_per_step']:7.1f} us/step")
+    print(f"of which reading /truth (the file's chunks, then decoding): JSON "
+          f"{result['truth_read_json_us_per_step']:.1f}, typed {result['truth_read_typed_us_per_step']:.1f} us/step")
+    print(f"same rows both ways:  {'yes' if result['same_rows'] else 'NO'}")
+    if not result["same_rows"]:
+        raise typer.Exit(1)
+
+
 def register(app: typer.Typer) -> None:
+    from cli.groups import bench_group
+
     app.command("episodes")(guarded(episodes))
+    bench_group(app).command("analysis")(guarded(bench_analysis))

@@ -130,3 +130,39 @@ def test_compare_two_runs_example_runs(ttc_run: Path, pomcpow_run: Path, tmp_pat
     assert summary["policy"].to_list() == ["ttc", "pomcpow"]
     assert summary["N"].to_list() == [3, 2]
     assert (tmp_path / "compare.png").stat().st_size > 10_000
+
+
+def _same_tracks(a: tuple, b: tuple) -> bool:
+    import numpy as np
+
+    return all(np.array_equal(getattr(x, f), getattr(y, f), equal_nan=x is not None and getattr(x, f).dtype != object)
+               for x, y in zip(a, b, strict=True) for f in x.__dataclass_fields__)
+
+
+def test_typed_truth_decoder_matches_the_json_one(ttc_run: Path, pomcpow_run: Path) -> None:
+    from recordings.format.codec import decode_truth_tracks, decode_truth_tracks_raw, loads
+    from recordings.format.mcap_reader import read_episode
+
+    for path in [*RunDirectory(ttc_run).completed(), *RunDirectory(pomcpow_run).completed()]:
+        raw = read_episode(path, ("/truth", "/episode")).messages["/truth"]
+        assert _same_tracks(decode_truth_tracks_raw(raw), decode_truth_tracks(loads(b"[" + b",".join(raw) + b"]")))
+    nulls = [b'{"t":0.0,"step":0,"ego":{"s":null,"x":0,"y":0,"heading":0,"speed":1,"accel":null,"length":4.5,'
+             b'"width":1.8},"cars":[{"id":"a","x":1,"y":null,"heading":0,"speed":2,"accel":0,"length":5,"width":2,'
+             b'"kind":"blind"}]}']
+    odd = [nulls[0].replace(b'"step":0', b'"step":"0"')]  # a shape the typed decoder refuses: the JSON path reads it
+    for raw in (nulls, odd):
+        assert _same_tracks(decode_truth_tracks_raw(raw), decode_truth_tracks(loads(raw[0].join([b"[", b"]"]))))
+    with pytest.raises(ValueError):
+        decode_truth_tracks_raw([b'{"t":0.0,"st'])
+
+
+def test_bench_analysis_reports_both_paths(ttc_run: Path) -> None:
+    result = runner.invoke(app, ["bench", "analysis", str(ttc_run), "--repeats", "1", "--format", "json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["same_rows"] is True and report["episodes"] == 3
+    assert report["steps"] == sum(read_history(p, topics=("/episode",)).result.steps
+                                  for p in RunDirectory(ttc_run).completed())
+    assert min(report["cold_json_us_per_step"], report["cold_typed_us_per_step"], report["cached_us_per_step"]) > 0
+    bad = runner.invoke(app, ["bench", "analysis", str(ttc_run), "--repeats", "0"])
+    assert bad.exit_code == 2 and "--repeats 0" in bad.output

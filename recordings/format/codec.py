@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import msgspec
 import numpy as np
 import orjson
 
@@ -399,6 +400,67 @@ _TRUTH_CAR = ("x", "y", "heading", "speed", "accel", "length", "width")
 _truth_car_values = operator.itemgetter(*_TRUTH_CAR)
 
 
+class _TruthEgo(msgspec.Struct):
+    """The ego fields of a /truth message the metrics read (the others are skipped, not decoded)."""
+
+    s: float | None
+    speed: float | None
+    accel: float | None
+
+
+class _TruthCar(msgspec.Struct):
+    """A car of a /truth message (its driver's kind, where recorded, is skipped)."""
+
+    id: str
+    x: float | None
+    y: float | None
+    heading: float | None
+    speed: float | None
+    accel: float | None
+    length: float | None
+    width: float | None
+
+
+class _TruthRow(msgspec.Struct):
+    t: float
+    step: int
+    ego: _TruthEgo
+    cars: list[_TruthCar]
+
+
+_TRUTH_ROWS = msgspec.json.Decoder(list[_TruthRow])
+
+
+def decode_truth_tracks_raw(raw: Sequence[bytes]) -> tuple[EgoTrack, CarTracks]:
+    """/truth messages as recorded (JSON bytes) -> the same arrays as `decode_truth_tracks`, decoded
+    straight into typed rows of only the fields the metrics read (no dict per message and car). A
+    message of another shape (a recording this decoder does not know) goes through the general path;
+    bytes that are not JSON raise ValueError."""
+    data = b"[" + b",".join(raw) + b"]"
+    try:
+        rows = _TRUTH_ROWS.decode(data)
+    except msgspec.ValidationError:
+        return decode_truth_tracks(loads(data))
+    except msgspec.DecodeError as err:
+        raise ValueError(str(err)) from None
+    ego = np.array([(m.t, m.step, m.ego.s, m.ego.speed, m.ego.accel) for m in rows],
+                   float).reshape(-1, len(_TRUTH_EGO))
+    counts = [len(m.cars) for m in rows]
+    cars = [c for m in rows for c in m.cars]
+    box = np.array([(c.x, c.y, c.heading, c.speed, c.accel, c.length, c.width) for c in cars],
+                   float).reshape(-1, len(_TRUTH_CAR))
+    return _tracks(ego, box, counts, [c.id for c in cars])
+
+
+def _tracks(ego: np.ndarray, box: np.ndarray, counts: list[int], ids: list[str]) -> tuple[EgoTrack, CarTracks]:
+    row = np.repeat(np.arange(len(counts)), counts)
+    step = ego[:, 1].astype(np.int64)
+    car_ids = np.empty(len(ids), object)
+    car_ids[:] = ids
+    return (EgoTrack(ego[:, 0], step, ego[:, 2], ego[:, 3], ego[:, 4]),
+            CarTracks(step[row], ego[row, 0], car_ids, *box.T))
+
+
 def decode_truth_tracks(messages: Sequence[dict[str, Any]]) -> tuple[EgoTrack, CarTracks]:
     """/truth messages -> the ego's and the other cars' rows as arrays (nulls, i.e. non-finite values,
     become NaN), without building a WorldState per step: what the metrics read."""
@@ -407,12 +469,7 @@ def decode_truth_tracks(messages: Sequence[dict[str, Any]]) -> tuple[EgoTrack, C
     counts = [len(m["cars"]) for m in messages]
     cars = [c for m in messages for c in m["cars"]]
     box = np.array(list(map(_truth_car_values, cars)), float).reshape(-1, len(_TRUTH_CAR))
-    row = np.repeat(np.arange(len(messages)), counts)
-    step = ego[:, 1].astype(np.int64)
-    ids = np.empty(len(cars), object)
-    ids[:] = [c["id"] for c in cars]
-    return (EgoTrack(ego[:, 0], step, ego[:, 2], ego[:, 3], ego[:, 4]),
-            CarTracks(step[row], ego[row, 0], ids, *box.T))
+    return _tracks(ego, box, counts, [c["id"] for c in cars])
 
 
 @dataclass(frozen=True)

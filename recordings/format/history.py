@@ -43,14 +43,14 @@ from recordings.format.codec import (
     decode_prediction_errors,
     decode_seeds,
     decode_truth,
-    decode_truth_tracks,
+    decode_truth_tracks_raw,
     decode_visibility,
     encode,
     episode_message,
     loads,
     prediction_error_columns,
 )
-from recordings.format.mcap_reader import EpisodeRecording, read_episode
+from recordings.format.mcap_reader import EpisodeRecording, RecordingError, read_episode
 from recordings.format.schema import META_HEADER, META_RESULT, TOPICS
 
 if TYPE_CHECKING:
@@ -174,8 +174,13 @@ class EpisodeHistory:
 
     @functools.cached_property
     def tracks(self) -> tuple[EgoTrack, CarTracks]:
-        """The ego's and the other cars' true rows as arrays (what the metrics read)."""
-        return decode_truth_tracks(self._messages("/truth"))
+        """The ego's and the other cars' true rows as arrays (what the metrics read), decoded from the
+        recorded bytes straight into arrays (codec.decode_truth_tracks_raw)."""
+        self._require("/truth")
+        try:
+            return decode_truth_tracks_raw(self.recording.messages.get("/truth", []))
+        except ValueError:
+            raise RecordingError(f"{self.path}: a message of /truth is not JSON: the file is damaged") from None
 
     @functools.cached_property
     def visibility(self) -> dict[int, Visibility]:
