@@ -145,8 +145,7 @@ def add_measurements(b: EpisodeBuffer, records: list[StepRecord]) -> None:
     ms = [m for r in seen for m in r.observation.measurements]  # type: ignore[union-attr]
     b.measurements = Batches.joined([r.truth.step for r in seen], [r.truth.t for r in seen],
                                     [len(r.observation.measurements) for r in seen],  # type: ignore[union-attr]
-                                    positions=np.array([(m.x, m.y) for m in ms], float).reshape(-1, 2),
-                                    labels=[m.id for m in ms])
+                                    positions=np.array([(m.x, m.y) for m in ms], float).reshape(-1, 2))
 
 
 def add_tracks(b: EpisodeBuffer, records: list[StepRecord]) -> None:
@@ -164,7 +163,7 @@ def add_tracks(b: EpisodeBuffer, records: list[StepRecord]) -> None:
     else:
         centres, covs = np.empty((0, 2)), np.empty((0, 2, 2))
     colors = mu_colours(mu_ca)
-    b.estimates = Batches.joined(steps, times, lengths, positions=centres, labels=[k.id for k in tracks], colors=colors)
+    b.estimates = Batches.joined(steps, times, lengths, positions=centres, colors=colors)  # labelled on the car
     b.covariances = Batches.joined(steps, times, lengths, strips=covariance_ellipses(centres, covs), colors=colors)
     for r in seen:
         for k in r.belief.tracks:  # type: ignore[union-attr]
@@ -236,6 +235,8 @@ def decision_markdown(index: int | None, t: float, accel: float, info: dict[str,
 
 
 def _short_value(v: Any) -> str:
+    if v is None:
+        return "none"
     if isinstance(v, float):
         return "never" if not math.isfinite(v) else f"{v:.2f}"
     return str(v)
@@ -281,7 +282,7 @@ def add_log(b: EpisodeBuffer, kept: KeptSteps) -> None:
             texts.append(event_text(ev))
             levels.append("WARN" if ev.kind == "collision" else "INFO")
             if ev.x is not None and ev.y is not None:
-                b.events.add(step, t, positions=np.array([(ev.x, ev.y)]), labels=[ev.kind],
+                b.events.add(step, t, positions=np.array([(ev.x, ev.y)]),  # named in the log, not on the map
                              colors=colours([KIND_COLOUR.get(ev.kind, (60, 200, 60))]))
         if onsets:
             cars = {c.id: c for c in record.truth.cars}

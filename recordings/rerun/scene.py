@@ -52,7 +52,7 @@ def stop_line(path: EgoPath, lane: float) -> rr.LineStrips2D:
 
 def conflict_zone(lane: float) -> rr.LineStrips2D:
     zone = np.array([[-lane, -lane], [lane, -lane], [lane, lane], [-lane, lane], [-lane, -lane]])
-    return rr.LineStrips2D([zone], colors=[(255, 120, 0)], radii=[0.12], labels=["conflict zone"], draw_order=2.0)
+    return rr.LineStrips2D([zone], colors=[(255, 120, 0)], radii=[0.12], draw_order=2.0)  # unlabelled: cars meet there
 
 
 def goal(path: EgoPath, lane: float) -> rr.LineStrips2D:

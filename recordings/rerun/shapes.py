@@ -13,6 +13,7 @@ KIND_COLOUR = {"braking": (255, 165, 0), "stopped": (230, 40, 40), "collision": 
 CV_COLOUR, CA_COLOUR = np.array([40, 120, 255]), np.array([255, 60, 40])
 ELLIPSE_POINTS = 32
 SIGMAS = 2.0
+MIN_ELLIPSE_RADIUS = 0.6  # m: a belief a few cm wide is drawn this wide, to be seen at the junction's scale
 CLOSED_BOX = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1], [1, 1]], float) / 2
 
 
@@ -50,11 +51,12 @@ def with_alpha(rgb: np.ndarray, alpha: int) -> np.ndarray:
     return np.concatenate([rgb, np.full((len(rgb), 1), alpha, np.uint8)], axis=1)
 
 
-def covariance_ellipses(centres: np.ndarray, covs: np.ndarray, sigmas: float = SIGMAS) -> np.ndarray:
+def covariance_ellipses(centres: np.ndarray, covs: np.ndarray, sigmas: float = SIGMAS,
+                        min_radius: float = MIN_ELLIPSE_RADIUS) -> np.ndarray:
     """Closed (n, ELLIPSE_POINTS + 1, 2) outlines of the `sigmas`-sigma ellipses of (n, 2, 2)
-    position covariances around (n, 2) centres."""
+    position covariances around (n, 2) centres, no semi-axis shorter than `min_radius`."""
     values, vectors = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
-    radii = sigmas * np.sqrt(np.clip(values, 0.0, None))  # (n, 2)
+    radii = np.maximum(sigmas * np.sqrt(np.clip(values, 0.0, None)), min_radius)  # (n, 2)
     angle = np.linspace(0.0, 2 * math.pi, ELLIPSE_POINTS + 1)
     unit = np.stack([np.cos(angle), np.sin(angle)])  # (2, P)
     return np.einsum("nij,njp->npi", vectors, radii[:, :, None] * unit[None]) + centres[:, None, :]
