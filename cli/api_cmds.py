@@ -106,8 +106,34 @@ def bench_analysis(
         raise typer.Exit(1)
 
 
+def foxglove(
+    episode: Annotated[Path, typer.Argument(help="An episode's .mcap recording")],
+    out: Annotated[Path | None, typer.Option(help="The scene file to write (default: EPISODE-NAME.foxglove.mcap "
+                                                  "in the current directory)")] = None,
+) -> None:
+    """Write the episode's scene for Foxglove's 3D panel to a separate .mcap (foxglove.SceneUpdate and
+    FrameTransform channels: road, ego, cars, obstacles, belief ellipses); open it in Foxglove beside
+    the recording (docs/recording-format.md). The recording itself is not changed."""
+    from recordings.format.foxglove import write_scene
+    from recordings.format.history import read_history
+
+    if episode.suffix != ".mcap":
+        fail(f"{episode}: give an episode's .mcap recording")
+    target = out if out is not None else Path(f"{episode.stem}.foxglove.mcap")
+    if target.resolve() == episode.resolve():
+        fail(f"--out {target} is the recording itself: give another file")
+    if target.is_dir() or not target.parent.is_dir():
+        fail(f"--out {target}: give a file in an existing directory")
+    try:
+        written = write_scene(read_history(episode), target)
+    except ImportError as err:
+        fail(str(err))
+    print(f"{written}: {written.stat().st_size} bytes (open it in Foxglove: its 3D panel shows /scene)")
+
+
 def register(app: typer.Typer) -> None:
     from cli.groups import bench_group
 
     app.command("episodes")(guarded(episodes))
+    app.command("foxglove")(guarded(foxglove))
     bench_group(app).command("analysis")(guarded(bench_analysis))

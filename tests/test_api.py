@@ -166,3 +166,42 @@ def test_bench_analysis_reports_both_paths(ttc_run: Path) -> None:
     assert min(report["cold_json_us_per_step"], report["cold_typed_us_per_step"], report["cached_us_per_step"]) > 0
     bad = runner.invoke(app, ["bench", "analysis", str(ttc_run), "--repeats", "0"])
     assert bad.exit_code == 2 and "--repeats 0" in bad.output
+
+
+def test_foxglove_scene_holds_every_step(ttc_run: Path, tmp_path: Path) -> None:
+    """The separate scene file: Foxglove's schemas, one SceneUpdate and one FrameTransform per step,
+    the road once, the ego and every car at each step, the belief at each decision."""
+    pytest.importorskip("foxglove")
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    episode = RunDirectory(ttc_run).completed()[0]
+    before = episode.read_bytes()
+    out = tmp_path / "scene.mcap"
+    result = runner.invoke(app, ["foxglove", str(episode), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert episode.read_bytes() == before  # the recording is left as it is
+    history = read_history(episode)
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        assert {t: s.name for t, s in schemas.items()} == {"/scene": "foxglove.SceneUpdate",
+                                                           "/tf": "foxglove.FrameTransform"}
+        pool = descriptor_pool.DescriptorPool()
+        for file in descriptor_pb2.FileDescriptorSet.FromString(schemas["/scene"].data).file:
+            pool.Add(file)
+        update = message_factory.GetMessageClass(pool.FindMessageTypeByName("foxglove.SceneUpdate"))
+        scenes = [update.FromString(m.data) for _, _, m in reader.iter_messages(topics=["/scene"])]
+        tfs = list(reader.iter_messages(topics=["/tf"]))
+    assert len(scenes) == len(tfs) == len(history.truth)
+    assert [e.id for e in scenes[0].entities].count("road") == 1
+    assert not any(e.id == "road" for s in scenes[1:] for e in s.entities)
+    for scene, world in zip(scenes, history.truth, strict=True):
+        ids = {e.id for e in scene.entities}
+        assert {"ego", *(f"car/{c.id}" for c in world.cars)} <= ids
+        assert ("belief" in ids) == (world.step in history.beliefs)
+        ego = next(e for e in scene.entities if e.id == "ego").cubes[0]
+        assert (ego.pose.position.x, ego.pose.position.y) == (world.ego.x, world.ego.y)
+    bad = runner.invoke(app, ["foxglove", str(episode), "--out", str(episode)])
+    assert bad.exit_code == 2 and "the recording itself" in bad.output
