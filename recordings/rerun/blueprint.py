@@ -41,8 +41,9 @@ def default_blueprint(has_q: bool = True) -> rrb.Blueprint:
     plots = rrb.Vertical(
         rrb.TextDocumentView(name="Decision in force", origin=DECISION),
         rrb.TimeSeriesView(name="Ego speed and acceleration", origin=f"{PLOTS}/ego", plot_legend=top_left),
-        rrb.TimeSeriesView(name="Action (m/s²)", origin=f"{PLOTS}/decision/action",
-                           plot_legend=rrb.PlotLegend(visible=False)),
+        rrb.TimeSeriesView(name="Action (m/s²)", origin=f"{PLOTS}/decision",  # with the two-ego view's second
+                           contents=[f"{PLOTS}/decision/action", f"{PLOTS}/decision/ghost_action"],
+                           plot_legend=rrb.PlotLegend(corner="RightBottom")),
         values,
         rrb.TimeSeriesView(name="Tracks: mu_CA", origin=f"{PLOTS}/mu_ca", plot_legend=rrb.PlotLegend(corner="RightTop"),
                            axis_y=rrb.ScalarAxis(range=(0.0, 1.6))),
