@@ -84,6 +84,11 @@ def label(column: str) -> str:
     return f"{words} ({UNITS[column]})" if column in UNITS else words
 
 
+TEXT = ("outcome", "failure_class", "collision_with", "policy", "scenario")
+
+
 def metrics_of(row: dict[str, Any]) -> dict[str, Any]:
-    """A row as the catalog's metrics properties: the shown columns, times to 0.01 s."""
-    return {k: round(row[k], 2) if isinstance(row[k], float) else row[k] for k in COLUMNS if k in row}
+    """A row as the catalog's metrics properties: the shown columns, times to 0.01 s, a text column
+    without a value as "-" (not NaN)."""
+    out = {k: round(row[k], 2) if isinstance(row[k], float) else row[k] for k in COLUMNS if k in row}
+    return {k: "-" if v is None and k in TEXT else v for k, v in out.items()}

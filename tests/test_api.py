@@ -205,3 +205,11 @@ def test_foxglove_scene_holds_every_step(ttc_run: Path, tmp_path: Path) -> None:
         assert (ego.pose.position.x, ego.pose.position.y) == (world.ego.x, world.ego.y)
     bad = runner.invoke(app, ["foxglove", str(episode), "--out", str(episode)])
     assert bad.exit_code == 2 and "the recording itself" in bad.output
+
+
+def test_browse_rows_show_a_dash_for_missing_text() -> None:
+    from analysis.browse import COLUMNS, metrics_of
+
+    row = dict.fromkeys(COLUMNS) | {"outcome": "success", "failure_class": "-", "time_to_cross": 4.456, "seed": 3}
+    shown = metrics_of(row)
+    assert shown["collision_with"] == "-" and shown["time_to_cross"] == 4.46 and shown["min_ttc"] is None

@@ -28,8 +28,8 @@ from recordings.rerun.properties import APP_ID
 
 METRICS_LAYER = "metrics"
 RANK = "rank"  # the row order asked for (--sort), kept as a property the table sorts by
-PREVIEW_X = (-14.0, 14.0)  # m around the junction centre (view y is the map's negated): the conflict zone
-PREVIEW_Y = (-6.0, 12.0)  # and the ego's approach, legible in a thumbnail
+PREVIEW_X = (-20.0, 20.0)  # m around the junction centre (view y is the map's negated)
+PREVIEW_Y = (-10.0, 22.0)
 
 
 @dataclass(frozen=True)
