@@ -7,6 +7,7 @@ e.g. more queries) it shows how robust it was. Any other policy is refused, nami
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,13 +18,14 @@ import numpy as np
 
 from intersect.config import POLICIES, EpisodeConfig, with_overrides
 from intersect.geometry import EgoPath
+from intersect.occlusion import edges
 from intersect.policies.base import Decision
 from intersect.policies.registry import settle
-from intersect.state import Belief
+from intersect.state import Belief, Visibility
 from recordings.format.codec import RecordedDecision
 from recordings.format.history import EpisodeHistory, read_history
 
-REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode")
+REPLAN_TOPICS = ("/truth", "/belief", "/decision", "/episode", "/visibility")
 
 
 class ReplanError(ValueError):
@@ -102,6 +104,33 @@ def belief_at(history: EpisodeHistory, step: int) -> Belief:
     return history.beliefs[step]
 
 
+def seen_at(history: EpisodeHistory, step: int) -> Visibility | None:
+    """What the sensor could see at `step` on an occluded junction (its /visibility, cut by the
+    header's obstacles), or None on an open one."""
+    visibility = history.visibility.get(step) if "/visibility" in history.topics else None
+    if visibility is None:
+        return None
+    return dataclasses.replace(visibility, occluders=edges(history.obstacles))
+
+
+def occluded_planner(policy: str, visibility: Visibility) -> Planner | None:
+    """A planner that plans with what the sensor could see (the phantoms of pomcpow and pomcp), or None."""
+    if policy == "pomcpow":
+        from intersect.policies.pomcpow import plan_seen
+
+        def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Decision:
+            return plan_seen(belief, visibility, path, config, seed)
+        return plan
+    if policy == "pomcp":
+        from intersect.policies.pomcp import plan as plan_pomcp
+        from intersect.sight import imagined_belief
+
+        def plan_imagined(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Decision:
+            return plan_pomcp(imagined_belief(belief, visibility, config), path, config, seed)
+        return plan_imagined
+    return None
+
+
 def plan_of(decision: Any, seed: int) -> Plan:
     info = decision.info
     return Plan(seed, int(info["action_index"]), float(decision.accel), list(info["q"]), list(info["n"]))
@@ -128,6 +157,9 @@ def replan(path: Path, at: float, overrides: dict[str, Any] | None = None, repea
         config = settle(with_overrides(config, overrides))  # an external policy's policy_config checked
     plan = planner_of(d.policy)
     assert plan is not None  # decision_at refused the others
+    visibility = seen_at(history, d.step)
+    if visibility is not None:
+        plan = occluded_planner(d.policy, visibility) or plan
     belief = belief_at(history, d.step)
     recorded = recorded_plan(d)
     seeds = [recorded.seed, *other_seeds(recorded.seed, max(0, repeats - 1))]

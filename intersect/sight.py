@@ -131,6 +131,18 @@ def main_lanes(lane_width: float, reach: float) -> tuple[Lane, ...]:
     return (Lane("eastbound", d, west, 0.0), Lane("westbound", d, east, math.pi))
 
 
+def occluded_stretches(distances: np.ndarray, out: np.ndarray) -> tuple[tuple[float, float], ...]:
+    """The runs of out-of-sight sample points as (from, to) m from the junction centre, each
+    sample standing for the metre around it."""
+    if not out.any():
+        return ()
+    flags = np.concatenate([[False], out, [False]]).astype(np.int8)
+    starts = np.flatnonzero(np.diff(flags) == 1)
+    ends = np.flatnonzero(np.diff(flags) == -1) - 1
+    half = 0.5 * LANE_STEP
+    return tuple((float(distances[a] - half), float(distances[b] + half)) for a, b in zip(starts, ends, strict=True))
+
+
 PHANTOM_COV = np.diag([1.0, 1.0, 0.25, 1.0, 1.0, 0.25])  # a hypothesis's spread, as a fresh track's
 
 
@@ -157,7 +169,9 @@ def with_phantoms(belief: Belief, phantoms: tuple[Phantom, ...], length: float, 
 
 
 def imagined_belief(belief: Belief, visibility: Visibility | None, config: EpisodeConfig) -> Belief:
-    """What a planner plans over on an occluded junction: the belief and the configured phantoms."""
+    """What a planner plans over on an occluded junction: the belief and the configured phantoms
+    ("births", and "particles" for a planner whose particles cannot hold their own: this
+    decision's draw)."""
     mode = config.occlusion.planner_phantoms
     if visibility is None or mode == "none":
         return belief
@@ -199,20 +213,22 @@ class LineOfSight:
         origin = sensor_point(state.ego)
         seen = seen_mask(origin, in_range, self.segments, self.model.vehicles_occlude)
         blocking = self.occluders(state)
-        visible, occluded, edge, phantoms = {}, {}, {}, []
+        visible, occluded, edge, stretches, phantoms = {}, {}, {}, {}, []
         for lane in self.lanes:
             out = blocked(origin, lane.points, blocking)
             first = int(np.argmax(out)) if out.any() else None
             visible[lane.name] = float(lane.distances[first] - 0.5 * LANE_STEP) if first is not None else self.reach
             occluded[lane.name] = float(out.sum() * LANE_STEP)
             edge[lane.name] = visible[lane.name] if first is not None else None
+            stretches[lane.name] = occluded_stretches(lane.distances, out)
             phantoms.extend(self._births(lane, out))
         return Visibility(
             sensor=(float(origin[0]), float(origin[1])),
             polygon=visibility_polygon(origin, blocking, self.reach, self.model.rays),
             seen=tuple(c.id for c, s in zip(in_range, seen, strict=True) if s),
             hidden=tuple(c.id for c, s in zip(in_range, seen, strict=True) if not s),
-            visible_distance=visible, occluded_length=occluded, occlusion_edge=edge, phantoms=tuple(phantoms))
+            visible_distance=visible, occluded_length=occluded, occlusion_edge=edge, phantoms=tuple(phantoms),
+            stretches=stretches, occluders=self.segments)
 
     def _births(self, lane: Lane, out: np.ndarray) -> list[Phantom]:
         """Hidden cars on the lane's out-of-sight samples: Poisson(rate x length) of them (at most

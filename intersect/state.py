@@ -82,7 +82,10 @@ class Visibility:
     range that a line of sight reaches / does not; `visible_distance`: per main-road lane, the
     metres from the junction centre out along the lane (towards its oncoming traffic) that are in
     sight without a break; `occluded_length`: per lane, the metres in range that are out of sight;
-    `phantoms`: hidden-car hypotheses drawn from the birth model over the occluded stretches."""
+    `phantoms`: hidden-car hypotheses drawn from the birth model over the occluded stretches;
+    `stretches`: per lane the occluded stretches, (from, to) m from the junction centre;
+    `occluders`: the static obstacles' edges (E, 2, 2) the sight was cut by (the episode's map,
+    recorded once in its header, not per measurement)."""
 
     sensor: tuple[float, float]
     polygon: np.ndarray
@@ -92,6 +95,8 @@ class Visibility:
     occluded_length: dict[str, float]
     occlusion_edge: dict[str, float | None]  # m from the centre to the nearest out-of-sight point
     phantoms: tuple[Phantom, ...] = ()
+    stretches: dict[str, tuple[tuple[float, float], ...]] = field(default_factory=dict)
+    occluders: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)

@@ -217,10 +217,10 @@ def search(scene: Scene, budget: Budget, means: np.ndarray, factors: np.ndarray,
             widen = tree.action_children[ha] <= budget.obs_k * tree.action_visits[ha] ** budget.obs_alpha
             if widen:
                 child = add_node(tree, ha, s_next, v_next, d + 1)
-                observe(scene, cars, tree.node_observation[child])
+                observe(scene, cars, s_next, tree.node_observation[child])
             else:
                 child = pick_child(tree, ha)
-            weight = observation_weight(scene, cars, tree.node_observation[child])
+            weight = observation_weight(scene, cars, s_next, tree.node_observation[child])
             add_particle(tree, child, cars, reward, ended, weight)
             path_nodes[steps], path_actions[steps] = h, ha
             if widen:

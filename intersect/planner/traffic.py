@@ -49,8 +49,8 @@ U, V, A, V0, PHASE, SHIFT, NOISE, KIND = range(8)
 CAR_SIZE = 8
 YIELDING, BLIND, DISTRACTED = 0.0, 1.0, 2.0
 # columns of Scene.cars (P_BLIND, P_DISTRACTED: the track's kind posterior, 0 where the planner assumes
-# every driver yields)
-COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR, ENTER, P_BLIND, P_DISTRACTED = range(11)
+# every driver yields; HIDDEN: for a hidden-car slot of an occluded junction its lane's index, else -1)
+COS, SIN, LATERAL, LENGTH, WIDTH, RADIUS, LEADER, CLEAR, ENTER, P_BLIND, P_DISTRACTED, HIDDEN = range(12)
 # columns of Scene.ego_table, per grid point (the ego's front at that arc length)
 BODY_X, BODY_Y, BODY_COS, BODY_SIN, FRONT_X, FRONT_Y, FRONT_COS, FRONT_SIN = range(8)
 BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: over the rest of the path
@@ -60,6 +60,7 @@ NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
 STANDING = 0.5  # m/s: a car slower than this stands (DriverModelConfig.standing_desired)
 GRID = 0.1  # m between the tables' arc lengths
 TELLING_SPEED = 2.0  # m/s: a car slower than this tells the kinds apart no more (kind_accelerations)
+ABSENT = -1e5  # along-lane u of a hidden-car slot this particle leaves empty (far upstream, inert)
 
 
 class Scene(NamedTuple):
@@ -120,6 +121,16 @@ class Scene(NamedTuple):
     leaf_value: bool
     obs_sigma_p: float
     obs_sigma_v: float
+    # An occluded junction (intersect.planner.hidden): rows hidden_first.. of `cars` are slots for cars
+    # nobody has seen, which each particle fills from the birth model over the lanes' occluded
+    # stretches (lane index, u from, u to); a slot's car is observed only once a line from the ego's
+    # front reaches it past the occluders (edges ax, ay, bx, by). Without: no rows, no slots.
+    occluders: np.ndarray = np.zeros((0, 4))
+    stretches: np.ndarray = np.zeros((0, 3))
+    hidden_first: int = 1 << 30
+    birth_rate: float = 0.0  # hidden cars per metre of occluded lane
+    birth_speed: float = 0.0  # m/s, their desired speeds' mean and spread
+    birth_speed_dev: float = 0.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -255,7 +266,8 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         ego_table=table,
         lanes=lanes,
         cars=np.ascontiguousarray(np.column_stack([cars, clear_points(lanes[BODY], s), entry_points(lanes[BODY], s),
-                                                   kind_columns(belief, p.kind_belief)])),
+                                                   kind_columns(belief, p.kind_belief),
+                                                   np.full(len(belief.tracks), -1.0)])),
         actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
         s0=float(s[0]),
         rollout_accelerate=int(rollout[0]), rollout_hold=int(rollout[1]), rollout_brake=int(rollout[2]),
@@ -405,6 +417,9 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     imposed, braking, waiting = 0.0, 0.0, 0.0
     for i in range(cars.shape[0]):
         u, v, v0 = cars[i, U], cars[i, V], cars[i, V0]
+        if u <= 0.5 * ABSENT:
+            cars[i, A] = 0.0  # an empty hidden-car slot
+            continue
         front = u + 0.5 * table[i, LENGTH]
         # a blind driver (and a distracted one at a look that misses the ego) sees the ego only as
         # a leader in its own lane, never as a foe on the junction
@@ -677,21 +692,126 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
         if p_blind + p_distracted > 0.0:
             draw = np.random.random()
             out[i, KIND] = BLIND if draw < p_blind else DISTRACTED if draw < p_blind + p_distracted else YIELDING
+    if scene.hidden_first < means.shape[0]:
+        sample_hidden(scene, out)
 
 
 @njit(cache=True)
-def observe(scene: Scene, cars: np.ndarray, out: np.ndarray) -> None:
-    """A planning observation of each car: along-lane position and speed, Gaussian."""
+def stretch_point(scene: Scene, lane: int, at: float) -> float:
+    """The u at `at` metres into lane `lane`'s occluded stretches, taken one after another."""
+    u = 0.0
+    for r in range(scene.stretches.shape[0]):
+        if scene.stretches[r, 0] != lane:
+            continue
+        length = scene.stretches[r, 2] - scene.stretches[r, 1]
+        u = scene.stretches[r, 1] + min(at, length)
+        if at <= length:
+            break
+        at -= length
+    return u
+
+
+@njit(cache=True)
+def sample_hidden(scene: Scene, out: np.ndarray) -> None:
+    """Fill a particle's hidden-car slots from the birth model: per lane a Poisson number (at most
+    its slots) of cars uniform over its occluded stretches, at desired speeds drawn as SUMO's are,
+    cruising; the slots filled nearest the junction first (each follows the one before it), the
+    rest left empty (ABSENT)."""
+    n = out.shape[0]
+    for lane in range(2):
+        total = 0.0
+        for r in range(scene.stretches.shape[0]):
+            if scene.stretches[r, 0] == lane:
+                total += scene.stretches[r, 2] - scene.stretches[r, 1]
+        slots = 0
+        for i in range(scene.hidden_first, n):
+            if scene.cars[i, HIDDEN] == lane:
+                slots += 1
+        if slots == 0:
+            continue
+        count = min(np.random.poisson(scene.birth_rate * total), slots) if total > 0.0 else 0
+        where = np.empty(count)
+        for m in range(count):
+            where[m] = stretch_point(scene, lane, total * np.random.random())
+        where.sort()
+        m = 0
+        for i in range(scene.hidden_first, n):
+            if scene.cars[i, HIDDEN] != lane:
+                continue
+            out[i, A], out[i, PHASE] = 0.0, 0.0
+            if m < count:
+                out[i, U] = where[count - 1 - m]  # nearest the junction first: the largest u
+                out[i, V] = max(scene.birth_speed + scene.birth_speed_dev * np.random.standard_normal(), 0.0)
+                out[i, V0] = max(out[i, V], 0.5)
+            else:
+                out[i, U], out[i, V], out[i, V0] = ABSENT, 0.0, 0.5
+            m += 1
+
+
+@njit(cache=True, inline="always")
+def crosses(px: float, py: float, tx: float, ty: float, e: np.ndarray) -> bool:
+    """Does the sight line (px, py) -> (tx, ty) properly cross the edge e = (ax, ay, bx, by)?"""
+    ax, ay, bx, by = e[0], e[1], e[2], e[3]
+    d1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+    d2 = (bx - ax) * (ty - ay) - (by - ay) * (tx - ax)
+    d3 = (tx - px) * (ay - py) - (ty - py) * (ax - px)
+    d4 = (tx - px) * (by - py) - (ty - py) * (bx - px)
+    return d1 * d2 < 0.0 and d3 * d4 < 0.0
+
+
+@njit(cache=True)
+def in_sight(scene: Scene, cars: np.ndarray, i: int, ego_s: float) -> bool:
+    """Does a line from the ego's front (front at ego_s) reach any of car i's centre and four
+    corners past every occluder (as intersect.sight.seen_mask)?"""
+    px, py, _, _ = ego_pose(scene, ego_s, FRONT_X)
+    x, y = car_position(scene, cars, i)
+    c, s = scene.cars[i, COS], scene.cars[i, SIN]
+    hl, hw = 0.5 * scene.cars[i, LENGTH], 0.5 * scene.cars[i, WIDTH]
+    for k in range(5):
+        fl = 0.0 if k == 0 else (1.0 if k < 3 else -1.0)
+        fw = 0.0 if k == 0 else (1.0 if k % 2 == 1 else -1.0)
+        tx, ty = x + fl * hl * c - fw * hw * s, y + fl * hl * s + fw * hw * c
+        blocked = False
+        for e in range(scene.occluders.shape[0]):
+            if crosses(px, py, tx, ty, scene.occluders[e]):
+                blocked = True
+                break
+        if not blocked:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def hidden_seen(scene: Scene, cars: np.ndarray, i: int, ego_s: float) -> bool:
+    """Is hidden-car slot i filled and in the ego's sight?"""
+    return cars[i, U] > 0.5 * ABSENT and in_sight(scene, cars, i, ego_s)
+
+
+@njit(cache=True)
+def observe(scene: Scene, cars: np.ndarray, ego_s: float, out: np.ndarray) -> None:
+    """A planning observation of each car: along-lane position and speed, Gaussian; of a hidden-car
+    slot, the same once its car is in sight, else "nothing seen" (NaN)."""
     for i in range(cars.shape[0]):
+        if i >= scene.hidden_first and not hidden_seen(scene, cars, i, ego_s):
+            out[i, 0], out[i, 1] = math.nan, math.nan
+            continue
         out[i, 0] = cars[i, U] + scene.obs_sigma_p * np.random.standard_normal()
         out[i, 1] = cars[i, V] + scene.obs_sigma_v * np.random.standard_normal()
 
 
 @njit(cache=True)
-def observation_weight(scene: Scene, cars: np.ndarray, observation: np.ndarray) -> float:
-    """Z(o | s'): the planning observation density, up to a constant factor."""
+def observation_weight(scene: Scene, cars: np.ndarray, ego_s: float, observation: np.ndarray) -> float:
+    """Z(o | s'): the planning observation density, up to a constant factor. "Nothing seen" of a
+    hidden-car slot is evidence: 0 for a particle whose car there would be in sight, as for one
+    with no car in sight where the observation saw one."""
     total = 0.0
     for i in range(cars.shape[0]):
+        if i >= scene.hidden_first:
+            seen = hidden_seen(scene, cars, i, ego_s)
+            if seen == math.isnan(observation[i, 0]):
+                return 0.0
+            if not seen:
+                continue
         zp = (observation[i, 0] - cars[i, U]) / scene.obs_sigma_p
         zv = (observation[i, 1] - cars[i, V]) / scene.obs_sigma_v
         total += zp * zp + zv * zv

@@ -13,6 +13,7 @@ from intersect.planner.budget import Budget
 from intersect.planner.model import model_of, root_belief_of
 from intersect.planner.pomcp_search import SearchTree, run_search
 from intersect.policies.base import Decision
+from intersect.sight import imagined_belief
 from intersect.state import Belief, Observation
 
 SEED_BOUND = 2**32  # numba's generator (pomcpow's) takes a 32-bit seed; pomcp's seeds keep the same range
@@ -91,6 +92,12 @@ class TreeSearchPolicy:
 
 
 class PomcpPolicy(TreeSearchPolicy):
-    """POMCP with progressive widening (Table II) deciding every `planner.period` seconds."""
+    """POMCP with progressive widening (Table II) deciding every `planner.period` seconds; on an
+    occluded junction it also plans over the cars imagined behind the obstacles: the occlusion
+    edges' cars (`occlusion.planner_phantoms = "edge"`) or this decision's draw from the birth
+    model, shared by every particle (any other setting but "none"; intersect.sight.imagined_belief)."""
 
     plan = staticmethod(plan)
+
+    def decide(self, belief: Belief, observation: Observation) -> Decision:
+        return super().decide(imagined_belief(belief, observation.visibility, self.config), observation)

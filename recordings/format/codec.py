@@ -130,7 +130,8 @@ def visibility_message(v: Visibility, stamp: dict[str, Any], decision: int | Non
             "polygon": {"x": polygon[:, 0].tolist(), "y": polygon[:, 1].tolist()},
             "seen": list(v.seen), "hidden": list(v.hidden),
             "lanes": [{"lane": lane, "visible_distance": v.visible_distance[lane],
-                       "occluded_length": v.occluded_length[lane], "occlusion_edge": v.occlusion_edge[lane]}
+                       "occluded_length": v.occluded_length[lane], "occlusion_edge": v.occlusion_edge[lane],
+                        "occluded": [[round(a, 4), round(b, 4)] for a, b in v.stretches.get(lane, ())]}
                       for lane in sorted(v.visible_distance)],
             "phantoms": [{"lane": p.lane, "x": round(p.x, 4), "y": round(p.y, 4), "heading": p.heading,
                           "speed": round(p.speed, 4)} for p in v.phantoms]}
@@ -145,7 +146,8 @@ def decode_visibility(m: dict[str, Any]) -> Visibility:
         visible_distance={r["lane"]: r["visible_distance"] for r in lanes},
         occluded_length={r["lane"]: r["occluded_length"] for r in lanes},
         occlusion_edge={r["lane"]: r["occlusion_edge"] for r in lanes},
-        phantoms=tuple(Phantom(p["lane"], p["x"], p["y"], p["heading"], p["speed"]) for p in m["phantoms"]))
+        phantoms=tuple(Phantom(p["lane"], p["x"], p["y"], p["heading"], p["speed"]) for p in m["phantoms"]),
+        stretches={r["lane"]: tuple((float(a), float(b)) for a, b in r.get("occluded", ())) for r in lanes})
 
 
 def obstacles_json(obstacles: tuple[Obstacle, ...], seeds: tuple[int, int] | None) -> str:
