@@ -149,13 +149,14 @@ class OcclusionConfig:
     # this; hidden cars ("phantoms") may stand wherever a lane is out of sight, at the traffic's density.
     coast_sigma: float = 5.0  # m
     phantoms: int = 8  # most hidden cars drawn per lane per decision
-    # What the planners (pomcpow) imagine behind the obstacles, beside the belief's tracks: "edge", a
-    # car at each lane's occlusion edge at the speed limit (the worst case nearest the junction);
-    # "births", this decision's hidden cars drawn from the birth model (one draw, shared by every
-    # particle); "particles", hidden cars each of pomcpow's particles draws from the birth model over
-    # the occluded stretches, observed in the search only once in the imagined ego's sight
-    # (intersect.planner.hidden); "none", nothing.
-    planner_phantoms: Literal["none", "edge", "births", "particles"] = "edge"
+    # What the planners imagine behind the obstacles, beside the belief's tracks: "particles" (the
+    # default, chosen on run seeds 3, 5, 7: docs/occlusion.md), hidden cars each of pomcpow's
+    # particles draws from the birth model over the occluded stretches, observed in the search only
+    # once in the imagined ego's sight (intersect.planner.hidden; pomcp takes this decision's draw);
+    # "edge", a car at each lane's occlusion edge at the speed limit (the worst case nearest the
+    # junction); "births", this decision's hidden cars drawn from the birth model (one draw, shared
+    # by every particle); "none", nothing.
+    planner_phantoms: Literal["none", "edge", "births", "particles"] = "particles"
     # The creep-and-go rule (policy "creep"): creep at creep_speed until the main road is in sight
     # for (ttc.threshold + view_margin) s of travel at the speed limit on each lane, or the ego's
     # front is creep_limit m past the stop line; then the TTC rule, counting a car at each lane's
