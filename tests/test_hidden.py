@@ -3,6 +3,7 @@ occluded stretches only, and "nothing seen" as evidence inside the search (inter
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -172,3 +173,14 @@ def test_a_recorded_occluded_pomcpow_decision_replans_to_the_same_action_and_q(
         result = replan(mcap, t, repeats=1)
         assert result.plans[0].action_index == result.recorded.action_index
         assert result.plans[0].q == result.recorded.q and result.plans[0].n == result.recorded.n
+
+
+def test_a_lane_gets_slots_for_all_but_one_in_a_thousand_counts_and_none_beyond_the_cap() -> None:
+    _, visibility = look_from(0.0)
+    hidden = HiddenCars.of(visibility, CONFIG)
+    mean = hidden.rate * hidden.length("eastbound")
+    k = hidden.slots("eastbound")
+    cdf = lambda n: sum(math.exp(-mean) * mean**i / math.factorial(i) for i in range(n + 1))  # noqa: E731
+    assert cdf(k) >= 0.999 > cdf(k - 1) and hidden.slots("westbound") == 0
+    assert dataclasses.replace(hidden, cap=2).slots("eastbound") == 2
+    assert dataclasses.replace(hidden, cap=0).slots("eastbound") == 0

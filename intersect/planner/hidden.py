@@ -53,7 +53,7 @@ class HiddenCars:
     def slots(self, lane: str) -> int:
         """The fewest slots that hold the lane's Poisson count but in at most MISS of draws."""
         mean = self.rate * self.length(lane)
-        if mean <= 0.0:
+        if mean <= 0.0 or self.cap <= 0:
             return 0
         k, term = 0, math.exp(-mean)
         cdf = term
