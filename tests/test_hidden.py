@@ -184,3 +184,17 @@ def test_a_lane_gets_slots_for_all_but_one_in_a_thousand_counts_and_none_beyond_
     assert cdf(k) >= 0.999 > cdf(k - 1) and hidden.slots("westbound") == 0
     assert dataclasses.replace(hidden, cap=2).slots("eastbound") == 2
     assert dataclasses.replace(hidden, cap=0).slots("eastbound") == 0
+
+
+def test_a_recorded_occluded_pomcp_decision_replans_with_its_phantoms(tmp_path: Path) -> None:
+    config = with_overrides(EpisodeConfig(), {"world.occlusion": "urban", "policy": "pomcp", "world.density": 0.6,
+                                              "world.timeout": 4.0, "planner.queries": 300})
+    memory, mcap = MemoryRecorder(), tmp_path / "ep.mcap"
+    run_episode(config, 5, [memory, McapRecorder(mcap)])
+    imagined = [r.truth.t for r in memory.records
+                if r.decision is not None and r.observation is not None and r.observation.visibility.phantoms]
+    assert imagined  # some decision planned over phantoms drawn from the birth model
+    for t in imagined[:3]:
+        result = replan(mcap, t, repeats=1)
+        assert result.plans[0].action_index == result.recorded.action_index
+        assert result.plans[0].q == result.recorded.q and result.plans[0].n == result.recorded.n
