@@ -22,6 +22,7 @@ from intersect.config import (  # noqa: E402
     to_dict,
     with_overrides,
 )
+from intersect.schema import keys  # noqa: E402
 from recordings.format.run import RunDirectory  # noqa: E402
 from recordings.runner.rundir import check_run_dir, open_run  # noqa: E402
 
@@ -164,9 +165,23 @@ def metrics(
 
 
 @app.command("config")
-def show_config() -> None:
-    """Print the default configuration (every key `--set` accepts), as JSON."""
-    print(json.dumps(to_dict(EpisodeConfig(), full=True), indent=2))
+def show_config(
+    format: Annotated[str, typer.Option(help="table: key, default, unit, allowed; json: the defaults as "
+                                             "recorded")] = "table",
+) -> None:
+    """Print every key `--set` accepts with its default (the paper's values), unit and allowed
+    values (a range, or the choices)."""
+    if format not in ("table", "json"):
+        fail(f"--format {format}: use table or json")
+    if format == "json":
+        print(json.dumps(to_dict(EpisodeConfig(), full=True), indent=2))
+        return
+    rows = [("key", "default", "unit", "allowed")] + [
+        (key.name, json.dumps(list(key.value) if isinstance(key.value, tuple) else key.value), key.unit,
+         key.allowed()) for key in keys(EpisodeConfig())]
+    widths = [max(len(row[i]) for row in rows) for i in range(3)]
+    for row in rows:
+        print("  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=False)) + "  " + row[3])
 
 
 @app.command("policies")

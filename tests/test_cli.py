@@ -33,6 +33,28 @@ def test_bad_run_input_is_one_line_exit_2_and_writes_nothing(tmp_path: Path, arg
     assert not out.exists()
 
 
+def test_config_lists_every_key_with_its_default_unit_and_range() -> None:
+    from intersect.config import EpisodeConfig, to_dict
+    from intersect.schema import keys
+
+    result = runner.invoke(app, ["config"])
+    assert result.exit_code == 0, result.output
+    header, *rows = result.stdout.splitlines()
+    assert header.split() == ["key", "default", "unit", "allowed"]
+    listed = {row.split()[0]: row for row in rows}
+    declared = list(keys(EpisodeConfig()))
+    assert list(listed) == [key.name for key in declared]
+    for key in declared:
+        row = listed[key.name]
+        assert key.range is None or (row.endswith(key.range.interval()) and key.unit in row), row
+    assert listed["world.density"].split()[1:] == ["0.2", "vehicles/s", "(0,", "1]"]
+    assert listed["world.occlusion"].endswith("none | icra2018 | urban | custom")
+    as_json = runner.invoke(app, ["config", "--format", "json"])
+    assert json.loads(as_json.stdout) == to_dict(EpisodeConfig(), full=True)
+    refused = runner.invoke(app, ["config", "--format", "yaml"])
+    assert refused.exit_code == 2 and "use table or json" in refused.stderr
+
+
 def test_output_path_that_is_a_file(tmp_path: Path) -> None:
     target = tmp_path / "file"
     target.write_text("x")

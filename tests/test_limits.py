@@ -1,5 +1,6 @@
-"""Every config field has a declared range, checked once by validate(): the edges of each range,
-non-finite values and the relations between fields, each refused in one line naming key and value."""
+"""Every numeric config field declares its range beside it (intersect.schema), checked once by
+validate(): the edges of each range, non-finite values and the relations between fields, each
+refused in one line naming key and value."""
 
 from __future__ import annotations
 
@@ -9,15 +10,16 @@ import math
 import pytest
 
 from intersect.config import ConfigError, EpisodeConfig, with_overrides
-from intersect.limits import LIMITS, Range, is_number, leaves
+from intersect.schema import Range, is_number, leaves, ranges
 from recordings.format.run import manifest_text, plan_episodes
 
 NUMERIC = [key for key, value in leaves(EpisodeConfig()) if is_number(value) or isinstance(value, tuple)]
+LIMITS = ranges(EpisodeConfig())
 
 
 def test_every_numeric_field_declares_its_range() -> None:
-    assert sorted(set(NUMERIC) - set(LIMITS)) == []  # a new field or section: declare it in intersect/limits.py
-    assert sorted(set(LIMITS) - set(NUMERIC)) == []  # no range for a field that does not exist
+    assert sorted(set(NUMERIC) - set(LIMITS)) == []  # a new field or section: give it setting(default, range)
+    assert sorted(set(LIMITS) - set(NUMERIC)) == []  # a range only on a numeric field
 
 
 def test_the_defaults_lie_inside_their_ranges() -> None:

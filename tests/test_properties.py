@@ -12,8 +12,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from intersect.config import ConfigError, EpisodeConfig, parse_overrides, with_overrides
-from intersect.limits import LIMITS, is_number, leaves, problems
+from intersect.limits import problems
 from intersect.policies.registry import settle
+from intersect.schema import is_number, leaves, ranges
 from recordings.format.mcap_reader import RecordingError, read_episode
 from recordings.rerun.rrd_reader import read_rrd
 
@@ -21,6 +22,7 @@ KEYS = [key for key, _ in leaves(EpisodeConfig())]
 SCALARS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**12, 10**12), st.booleans(),
                     st.text(max_size=8), st.sampled_from(["right", "left", "ttc", "pomcp", "exit", "goal"]))
 VALUES = st.one_of(SCALARS, st.lists(st.one_of(st.floats(-30, 30), st.integers(-30, 30)), max_size=6))
+LIMITS = ranges(EpisodeConfig())
 FIXTURE = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
