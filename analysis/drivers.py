@@ -12,18 +12,18 @@ the car still had to pass its path), following a leader within FOLLOWING m, or f
 
 The fit, on the training runs: coordinate descent from FIT_START over a grid of each behaviour
 parameter (`GRID`: their desired speeds; when drivers start to yield, by which rule, where they
-stop; how often they revise their speed; IDM's accel, decel, tau, min_gap and the hardest braking),
+stop; IDM's accel, decel, tau, min_gap and the hardest braking),
 minimising the mean position error at the horizon (2.5 s) of the mean of `FIT_SAMPLES` sampled
 predictions (the same draws for every candidate); then the spread (the acceleration noise; with
 the "follow" rule the mixture of yielding: whether each driver yields at all, and the spread of
-where; and the surprises while the ego is on the junction), chosen so that the sampled prediction
+where), chosen so that the sampled prediction
 at the horizon is calibrated in every kind of training traffic (each run directory on its own):
 the mean of its normalised estimation error squared (NEES, along the lane) nearest the expected 1,
 and the share of true positions outside the samples' central 90% nearest 10%, both on a log scale,
 for the worst-calibrated run, among the spreads whose mean error in every run stays within the
 bound the prediction is held to (0.5 m at 2.5 s) or within 5% of that run's best, whichever is
 looser (a wide mixture shifts the predictions' mean too). Neither test assumes a shape:
-the prediction is a mixture (drivers who yield and who pass, surprises), so a Gaussian's median
+the prediction is a mixture (drivers who yield and who pass), so a Gaussian's median
 NEES (0.455) is not its expected one; the median is reported. The held-out runs are then scored:
 mean error at the horizon, NEES and coverage, beside the IMM's own CV/CA prediction of the same
 cases (intersect.belief.predict_tracks) and the shipped defaults, with the error broken down by
@@ -76,24 +76,20 @@ GRID: dict[str, tuple[Any, ...]] = {  # the values coordinate descent tries for 
     "clear_offset": (0.0, 1.0, 2.0, 3.0, 4.0, 5.0),
     "merge_offset": (0.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0),
     "conflict_offset": (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0),
-    "commit_offset": (-1.0, 0.0, 1.0, 2.0),
     "yield_margin": (0.0, 0.5, 1.0, 2.0, 4.0),
     "yield_decel_limit": (0.0, 6.0, 9.0, 12.0),
-    "reaction_steps": (1, 2),
     "max_decel": (4.5, 6.0, 9.0),
     "accel": (2.0, 2.6, 3.2),
     "decel": (3.0, 4.5, 6.0),
     "tau": (0.8, 1.0, 1.2),
     "min_gap": (1.5, 2.5, 3.5),
 }
-# The spread, chosen last for calibration: white noise on the accelerations, the mixture of
-# yielding (whether each driver yields at all, and where), and the surprises (probability, noise)
-# while the ego is on the junction, drawn per sampled state.
+# The spread, chosen last for calibration: white noise on the accelerations and the mixture of
+# yielding (whether each driver yields at all, and where), drawn per sampled state.
 NOISE_GRID = (0.05, 0.1, 0.2)
 SPREAD_GRID = (0.0, 1.0, 2.0, 3.0)
 YIELD_GRID = (1.0, 0.97, 0.9)
-SURPRISE_GRID = ((0.0, 0.0), (0.05, 4.0), (0.1, 2.0), (0.1, 4.0), (0.2, 4.0))
-SPREAD_FIELDS = ("accel_noise", "yield_prob", "yield_spread", "surprise_prob", "surprise_noise")
+SPREAD_FIELDS = ("accel_noise", "yield_prob", "yield_spread")
 CALIBRATION_CASES = 2000  # per training run (a random subset): the NEES's mean needs its tail
 ERROR_BOUND = 0.5  # m at the horizon: the spread may cost accuracy in a run up to this bound ...
 ACCURACY_KEPT = 1.05  # ... or up to 5% over the run's most accurate point, whichever is looser
@@ -321,8 +317,8 @@ def by_run(cases: Sequence[Case]) -> dict[str, list[Case]]:
 
 
 def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
-    """The model with the spread (SPREAD_FIELDS: accel_noise, the surprises and, under the "follow"
-    rule, yield_prob and yield_spread) of the grid that is best calibrated in its worst-calibrated
+    """The model with the spread (SPREAD_FIELDS: accel_noise and, under the "follow" rule,
+    yield_prob and yield_spread) of the grid that is best calibrated in its worst-calibrated
     training run, on CALIBRATION_CASES of each run's cases, among the points whose mean error in
     every run is within ERROR_BOUND or ACCURACY_KEPT times the run's best (the looser; if no point
     is, within ACCURACY_KEPT times the best over all runs); and the scores of every point tried."""
@@ -335,17 +331,15 @@ def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[Drive
     tried = []
     for noise in NOISE_GRID:
         for prob, spread in mixtures:
-            for surprise_prob, surprise_noise in SURPRISE_GRID:
-                spread_of = dict(zip(SPREAD_FIELDS, (noise, prob, spread, surprise_prob, surprise_noise), strict=True))
-                model = replace(drivers, **spread_of)
-                per_run = {run: sampled_scores(subset, model) for run, subset in subsets.items()}
-                tried.append({**spread_of,
-                              "miscalibration": max(miscalibration(scores) for scores in per_run.values()),
-                              "mean_error_m": float(np.average([s["mean_error_m"] for s in per_run.values()],
-                                                               weights=weights)),
-                              "runs": {run: {k: scores[k] for k in ("mean_error_m", "nees", "nees_median",
-                                                                      "outside_90")}
-                                       for run, scores in per_run.items()}})
+            spread_of = dict(zip(SPREAD_FIELDS, (noise, prob, spread), strict=True))
+            model = replace(drivers, **spread_of)
+            per_run = {run: sampled_scores(subset, model) for run, subset in subsets.items()}
+            tried.append({**spread_of,
+                          "miscalibration": max(miscalibration(scores) for scores in per_run.values()),
+                          "mean_error_m": float(np.average([s["mean_error_m"] for s in per_run.values()],
+                                                           weights=weights)),
+                          "runs": {run: {k: scores[k] for k in ("mean_error_m", "nees", "nees_median", "outside_90")}
+                                   for run, scores in per_run.items()}})
     bound = {run: max(ERROR_BOUND, ACCURACY_KEPT * min(t["runs"][run]["mean_error_m"] for t in tried))
              for run in subsets}
     accurate = ([t for t in tried if all(t["runs"][run]["mean_error_m"] <= bound[run] for run in subsets)]

@@ -168,8 +168,8 @@ def fig6(frame: pl.DataFrame, out: Path) -> list[Path]:
 BEYOND_DENSITIES = (0.2, 0.5)
 POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.waiting_cost", "pomcpow.braking_cost", "pomcpow.drivers.max_decel")
 # Settings a label names only when off their default (short name: field)
-POMCPOW_EXTRAS = {"ym": "pomcpow.drivers.yield_margin", "bt": "pomcpow.braking_threshold",
-                  "rt": "pomcpow.rollout_threshold", "gap": "pomcpow.entry_gap"}
+POMCPOW_EXTRAS = {"ym": "pomcpow.drivers.yield_margin", "rt": "pomcpow.rollout_threshold",
+                  "gap": "pomcpow.entry_gap"}
 
 
 def setting_label(table: pl.DataFrame) -> pl.Expr:

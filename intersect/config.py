@@ -249,7 +249,6 @@ class PlannerConfig:
     pw_k: float = setting(4.0, positive(1000.0))
     discount: float = setting(0.95, Range(0.0, 1.0, low_open=True))  # per 0.25 s step
     period: float = setting(0.25, positive(10.0, "s"))  # between decisions
-    rollout: Literal["ttc"] = "ttc"
     # Where the planner's crossing reward is paid: "exit" = the ego's front leaves the junction
     # (its conflict zone), "goal" = the episode's success point (exit + ego length + goal margin).
     # From rest at +2 m/s^2 the goal lies beyond the 15-step horizon (4.3 s on the right turn), so
@@ -265,11 +264,6 @@ class PlannerConfig:
     yielding: bool = False
     yield_min_gap: float = setting(2.5, at_least(0.0, 50.0, "m"))  # the IDM drivers' minGap
     yield_max_decel: float = setting(4.5, positive(50.0, "m/s^2"))  # the IDM drivers' comfortable deceleration
-    # Beyond the paper: once the ego's front is past the junction's entry and it is moving, the
-    # chosen action is the best of those that do not brake (accel >= 0), so that it never comes to
-    # a stop inside the junction, where SUMO's drivers yield to it with their nose in its path and
-    # neither can move (the left turn's deadlock). False = the paper's argmax over every action.
-    junction_commit: bool = False
 
 
 @dataclass(frozen=True)
@@ -277,8 +271,8 @@ class DriverModelConfig:
     """Beyond the paper: how the `pomcpow` planner imagines SUMO's drivers (intersect.planner.traffic).
 
     Each car follows IDM along its lane (Treiber et al. 2000) behind the nearest car ahead, behind
-    the ego's body where it lies in the car's lane, and, once the ego's front is `commit_offset`
-    metres past the junction's entry, short of where the ego's remaining path crosses the lane (the
+    the ego's body where it lies in the car's lane, and, once the ego's front is past the
+    junction's entry, short of where the ego's remaining path crosses the lane (the
     junction foe SUMO's drivers yield to) unless they would reach it `yield_margin` seconds after
     the ego left their lane, `conflict_offset` metres nearer; plus white noise on the
     acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/pomcpow.md).
@@ -294,8 +288,6 @@ class DriverModelConfig:
     desired_speed: float = setting(13.88, positive(100.0, "m/s"))  # mean desired speed of a car whose own is not seen
     desired_speed_dev: float = setting(1.39, at_least(0.0, 50.0, "m/s"))  # its spread across drivers
     accel_noise: float = setting(0.3, at_least(0.0, 20.0, "m/s^2"))  # per step, white noise on each car's acceleration
-    # past the junction's entry from which drivers yield to the ego
-    commit_offset: float = setting(0.0, Range(-50.0, 50.0, unit="m"))
     # drivers stop this much nearer than IDM's min_gap short of the conflict
     conflict_offset: float = setting(0.0, Range(-50.0, 50.0, unit="m"))
     # no yielding if the driver reaches the conflict this long after the ego left
@@ -310,8 +302,6 @@ class DriverModelConfig:
     # IDM's equilibrium ("equilibrium": at a standstill, none, so it stays), or a driver's, drawn
     # ("drawn": it waits for something else, the ego, and goes once that has gone)
     standing_desired: Literal["equilibrium", "drawn"] = "equilibrium"
-    # planner steps between a driver's revisions of its acceleration (SUMO: 0.5 s)
-    reaction_steps: int = setting(1, at_least(1, 100, "steps"))
     # How a driver yields to the ego on the junction: "margin", as above; "follow", SUMO's junction
     # leader (traffic.junction_yield): behind the ego seen as a leader on the driver's lane, as far
     # back as the ego has yet to go to clear it (`clear_offset` less) or to merge into it
@@ -327,13 +317,6 @@ class DriverModelConfig:
     # ("follow") a driver that could only stop where it yields by braking harder than this goes on
     # (SUMO: a driver past the point where it can still stop, or already on the junction); 0: none
     yield_decel_limit: float = setting(0.0, at_least(0.0, 100.0, "m/s^2"))
-    # A scale mixture of the noise while the ego is on the junction (where SUMO's drivers are least
-    # predictable: whether and when each reacts to it): each sampled driver is, with probability
-    # `surprise_prob`, one whose acceleration noise is then `surprise_noise` instead of accel_noise;
-    # drawn per sampled state. Heavy tails for the rare large misses (a driver that starts, stops or
-    # goes on metres from where the model has it) that one Gaussian spread cannot cover.
-    surprise_prob: float = setting(0.0, PROBABILITY)
-    surprise_noise: float = setting(0.0, at_least(0.0, 20.0, "m/s^2"))  # per step
 
 
 @dataclass(frozen=True)
@@ -360,20 +343,12 @@ class PomcpowConfig:
     substeps: int = setting(5, at_least(1, 100))  # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
     # reward per m/s of speed the ego's presence takes from other drivers
     politeness: float = setting(2.0, at_least(0.0, 1e6))
-    # reward per second a driver brakes harder than braking_threshold for the ego
+    # reward per second a driver brakes harder than the metrics' 1 m/s^2 for the ego
     braking_cost: float = setting(0.0, at_least(0.0, 1e6))
-    # m/s^2: the braking that braking_cost counts, by default the metrics' 1 m/s^2. SUMO's drivers brake
-    # for an ego on the junction harder than the IDM model imagines them to (about 1.2 against 0.6 m/s^2
-    # 55-77 m out, docs/pomcpow.md), so a lower threshold here prices the braking the metric sees.
-    braking_threshold: float = setting(1.0, positive(20.0, "m/s^2"))
     waiting_cost: float = setting(2.0, at_least(0.0, 1e6))  # reward per second a driver stands for the ego
     # The rollout policy is the paper's TTC rule with its own threshold (s): the imagined drivers
     # react to the ego, so a rollout may go into gaps the independent CV/CA cars of `pomcp` forbid.
     rollout_threshold: float = setting(2.0, at_least(0.0, 100.0, "s"))
-    # The share of the politeness costs a rollout pays: 1, as the tree does; less, and waiting is not
-    # charged for the rudeness of the rollout policy's own later entry (with large politeness
-    # weights every future then looks equally costly, and going now no worse than waiting).
-    rollout_politeness: float = setting(1.0, PROBABILITY)
     # s: a courtesy rule at the stop line. Before the junction the ego accelerates only while every car
     # whose lane its path enters is at least this far away in time (traffic.time_to_path, the
     # rollout rule's TTC, on the belief's means); the search is unchanged, and so are its other
@@ -386,8 +361,6 @@ class PomcpowConfig:
     # (no stopping in other drivers' way). 0: plain argmax Q.
     tie_margin: float = setting(2.0, at_least(0.0, 100.0))
     tie_tolerance: float = setting(1.0, at_least(0.0, 1e6))
-    # value beyond the horizon: the crossing reward, discounted to when full acceleration reaches it
-    leaf_value: Literal["progress", "none"] = "progress"
     # Beyond the paper (docs/drivers.md): each particle's drivers are of the kind drawn from their
     # track's kind posterior (a blind driver does not yield to the ego). False: every driver yields
     # (the ablation). Without a kind posterior (an all-yielding world) it makes no difference.
@@ -519,6 +492,27 @@ def from_mapping(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
 def from_dict(data: dict[str, Any]) -> EpisodeConfig:
     """Rebuild a config from `to_dict` output (for example, from a recording)."""
     return from_mapping(EpisodeConfig, data).validate()
+
+
+# Keys older recordings carry that the config no longer has: variants that were measured, shipped
+# switched off and then removed (docs/pomcpow.md, docs/planner.md). A recording is read without them.
+RETIRED: frozenset[str] = frozenset({
+    "planner.rollout", "planner.junction_commit",
+    "pomcpow.braking_threshold", "pomcpow.rollout_politeness", "pomcpow.leaf_value",
+    "pomcpow.drivers.commit_offset", "pomcpow.drivers.reaction_steps",
+    "pomcpow.drivers.surprise_prob", "pomcpow.drivers.surprise_noise",
+})
+
+
+def from_recorded(data: dict[str, Any]) -> EpisodeConfig:
+    """A recording's config as the typed EpisodeConfig: fields it lacks at their defaults (the
+    ones that keep the behaviour from before they existed), RETIRED keys left out."""
+    return from_dict(_without(data, RETIRED))
+
+
+def _without(data: dict[str, Any], retired: frozenset[str], prefix: str = "") -> dict[str, Any]:
+    return {key: _without(value, retired, f"{prefix}{key}.") if isinstance(value, dict) and key != "policy_config"
+            else value for key, value in data.items() if f"{prefix}{key}" not in retired}
 
 
 def parse_value(text: str) -> Any:

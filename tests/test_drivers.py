@@ -98,7 +98,7 @@ def test_fit_model_writes_a_model_that_run_accepts(runs: tuple[list[Path], list[
     # the chosen spread covers the held-out truths better than none at all
     drivers = DriverModelConfig(**model["drivers"])
     held = load_cases(episodes_of(runs[1]))
-    spreadless = replace(drivers, accel_noise=0.0, yield_prob=1.0, yield_spread=0.0, surprise_prob=0.0)
+    spreadless = replace(drivers, accel_noise=0.0, yield_prob=1.0, yield_spread=0.0)
     assert model["holdout"]["outside_90"] < sampled_scores(held, spreadless, seed=1)["outside_90"]
     overrides = load_toml(out)
     assert overrides and all(key.startswith("pomcpow.drivers.") for key in overrides)

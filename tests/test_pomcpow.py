@@ -170,7 +170,7 @@ def test_collisions_between_planner_steps_are_caught(config: EpisodeConfig) -> N
         cars = np.zeros((1, traffic.CAR_SIZE))
         cars[0, :3] = means[0]
         cars[0, traffic.V0] = 50.0
-        *_, reward, terminal = traffic.step(scene, cars, 5.0, 0.0, HOLD, 1.0)
+        *_, reward, terminal = traffic.step(scene, cars, 5.0, 0.0, HOLD)
         assert (reward < -1000) is expect and terminal is expect
 
 
@@ -308,90 +308,27 @@ def test_drivers_yield_by_the_follow_rule_and_its_mixture(config: EpisodeConfig)
     assert 0.3 < spread[:, -1, 0].std() < 3.0
 
 
-def test_surprises_spread_the_drivers_only_while_the_ego_is_on_the_junction(config: EpisodeConfig) -> None:
-    """Left turn, an eastbound car 60 m out at 10 m/s, no noise but the surprises': with the ego at
-    the stop line every sample is the noise-free prediction; with it standing on the junction about
-    half the drivers (surprise_prob 0.5) are surprises, spread, and the rest the noise-free one."""
-    left = turn_path("left")
-    belief = belief_with(left, config, car_track("e", -60.0, "east", 10.0))
-    surprising = sumo_like(config, surprise_prob=0.5, surprise_noise=2.0)
-    for s, on_junction in ((0.0, False), (3.0, True)):
-        ego_s, ego_v = np.full(11, s), np.zeros(11)
-        quiet = imagined(belief, left, sumo_like(config), ego_s, ego_v)[0, -1, 0]
-        final = imagined(belief, left, surprising, ego_s, ego_v, samples=200)[:, -1, 0]
-        surprised = np.abs(final - quiet) > 1e-9
-        if on_junction:
-            assert 0.35 < surprised.mean() < 0.65 and final[surprised].std() > 0.3
-        else:
-            assert not surprised.any()
-
-
-def test_drivers_revise_their_acceleration_every_reaction_steps(config: EpisodeConfig) -> None:
-    """With reaction_steps 2 each driver's acceleration changes only every other step (SUMO's
-    0.5 s action step), its phase drawn per sampled state."""
-    right = turn_path("right")
-    belief = belief_with(right, config, car_track("a", -60.0, "east", 6.0), car_track("b", 60.0, "west", 6.0))
-    model = sumo_like(config, reaction_steps=2, accel_noise=0.3)
-    scene = traffic.scene_of(belief, right, model)
-    means, factors = traffic.belief_lane_states(belief)
-    cars = np.empty((2, traffic.CAR_SIZE))
-    phases = set()
-    for seed in range(6):
-        # imagine_many seeds the compiled code's generator, which the calls below then draw from
-        traffic.imagine_many(scene, means, factors, np.array([13.88, 1.39]), np.zeros(2), np.zeros(2), 1, seed)
-        traffic.sample_state(scene, means, factors, np.array([13.88, 1.39]), cars)
-        phases |= {int(p) for p in cars[:, traffic.PHASE]}
-        accels = []
-        for _ in range(8):
-            traffic.drive(scene, cars, 0.0, 0.0)
-            traffic.move_cars(cars, scene.dt)
-            accels.append(cars[:, traffic.A].copy())
-        changes = np.abs(np.diff(np.array(accels), axis=0)) > 0
-        assert not (changes[:-1] & changes[1:]).any()  # never two changes in a row
-        assert changes.sum(axis=0).min() >= 3
-    assert phases == {0, 1}
-
-
-def test_the_braking_priced_is_the_metrics_by_default_and_braking_threshold_moves_it(config: EpisodeConfig) -> None:
-    """braking_cost counts imagined braking harder than braking_threshold: by default the metrics'
-    BRAKING_THRESHOLD; the eastbound car 45 m out brakes for an ego already on the junction, so a
-    low threshold prices that step's braking and one above any braking prices nothing."""
-    assert config.pomcpow.braking_threshold == BRAKING_THRESHOLD
+def test_the_braking_priced_is_the_metrics(config: EpisodeConfig) -> None:
+    """braking_cost counts imagined braking harder than the metrics' BRAKING_THRESHOLD: the eastbound
+    car 45 m out brakes for an ego already on the junction, so with braking_cost 1 that step costs
+    one period, and nothing while the ego stands at the stop line."""
     right = turn_path("right")
     belief = yield_belief(right, config)
+    cfg = with_overrides(config, {"pomcpow.politeness": 0.0, "pomcpow.waiting_cost": 0.0,
+                                  "pomcpow.braking_cost": 1.0, "pomcpow.drivers.accel_noise": 0.0})
+    scene = traffic.scene_of(belief, right, cfg)
+    means, _ = traffic.belief_lane_states(belief)
 
-    def cost(threshold: float) -> float:
-        cfg = with_overrides(config, {"pomcpow.politeness": 0.0, "pomcpow.waiting_cost": 0.0,
-                                      "pomcpow.braking_cost": 1.0, "pomcpow.braking_threshold": threshold,
-                                      "pomcpow.drivers.accel_noise": 0.0})
-        scene = traffic.scene_of(belief, right, cfg)
-        means, _ = traffic.belief_lane_states(belief)
+    def cost(ego_s: float, ego_v: float) -> float:
         cars = np.zeros((1, traffic.CAR_SIZE))
         cars[0, :3] = means[0]
         cars[0, traffic.V0] = 13.0
-        return traffic.drive(scene, cars, scene.s_entry + 1.0, 2.0)
+        with_ego = traffic.drive(scene, cars, ego_s, ego_v)
+        assert (cars[0, traffic.A] < -BRAKING_THRESHOLD) == (with_ego > 0.0)
+        return with_ego
 
-    assert cost(0.01) == pytest.approx(config.planner.period)
-    assert cost(19.0) == 0.0
-
-
-def test_a_rollout_pays_its_share_of_the_politeness_costs(config: EpisodeConfig) -> None:
-    """rollout_politeness scales what a rollout pays for the braking it imposes: on the same draws,
-    the rollouts' mean return rises as the share falls, and by exactly the costs they impose."""
-    right = turn_path("right")
-    belief = yield_belief(right, config)
-    means, factors = traffic.belief_lane_states(belief)
-    desired = np.array([config.pomcpow.drivers.desired_speed, config.pomcpow.drivers.desired_speed_dev])
-
-    def mean_return(share: float) -> float:
-        cfg = with_overrides(config, {"pomcpow.politeness": 20.0, "pomcpow.braking_cost": 20.0,
-                                      "pomcpow.rollout_politeness": share})
-        scene = traffic.scene_of(belief, right, cfg)
-        return traffic.bare_rollouts(scene, means, factors, desired, 0.0, 0.0, 200, cfg.pomcpow.depth, 7)
-
-    paid, half, free = mean_return(1.0), mean_return(0.5), mean_return(0.0)
-    assert paid < half < free
-    assert half == pytest.approx(0.5 * (paid + free), rel=1e-9)
+    assert cost(scene.s_entry + 1.0, 2.0) == pytest.approx(config.planner.period)
+    assert cost(scene.s_entry - 3.0, 0.0) == 0.0
 
 
 def test_the_entry_gap_holds_the_ego_at_the_stop_line_while_a_car_is_nearer_in_time(config: EpisodeConfig) -> None:

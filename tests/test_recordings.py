@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -405,3 +406,38 @@ def _jsonable(value: object) -> object:
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     return value
+
+
+def test_a_recording_with_a_retired_config_key_still_reads_for_metrics_and_failures(ttc_run: Path,
+                                                                                     tmp_path: Path) -> None:
+    """Keys the config no longer has (intersect.config.RETIRED) in an older run's manifest and episode
+    headers: the run is still read (metrics, failures); a config given by hand with one is refused."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+    from intersect.config import RETIRED, ConfigError
+    from tests.mcap_edit import rewrite_mcap
+
+    old = tmp_path / "old"
+    shutil.copytree(ttc_run, old, ignore=shutil.ignore_patterns(".intersect.lock", ".cache"))
+    manifest = json.loads((old / "manifest.json").read_text())
+    config = manifest["config"]
+    config["pomcpow"]["braking_threshold"] = 0.4
+    config["pomcpow"]["drivers"]["surprise_prob"] = 0.1
+    config["planner"]["junction_commit"] = False
+    assert {"pomcpow.braking_threshold", "pomcpow.drivers.surprise_prob", "planner.junction_commit"} <= RETIRED
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    for episode in sorted((old / "episodes").glob("*.mcap")):
+        rewrite_mcap(episode, tmp_path / "edited.mcap", header={"config": json.dumps(config)})
+        shutil.move(tmp_path / "edited.mcap", episode)
+    history = read_history(sorted((old / "episodes").glob("*.mcap"))[0])
+    original = json.loads((ttc_run / "manifest.json").read_text())["config"]
+    assert history.config_dict["pomcpow"]["braking_threshold"] == 0.4 and history.config == from_dict(original)
+    runner = CliRunner()
+    for args in (["metrics", str(old), "--format", "json"], ["failures", str(old)]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, (args, result.output)
+    before, after = (runner.invoke(app, ["metrics", str(run), "--format", "json"]).stdout for run in (ttc_run, old))
+    assert after == before and json.loads(after.splitlines()[0])["episodes"] == 3
+    with pytest.raises(ConfigError, match="unknown config key 'planner.junction_commit'"):
+        from_dict(config)

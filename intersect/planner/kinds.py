@@ -65,7 +65,7 @@ def expected_accelerations(belief: Belief, path: EgoPath, config: EpisodeConfig)
     if not belief.tracks:
         return np.zeros((0, 3))
     scene = scene_of(belief, path, config)
-    scene = scene._replace(accel_noise=0.0, surprise_prob=0.0, reaction_steps=1)
+    scene = scene._replace(accel_noise=0.0)
     means, _ = belief_lane_states(belief)
     cars = np.zeros((len(belief.tracks), CAR_SIZE))
     cars[:, :3] = means

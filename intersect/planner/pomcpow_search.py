@@ -213,7 +213,7 @@ def search(scene: Scene, budget: Budget, means: np.ndarray, factors: np.ndarray,
             s, v = tree.node_ego[h, 0], tree.node_ego[h, 1]
             a = select_action(tree, h, scene, budget.exploration, rest, cruise)
             ha = h * n_actions + a
-            s_next, v_next, reward, ended = step(scene, cars, s, v, a, 1.0)
+            s_next, v_next, reward, ended = step(scene, cars, s, v, a)
             widen = tree.action_children[ha] <= budget.obs_k * tree.action_visits[ha] ** budget.obs_alpha
             if widen:
                 child = add_node(tree, ha, s_next, v_next, d + 1)

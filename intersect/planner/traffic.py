@@ -9,12 +9,11 @@ desired speed v0 drawn per particle; every planner step each driver picks its ID
 * the car ahead of it in the same lane (cars in one lane never overtake, so the leader is fixed
   per decision), at that car's speed;
 * the ego's body where it lies in the car's lane corridor, at the ego's speed along the lane;
-* once the ego's front is `commit_offset` metres past the junction's entry, the nearest point where
+* once the ego's front is past the junction's entry, the nearest point where
   the ego's REMAINING path enters the lane, standing, `conflict_offset` metres nearer: SUMO's
   drivers yield to a foe already on the junction;
 
-plus white noise of `accel_noise` m/s^2 (`surprise_noise` for the sampled surprises while the ego
-is on the junction), clamped to [-max_decel, accel]. The ego moves along its
+plus white noise of `accel_noise` m/s^2, clamped to [-max_decel, accel]. The ego moves along its
 path by Eq. (1). Collisions are tested `substeps` times per step on the oriented rectangles (the
 world's 0.05 s at the defaults), so nothing passes through the ego between planner steps.
 
@@ -36,17 +35,15 @@ from numba import njit
 
 from intersect.config import DriverModelConfig, EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.measures import CLOSING_EPS
+from intersect.measures import BRAKING_THRESHOLD, CLOSING_EPS
 from intersect.planner.model import action_costs, rollout_action_indices, step_ego
 from intersect.state import Belief
 
-# a car's columns in a particle: PHASE, steps until its driver next revises its acceleration;
-# SHIFT, how much further on than the model's conflict this driver yields to the ego (inf: it does not);
-# NOISE, the sd of the noise on its acceleration while the ego is on the junction (surprise_noise for
-# a surprise, else accel_noise); KIND, the driver's kind (YIELDING, BLIND, DISTRACTED: config.KINDS),
-# drawn per particle from its track's kind posterior
-U, V, A, V0, PHASE, SHIFT, NOISE, KIND = range(8)
-CAR_SIZE = 8
+# a car's columns in a particle: SHIFT, how much further on than the model's conflict this driver
+# yields to the ego (inf: it does not); KIND, the driver's kind (YIELDING, BLIND, DISTRACTED:
+# config.KINDS), drawn per particle from its track's kind posterior
+U, V, A, V0, SHIFT, KIND = range(6)
+CAR_SIZE = 6
 YIELDING, BLIND, DISTRACTED = 0.0, 1.0, 2.0
 # columns of Scene.cars (P_BLIND, P_DISTRACTED: the track's kind posterior, 0 where the planner assumes
 # every driver yields)
@@ -83,8 +80,6 @@ class Scene(NamedTuple):
     idm_delta: float
     max_decel: float
     accel_noise: float
-    surprise_prob: float  # a sampled driver's probability of being a surprise (NOISE surprise_noise)
-    surprise_noise: float
     dt: float
     substeps: int
     v_max: float
@@ -94,7 +89,6 @@ class Scene(NamedTuple):
     s_entry: float
     s_exit: float
     s_cross: float  # where the crossing reward is paid
-    s_commit: float  # the ego's front from which drivers yield to it
     conflict_offset: float
     yield_margin: float  # s: a driver yields unless it reaches the conflict this long after the ego has left it
     yield_follow: bool  # SUMO's junction leader rule (DriverModelConfig.yield_rule "follow") instead
@@ -107,17 +101,13 @@ class Scene(NamedTuple):
     distracted_ignore: float  # a distracted driver is blind at each revision with this probability
     cruise_equilibrium: bool  # a cruising follower's desired speed from IDM's equilibrium
     standing_drawn: bool  # ... but a standing one's drawn (DriverModelConfig.standing_desired "drawn")
-    reaction_steps: int
     collision: float
     crossing: float
     discount: float
     politeness: float
-    rollout_politeness: float  # the share of the politeness costs a rollout pays
     braking_cost: float
-    braking_threshold: float  # m/s^2: an imagined driver braking harder than this counts as braking
     waiting_cost: float
     ttc_threshold: float
-    leaf_value: bool
     obs_sigma_p: float
     obs_sigma_v: float
 
@@ -217,16 +207,13 @@ def driver_fields(drivers: DriverModelConfig, s_entry: float) -> dict[str, float
         "idm_accel": drivers.accel, "idm_decel": drivers.decel, "idm_tau": drivers.tau,
         "idm_min_gap": drivers.min_gap, "idm_delta": drivers.delta, "max_decel": drivers.max_decel,
         "accel_noise": drivers.accel_noise,
-        "surprise_prob": float(drivers.surprise_prob), "surprise_noise": float(drivers.surprise_noise),
-        "s_commit": float(s_entry + drivers.commit_offset),
         "conflict_offset": float(drivers.conflict_offset), "yield_margin": float(drivers.yield_margin),
         "yield_follow": drivers.yield_rule == "follow", "clear_offset": float(drivers.clear_offset),
         "merge_offset": float(drivers.merge_offset), "yield_prob": float(drivers.yield_prob),
         "yield_spread": float(drivers.yield_spread), "yield_decel_limit": float(drivers.yield_decel_limit),
         "desired_cap": float(drivers.desired_cap),
         "cruise_equilibrium": drivers.cruise_desired == "equilibrium",
-        "standing_drawn": drivers.standing_desired == "drawn",
-        "reaction_steps": int(drivers.reaction_steps)}
+        "standing_drawn": drivers.standing_desired == "drawn"}
 
 
 def car_table(belief: Belief, half_lane: float) -> np.ndarray:
@@ -269,10 +256,9 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         s_cross=float(path.s_goal if config.planner.crossing_at == "goal" else path.s_exit),
         collision=float(config.reward.collision), crossing=float(config.reward.crossing),
         discount=float(config.planner.discount), politeness=float(p.politeness),
-        rollout_politeness=float(p.rollout_politeness),
-        braking_cost=float(p.braking_cost), braking_threshold=float(p.braking_threshold),
+        braking_cost=float(p.braking_cost),
         waiting_cost=float(p.waiting_cost), ttc_threshold=float(p.rollout_threshold),
-        leaf_value=p.leaf_value == "progress", obs_sigma_p=float(p.obs_sigma_p),
+        obs_sigma_p=float(p.obs_sigma_p),
         obs_sigma_v=float(p.obs_sigma_v))
 
 
@@ -393,14 +379,11 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
     """Set each car's acceleration for the coming step (column A, noise included); return the
     politeness cost the ego causes over the step: the speed it takes from drivers (m/s: IDM with
     the ego less IDM without it, where the ego is the nearer obstacle), the driver-seconds of
-    braking harder than `braking_threshold` (by default the metrics' BRAKING_THRESHOLD) and of standing
-    for it, each weighted.
-    A driver revises its acceleration every `reaction_steps` steps (PHASE counts down to it) and
-    keeps it in between; the costs are counted every step."""
+    braking harder than the metrics' BRAKING_THRESHOLD and of standing for it, each weighted."""
     table, lanes = scene.cars, scene.lanes
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
-    committed = ego_s > scene.s_commit  # an ego standing at the stop line is not yet on the junction
+    committed = ego_s > scene.s_entry  # an ego standing at the stop line is not yet on the junction
     _, _, ec, es = ego_pose(scene, ego_s, BODY_X)
     imposed, braking, waiting = 0.0, 0.0, 0.0
     for i in range(cars.shape[0]):
@@ -447,16 +430,11 @@ def drive(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -> float:
         if with_ego < accel:
             imposed += (min(accel, scene.idm_accel) - max(with_ego, -scene.max_decel)) * scene.dt
             accel = with_ego
-            if with_ego < -scene.braking_threshold:
+            if with_ego < -BRAKING_THRESHOLD:
                 braking += scene.dt
             if v < 0.1:
                 waiting += scene.dt
-        if scene.reaction_steps > 1:
-            if cars[i, PHASE] > 0.5:
-                cars[i, PHASE] -= 1.0
-                continue  # between revisions: the acceleration chosen last time
-            cars[i, PHASE] = scene.reaction_steps - 1
-        accel += (cars[i, NOISE] if committed else scene.accel_noise) * np.random.standard_normal()
+        accel += scene.accel_noise * np.random.standard_normal()
         cars[i, A] = min(max(accel, -scene.max_decel), scene.idm_accel)
     return scene.politeness * imposed + scene.braking_cost * braking + scene.waiting_cost * waiting
 
@@ -478,7 +456,7 @@ def kind_accelerations(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: floa
         trial[:, KIND] = kind
         drive(scene, trial, ego_s, ego_v)
         out[:, column] = trial[:, A]
-    if ego_s <= scene.s_commit:
+    if ego_s <= scene.s_entry:
         return out
     k, t = grid_point(scene, ego_s)
     j = k if t < 0.5 else k + 1
@@ -570,17 +548,15 @@ def move_cars(cars: np.ndarray, dt: float) -> None:
 
 
 @njit(cache=True)
-def step(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float, action: int,
-         politeness_share: float) -> tuple[float, float, float, bool]:
+def step(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float, action: int) -> tuple[float, float, float, bool]:
     """One planner step under `action` (cars in place): (ego_s', ego_v', reward, terminal).
 
     Drivers choose their accelerations at the step's start (a reaction time of one step); the step
     is integrated in `substeps` pieces with a collision test after each (skipped while no car is
     within reach). Reward: the action's cost, the politeness costs, and the collision penalty or
-    the crossing reward (terminal; a step that both collides and crosses is a collision). The
-    politeness costs count `politeness_share` times (the tree: 1; a rollout: scene.rollout_politeness).
+    the crossing reward (terminal; a step that both collides and crosses is a collision).
     """
-    reward = scene.actions[action, 1] - politeness_share * drive(scene, cars, ego_s, ego_v)
+    reward = scene.actions[action, 1] - drive(scene, cars, ego_s, ego_v)
     check = within_reach(scene, cars, ego_s)
     h = scene.dt / scene.substeps
     s, v = ego_s, ego_v
@@ -642,14 +618,11 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
     """A particle's cars (sample_cars; desired: [mean, spread] of desired speeds), then what the driver
     model adds: a cruising follower's desired speed from IDM's equilibrium (a draw of the spread
     where none fits, or for a free car far slower than drivers go), the cap on desired speeds,
-    each driver's steps to its next revision (uniform), whether it yields to the ego at all and
-    where (SHIFT), whether it is a surprise (NOISE), its kind (KIND, from its track's kind posterior).
+    whether each driver yields to the ego at all and where (SHIFT), its kind (KIND, from its track's kind posterior).
     At the model's defaults, without a kind posterior, nothing is added and nothing more is drawn."""
     sample_cars(means, factors, desired[0], desired[1], out)
     for i in range(means.shape[0]):
-        out[i, PHASE] = 0.0
         out[i, SHIFT] = 0.0
-        out[i, NOISE] = scene.accel_noise
         if scene.cruise_equilibrium and abs(means[i, 2]) < 0.3:
             # a follower wants what keeps it at its gap; a free car far slower than drivers go is
             # waiting (for the ego), not cruising: it wants a driver's speed (drawn, as one not seen);
@@ -664,14 +637,10 @@ def sample_state(scene: Scene, means: np.ndarray, factors: np.ndarray, desired: 
                 out[i, V0] = max(v0, out[i, V], 0.5)
         if scene.desired_cap > 0.0:
             out[i, V0] = max(min(out[i, V0], scene.desired_cap), 0.5)
-        if scene.reaction_steps > 1:
-            out[i, PHASE] = float(int(np.random.random() * scene.reaction_steps))
         if scene.yield_spread > 0.0:
             out[i, SHIFT] = scene.yield_spread * np.random.standard_normal()
         if scene.yield_prob < 1.0 and np.random.random() >= scene.yield_prob:
             out[i, SHIFT] = math.inf
-        if scene.surprise_prob > 0.0 and np.random.random() < scene.surprise_prob:
-            out[i, NOISE] = scene.surprise_noise
         out[i, KIND] = YIELDING
         p_blind, p_distracted = scene.cars[i, P_BLIND], scene.cars[i, P_DISTRACTED]
         if p_blind + p_distracted > 0.0:
@@ -746,9 +715,7 @@ def rollout_action(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float) -
 @njit(cache=True)
 def progress_value(scene: Scene, ego_s: float, ego_v: float) -> float:
     """The value beyond the horizon: the crossing reward discounted to the earliest step the ego
-    could reach the crossing point at full acceleration (optimistic; 0 when disabled)."""
-    if not scene.leaf_value:
-        return 0.0
+    could reach the crossing point at full acceleration (optimistic)."""
     a = scene.actions[scene.rollout_accelerate, 0]
     s, v, steps = ego_s, ego_v, 0
     while s < scene.s_cross and steps < 200:
@@ -764,7 +731,7 @@ def rollout(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: float, steps: i
     total, weight = 0.0, 1.0
     for _ in range(steps):
         a = rollout_action(scene, cars, ego_s, ego_v)
-        ego_s, ego_v, reward, terminal = step(scene, cars, ego_s, ego_v, a, scene.rollout_politeness)
+        ego_s, ego_v, reward, terminal = step(scene, cars, ego_s, ego_v, a)
         total += weight * reward
         if terminal:
             return total

@@ -20,7 +20,7 @@ import numpy as np
 import orjson
 
 from intersect.belief import PredictionError
-from intersect.config import KINDS, EpisodeConfig, from_dict
+from intersect.config import KINDS, EpisodeConfig, from_recorded
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.occlusion import Obstacle
@@ -442,8 +442,9 @@ def decode_header(fields: dict[str, str]) -> dict[str, Any]:
 
 
 def decode_config(text: str) -> EpisodeConfig:
-    """The header's config as the typed EpisodeConfig (fields it lacks at their defaults)."""
-    return from_dict(loads(text))
+    """The header's config as the typed EpisodeConfig (fields it lacks at their defaults, keys
+    the config no longer has left out: intersect.config.from_recorded)."""
+    return from_recorded(loads(text))
 
 
 def decode_seeds(text: str) -> EpisodeSeeds:
