@@ -264,6 +264,11 @@ class PlannerConfig:
     yielding: bool = False
     yield_min_gap: float = setting(2.5, at_least(0.0, 50.0, "m"))  # the IDM drivers' minGap
     yield_max_decel: float = setting(4.5, positive(50.0, "m/s^2"))  # the IDM drivers' comfortable deceleration
+    # Beyond the paper: once the ego's front is past the junction's entry and it is moving, the
+    # chosen action is the best of those that do not brake (accel >= 0), so that it never comes to
+    # a stop inside the junction, where SUMO's drivers yield to it with their nose in its path and
+    # neither can move (the left turn's deadlock). False = the paper's argmax over every action.
+    junction_commit: bool = False
 
 
 @dataclass(frozen=True)
@@ -495,9 +500,10 @@ def from_dict(data: dict[str, Any]) -> EpisodeConfig:
 
 
 # Keys older recordings carry that the config no longer has: variants that were measured, shipped
-# switched off and then removed (docs/pomcpow.md, docs/planner.md). A recording is read without them.
+# switched off and then removed (docs/pomcpow.md), and planner.rollout, which had one choice. A
+# recording is read without them.
 RETIRED: frozenset[str] = frozenset({
-    "planner.rollout", "planner.junction_commit",
+    "planner.rollout",
     "pomcpow.braking_threshold", "pomcpow.rollout_politeness", "pomcpow.leaf_value",
     "pomcpow.drivers.commit_offset", "pomcpow.drivers.reaction_steps",
     "pomcpow.drivers.surprise_prob", "pomcpow.drivers.surprise_noise",

@@ -181,6 +181,30 @@ def test_planner_noise_is_the_belief_noise_scaled_across_the_heading(config: Epi
                     np.testing.assert_allclose(drawn, q, rtol=0.0, atol=1e-15)
 
 
+def test_junction_commit_forbids_braking_inside_the_junction_only(config: EpisodeConfig) -> None:
+    """Beyond the paper (`planner.junction_commit`): a moving ego inside the junction does not brake;
+    at the stop line, or with the flag off, the same planner brakes for the same car."""
+    from intersect.policies.pomcp import allowed_actions, in_junction
+
+    left = turn_path("left")
+    left_config = replace(config, scenario="left")
+    commit = replace(left_config, planner=replace(left_config.planner, junction_commit=True))
+    car = car_track("w", 10.0, "west", 10.0, mu_cv=0.9)  # a westbound car ~1 s from the ego's path
+    inside = Belief(0.0, ego_at(left, 4.0, 3.0, 4.5, 1.8), (car,))
+    assert in_junction(inside, left)
+    free = [plan(inside, left, left_config, seed) for seed in range(6)]
+    assert all(d.accel < 0 for d in free), [d.info for d in free]  # premise: it would brake here
+    committed = [plan(inside, left, commit, seed) for seed in range(6)]
+    assert all(d.accel >= 0 for d in committed), [d.info for d in committed]
+    assert all(d.info["allowed"] == [False, False, True, True] for d in committed)
+    for d, f in zip(committed, free, strict=True):  # the same search: only the choice differs
+        assert d.info["q"] == f.info["q"] and d.info["n"] == f.info["n"]
+    stopped = Belief(0.0, ego_at(left, 4.0, 0.0, 4.5, 1.8), (car,))
+    at_line = Belief(0.0, ego_at(left, -2.0, 3.0, 4.5, 1.8), (car,))
+    assert allowed_actions(stopped, left, commit) is None and allowed_actions(at_line, left, commit) is None
+    assert allowed_actions(inside, left, left_config) is None
+
+
 def braking_car_world(no_reversing: bool) -> tuple[pm.Model, pm.RootBelief]:
     """An eastbound car at 10 m/s braking at 4 m/s^2 (CA), far from a stopped ego on the right turn."""
     right = turn_path("right")

@@ -424,8 +424,8 @@ def test_a_recording_with_a_retired_config_key_still_reads_for_metrics_and_failu
     config = manifest["config"]
     config["pomcpow"]["braking_threshold"] = 0.4
     config["pomcpow"]["drivers"]["surprise_prob"] = 0.1
-    config["planner"]["junction_commit"] = False
-    assert {"pomcpow.braking_threshold", "pomcpow.drivers.surprise_prob", "planner.junction_commit"} <= RETIRED
+    config["planner"]["rollout"] = "ttc"
+    assert {"pomcpow.braking_threshold", "pomcpow.drivers.surprise_prob", "planner.rollout"} <= RETIRED
     (old / "manifest.json").write_text(json.dumps(manifest))
     for episode in sorted((old / "episodes").glob("*.mcap")):
         rewrite_mcap(episode, tmp_path / "edited.mcap", header={"config": json.dumps(config)})
@@ -439,5 +439,5 @@ def test_a_recording_with_a_retired_config_key_still_reads_for_metrics_and_failu
         assert result.exit_code == 0, (args, result.output)
     before, after = (runner.invoke(app, ["metrics", str(run), "--format", "json"]).stdout for run in (ttc_run, old))
     assert after == before and json.loads(after.splitlines()[0])["episodes"] == 3
-    with pytest.raises(ConfigError, match="unknown config key 'planner.junction_commit'"):
+    with pytest.raises(ConfigError, match="unknown config key 'planner.rollout'"):
         from_dict(config)
