@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from intersect.geometry import EgoPath, box_corners
+from intersect.geometry import EgoPath, corner_arrays
 from intersect.measures import STOPPED_SPEED
 from intersect.state import CarState
 from recordings.format.codec import CarTracks, EgoTrack
@@ -37,7 +37,7 @@ class ConflictArea:
 def footprints(path: EgoPath, length: float, width: float) -> np.ndarray:
     """(n, 4, 2) corners of the ego's rectangle with its front at every path sample."""
     x, y, heading = path.body(path.s, length)
-    return box_corners(x, y, heading, length, width)
+    return corner_arrays(x, y, heading, length, width)
 
 
 def junction(path: EgoPath) -> np.ndarray:

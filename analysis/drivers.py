@@ -42,6 +42,7 @@ import numpy as np
 
 from intersect.belief import predict_tracks
 from intersect.config import DriverModelConfig, EpisodeConfig
+from intersect.paper import PREDICTION_HORIZON as HORIZON  # planner steps: 2.5 s at 0.25 s
 from intersect.planner.traffic import (
     LEADER,
     LENGTH,
@@ -56,7 +57,6 @@ from intersect.planner.traffic import (
 from recordings.format.history import read_history
 from recordings.format.run import RunError
 
-HORIZON = 10  # planner steps: 2.5 s at 0.25 s, the paper's prediction figure
 NEAR = 60.0  # m: cars farther from the junction's centre at the decision are not cases
 FOLLOWING = 50.0  # m: a car with its leader nearer than this (front to rear) is following
 KINDS = ("ego", "following", "free")

@@ -29,9 +29,10 @@ import polars as pl  # noqa: E402
 from analysis.aggregate import config_defaults, group_metrics  # noqa: E402
 from analysis.cache import episodes, run_recordings  # noqa: E402
 from analysis.statistics import Z95  # noqa: E402
-from intersect.measures import PAPER_ERROR_M  # noqa: E402
+from intersect.paper import PREDICTION_ERROR_M as PAPER_ERROR_M  # noqa: E402
+from intersect.paper import PREDICTION_HORIZON, PREDICTION_STEP  # noqa: E402
 
-PAPER_HORIZON_S = 2.5
+PAPER_HORIZON_S = PREDICTION_HORIZON * PREDICTION_STEP
 PANELS = {"collision_rate": "collision rate (%)", "success_rate": "success rate (%)",
           "time_to_cross_mean": "time to cross (s)", "braking_time_mean": "braking time (s)",
           "waiting_time_mean": "waiting time (s)"}

@@ -29,12 +29,12 @@ import numpy as np
 import polars as pl
 
 from intersect.config import BeliefConfig, SensorConfig
-from intersect.measures import PAPER_ERROR_M
+from intersect.paper import PREDICTION_ERROR_M as PAPER_ERROR_M
+from intersect.paper import PREDICTION_HORIZON as PAPER_HORIZON
 from recordings.format.codec import CarTracks
 from recordings.format.history import EpisodeHistory, read_history
 from recordings.format.run import RunError
 
-PAPER_HORIZON = 10
 SPEED_BANDS = (2.0, 6.0, 10.0)  # m/s: edges of [0, 2), [2, 6), [6, 10), [10, inf)
 DISTANCE_BANDS = (20.0, 50.0, 100.0)  # m from the junction centre: [0, 20), [20, 50), [50, 100), [100, inf)
 GROUPS = ("model", "speed_band", "distance_band")

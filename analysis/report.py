@@ -18,10 +18,10 @@ import polars as pl
 from analysis import figures
 from analysis.aggregate import group_metrics
 from analysis.cache import episodes
+from intersect.paper import DENSITY as PAPER_DENSITY
+from intersect.paper import TTC_THRESHOLD as PAPER_THRESHOLD
 from recordings.format.run import RunDirectory
 
-PAPER_DENSITY = 0.2
-PAPER_THRESHOLD = 4.5
 TABLE_III = {"accelerate": -4.98, "maintain": -4.99, "moderate_brake": -5.0, "strong_brake": -5.02,
              "collision": -2000.0, "crossing": 100.0}
 POLICY_ORDER = ("pomcp", "ttc", "random")

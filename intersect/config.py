@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
+from intersect import paper
 from intersect.limits import problems
 from intersect.schema import HOUR, PROBABILITY, Range, at_least, positive, setting
 
@@ -105,7 +106,7 @@ class WorldConfig:
     """The T-junction and its traffic (Table I)."""
 
     # probability per second that a vehicle enters, both directions together
-    density: float = setting(0.2, Range(0.0, 1.0, low_open=True, unit="vehicles/s"))
+    density: float = setting(paper.DENSITY, Range(0.0, 1.0, low_open=True, unit="vehicles/s"))
     speed_limit: float = setting(13.88, positive(70.0, "m/s"))  # main and minor road
     # from the junction centre to each end of the main road
     main_road_length: float = setting(150.0, at_least(30.0, 5000.0, "m"))
@@ -217,7 +218,7 @@ class BeliefConfig:
 class TTCConfig:
     """Time-to-collision threshold policy (Section IV-C)."""
 
-    threshold: float = setting(4.5, positive(100.0, "s"))
+    threshold: float = setting(paper.TTC_THRESHOLD, positive(100.0, "s"))
     consecutive: int = setting(2, at_least(1, 1000, "decisions"))  # in a row above threshold before crossing
     period: float = setting(0.1, positive(10.0, "s"))  # between decisions
     idm_accel: float = setting(2.0, positive(20.0, "m/s^2"))  # ego IDM maximum acceleration while crossing

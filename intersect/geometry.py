@@ -1,4 +1,4 @@
-"""Ego path geometry and the oriented-rectangle collision test shared by world and planner."""
+"""The ego's path, and the corners of oriented rectangles (intersect.kinematics, vectorised)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from intersect.kinematics import box_corners, path_pose
 
 
 @dataclass(frozen=True)
@@ -34,14 +36,13 @@ class EgoPath:
 
     def body(self, s: ArrayLike, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, heading) of the ego's rectangle when its front is at arc length s (a number or an
-        array of them).
-
-        SUMO orients a car along the chord from its front to its back (both on the path), so the
-        rectangle's centre is the chord's midpoint, not the path point at s - length/2."""
+        array of them): kinematics.path_pose, SUMO's pose (heading along the chord from the back
+        bumper's path point to the front's, the centre half a length behind the front)."""
         s = np.asarray(s, float)
         fx, fy = np.interp(s, self.s, self.x), np.interp(s, self.s, self.y)
         bx, by = np.interp(s - length, self.s, self.x), np.interp(s - length, self.s, self.y)
-        return (fx + bx) / 2, (fy + by) / 2, np.arctan2(fy - by, fx - bx)
+        x, y, c, sn = path_pose.py_func(fx, fy, bx, by, length)
+        return x, y, np.arctan2(sn, c)
 
     def to_dict(self) -> dict[str, object]:
         return {"s": self.s.tolist(), "x": self.x.tolist(), "y": self.y.tolist(),
@@ -70,39 +71,20 @@ def resample_polyline(points: np.ndarray, spacing: float = 0.5) -> tuple[np.ndar
     return s, x, y, heading
 
 
-CORNER_SIGNS = ((1, 1), (1, -1), (-1, -1), (-1, 1))  # (along, across) the heading: front-left first
-
-
 def corners(x: float, y: float, heading: float, length: float, width: float) -> list[tuple[float, float]]:
-    """The four corners of an oriented rectangle centred at (x, y), in CORNER_SIGNS order, as plain
-    floats (for one box at a time numpy's call overhead costs more than the arithmetic)."""
-    c, s = math.cos(heading), math.sin(heading)
-    hl, hw = length / 2, width / 2
-    return [(x + a * hl * c - b * hw * s, y + a * hl * s + b * hw * c) for a, b in CORNER_SIGNS]
+    """The four corners of an oriented rectangle centred at (x, y) (kinematics.box_corners' order:
+    front-left first), as plain floats (for one box at a time numpy's call overhead costs more than
+    the arithmetic)."""
+    return list(box_corners.py_func(x, y, math.cos(heading), math.sin(heading), length, width))
 
 
-def box_corners(x: ArrayLike, y: ArrayLike, heading: ArrayLike, length: ArrayLike, width: ArrayLike) -> np.ndarray:
+def corner_arrays(x: ArrayLike, y: ArrayLike, heading: ArrayLike, length: ArrayLike, width: ArrayLike) -> np.ndarray:
     """`corners` of many rectangles at once: (..., 4, 2) for arrays of centres, headings and sizes."""
-    x, y, heading, length, width = (np.asarray(v, float)[..., None] for v in (x, y, heading, length, width))
-    a, b = np.array(CORNER_SIGNS, float).T
-    c, s = np.cos(heading), np.sin(heading)
-    along, across = a * length / 2, b * width / 2
-    return np.stack([x + along * c - across * s, y + along * s + across * c], axis=-1)
+    x, y, heading, length, width = np.broadcast_arrays(*(np.asarray(v, float) for v in (x, y, heading, length, width)))
+    return np.moveaxis(np.array(box_corners.py_func(x, y, np.cos(heading), np.sin(heading), length, width)), (0, 1),
+                       (-2, -1))
 
 
 def rectangle_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
-    """The four corners (4, 2) of a rectangle centred at (x, y): `corners` as an array (the world's
-    collision check calls this per car per step; box_corners' broadcasting costs 6x more here)."""
+    """The four corners (4, 2) of a rectangle centred at (x, y): `corners` as an array."""
     return np.array(corners(x, y, heading, length, width))
-
-
-def rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    """Separating-axis test for two convex quadrilaterals given as (4, 2) corners."""
-    for poly in (a, b):
-        edges = np.roll(poly, -1, axis=0) - poly
-        normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1)
-        pa = a @ normals.T
-        pb = b @ normals.T
-        if np.any((pa.max(axis=0) < pb.min(axis=0)) | (pb.max(axis=0) < pa.min(axis=0))):
-            return False
-    return True

@@ -5,4 +5,3 @@ rule and the planners' models (intersect) all read them from here."""
 BRAKING_THRESHOLD = 1.0  # m/s^2: a car decelerating harder than this is braking
 STOPPED_SPEED = 0.1  # m/s: a car slower than this is stopped (and approaches nothing)
 CLOSING_EPS = 0.1  # m/s: a closing speed below this counts as not approaching (TTC infinite)
-PAPER_ERROR_M = 2.15  # m: Bouton et al. 2017, Section V: mean prediction error ten steps (2.5 s) ahead

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from intersect.config import EpisodeConfig
-from intersect.geometry import EgoPath, rectangle_corners, rectangles_overlap, resample_polyline
+from intersect.geometry import EgoPath, resample_polyline
+from intersect.kinematics import boxes_overlap, centre_behind
 from intersect.network import build_network, routes_xml, sumo_home
 from intersect.occlusion import Obstacle
 from intersect.state import CarState, EgoState, WorldState
@@ -137,7 +138,7 @@ class SumoWorld:
             fx, fy = v.getPosition(vid)
             heading = sumo_heading(v.getAngle(vid))
             length, width = v.getLength(vid), v.getWidth(vid)
-            cx, cy = fx - 0.5 * length * math.cos(heading), fy - 0.5 * length * math.sin(heading)
+            cx, cy = centre_behind.py_func(fx, fy, math.cos(heading), math.sin(heading), length)
             if vid == EGO_ID:
                 ego = EgoState(s=v.getDistance(vid), x=cx, y=cy, heading=heading,
                                speed=v.getSpeed(vid), accel=self.ego_accel, length=length, width=width)
@@ -168,12 +169,13 @@ class SumoWorld:
 def collisions(state: WorldState) -> list[CarState]:
     """Other cars whose oriented rectangle overlaps the ego's."""
     ego = state.ego
-    ego_box = rectangle_corners(ego.x, ego.y, ego.heading, ego.length, ego.width)
+    ego_box = (ego.x, ego.y, math.cos(ego.heading), math.sin(ego.heading), ego.length, ego.width)
     reach = 0.5 * math.hypot(ego.length, ego.width)
     hits = []
     for car in state.cars:
         if math.hypot(car.x - ego.x, car.y - ego.y) > reach + 0.5 * math.hypot(car.length, car.width):
             continue
-        if rectangles_overlap(ego_box, rectangle_corners(car.x, car.y, car.heading, car.length, car.width)):
+        if boxes_overlap(ego_box, (car.x, car.y, math.cos(car.heading), math.sin(car.heading), car.length,
+                                   car.width)):
             hits.append(car)
     return hits

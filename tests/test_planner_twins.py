@@ -11,7 +11,8 @@ from numba import njit
 
 from intersect import belief as imm
 from intersect.config import EpisodeConfig
-from intersect.geometry import EgoPath, box_corners, rectangle_corners, rectangles_overlap
+from intersect.geometry import EgoPath, corner_arrays, rectangle_corners
+from intersect.kinematics import boxes_overlap
 from intersect.measures import CLOSING_EPS
 from intersect.planner import model as pm
 from intersect.planner import traffic
@@ -41,20 +42,16 @@ def random_box(rng: np.random.Generator, spread: float) -> tuple[float, float, f
     return float(x), float(y), float(heading), float(length), float(width)
 
 
-def test_compiled_corners_and_overlap_agree_with_geometry(one_car_model: pm.Model) -> None:
-    """model.rectangle_corners, quads_overlap and the whole ego_collides (bounding-circle shortcut
-    included) against geometry.rectangle_corners and rectangles_overlap."""
+def test_compiled_overlap_agrees_with_the_corner_test(one_car_model: pm.Model) -> None:
+    """The whole ego_collides (bounding-circle shortcut included) against the separating-axis test
+    on the rectangles' corners (quads_overlap_many, numpy)."""
     rng = np.random.default_rng(0)
     outcomes = []
     for _ in range(3000):
         x, y, h1, l1, w1 = random_box(rng, 0.0)  # the ego at the origin
         cx, cy, h2, l2, w2 = random_box(rng, 4.0)
-        a = pm.rectangle_corners(x, y, math.cos(h1), math.sin(h1), l1, w1)
-        b = pm.rectangle_corners(cx, cy, math.cos(h2), math.sin(h2), l2, w2)
-        np.testing.assert_allclose(np.array(a), rectangle_corners(x, y, h1, l1, w1), atol=1e-12)
-        np.testing.assert_allclose(np.array(b), rectangle_corners(cx, cy, h2, l2, w2), atol=1e-12)
-        expected = rectangles_overlap(rectangle_corners(x, y, h1, l1, w1), rectangle_corners(cx, cy, h2, l2, w2))
-        assert pm.quads_overlap(a, b) == expected
+        expected = bool(quads_overlap_many(rectangle_corners(x, y, h1, l1, w1)[None],
+                                           rectangle_corners(cx, cy, h2, l2, w2)[None])[0])
         model = one_car_model._replace(ego_length=l1, ego_width=w1, ego_reach=0.5 * math.hypot(l1, w1),
                                        car_table=pm.car_table_of(np.array([[h2, l2, w2]])))
         ego = pm.EgoPose(0.0, 0.0, 0.0, 1.0, 0.0, x, y, math.cos(h1), math.sin(h1))
@@ -64,13 +61,13 @@ def test_compiled_corners_and_overlap_agree_with_geometry(one_car_model: pm.Mode
     assert 0.2 < np.mean(outcomes) < 0.8  # both answers are exercised
 
 
-def test_closed_form_box_overlap_agrees_with_geometry() -> None:
+def test_closed_form_box_overlap_agrees_with_the_corner_test() -> None:
     rng = np.random.default_rng(7)
     outcomes = []
     for _ in range(2000):
         a, b = random_box(rng, 3.0), random_box(rng, 3.0)
-        expected = rectangles_overlap(rectangle_corners(*a), rectangle_corners(*b))
-        got = traffic.boxes_overlap((a[0], a[1], math.cos(a[2]), math.sin(a[2]), a[3], a[4]),
+        expected = bool(quads_overlap_many(rectangle_corners(*a)[None], rectangle_corners(*b)[None])[0])
+        got = boxes_overlap((a[0], a[1], math.cos(a[2]), math.sin(a[2]), a[3], a[4]),
                                     (b[0], b[1], math.cos(b[2]), math.sin(b[2]), b[3], b[4]))
         assert got == expected
         outcomes.append(expected)
@@ -236,7 +233,8 @@ def test_ego_steps_agree_with_step_ego() -> None:
 
 
 def quads_overlap_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """geometry.rectangles_overlap for pairs of quadrilaterals (P, 4, 2)."""
+    """The separating-axis test on the corners of pairs of quadrilaterals (P, 4, 2): each edge's
+    normal, both polygons projected on it."""
     separated = np.zeros(a.shape[0], dtype=bool)
     for poly in (a, b):
         edges = np.roll(poly, -1, axis=1) - poly
@@ -293,10 +291,10 @@ def twin_returns(belief: Belief, path: EgoPath, config: EpisodeConfig, count: in
         fx, fy, _ = path_points(path, s)
         chord = np.hypot(fx - bx, fy - by)
         ex, ey = fx - 0.5 * ego.length * (fx - bx) / chord, fy - 0.5 * ego.length * (fy - by) / chord
-        ego_boxes = box_corners(ex, ey, np.arctan2(fy - by, fx - bx), ego.length, ego.width)
+        ego_boxes = corner_arrays(ex, ey, np.arctan2(fy - by, fx - bx), ego.length, ego.width)
         hit = np.zeros(count, dtype=bool)
         for i in range(n):
-            boxes = box_corners(cars[:, i, pm.X], cars[:, i, pm.Y], headings[i], lengths[i], widths[i])
+            boxes = corner_arrays(cars[:, i, pm.X], cars[:, i, pm.Y], headings[i], lengths[i], widths[i])
             hit |= quads_overlap_many(ego_boxes, boxes)
         crossed = ~hit & (s >= s_goal)
         step_reward = cost[a] + np.where(hit, reward.collision, 0.0) + np.where(crossed, reward.crossing, 0.0)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from intersect.config import EpisodeConfig
-from intersect.geometry import EgoPath, rectangle_corners, rectangles_overlap
+from intersect.geometry import EgoPath
+from intersect.kinematics import boxes_overlap
 from intersect.planner import model as pm
 from intersect.planner.rng import as_state, seeded
 from intersect.planner.synthetic import car_track, ego_at, six_track_belief, turn_path
@@ -50,9 +51,9 @@ def nominal_collides(path: EgoPath, belief: Belief, accels: list[float], config:
         ex, ey, eh = pm.ego_box(model.path, s, model.ego_length)
         t = (k + 1) * dt
         cx, cy = track.mean[0] + track.mean[1] * t, track.mean[3] + track.mean[4] * t
-        ego_box = rectangle_corners(ex, ey, eh, belief.ego.length, belief.ego.width)
-        car_box = rectangle_corners(cx, cy, track.heading, track.length, track.width)
-        if rectangles_overlap(ego_box, car_box):
+        ego_box = (ex, ey, math.cos(eh), math.sin(eh), belief.ego.length, belief.ego.width)
+        car_box = (cx, cy, math.cos(track.heading), math.sin(track.heading), track.length, track.width)
+        if boxes_overlap(ego_box, car_box):
             return True
     return False
 

@@ -9,21 +9,24 @@ import pytest
 
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
-from intersect.geometry import rectangle_corners, rectangles_overlap
+from intersect.kinematics import boxes_overlap
 from intersect.state import CarState, EgoState, WorldState
 from intersect.world import SumoWorld, collisions
 
 
+def box(x: float, y: float, heading: float, length: float, width: float) -> tuple[float, ...]:
+    return (x, y, math.cos(heading), math.sin(heading), length, width)
+
+
 def test_rectangles_overlap_respects_orientation() -> None:
-    a = rectangle_corners(0, 0, 0.0, 4.0, 2.0)
-    assert rectangles_overlap(a, rectangle_corners(3.9, 0, 0.0, 4.0, 2.0))
-    assert not rectangles_overlap(a, rectangle_corners(4.1, 0, 0.0, 4.0, 2.0))
+    a = box(0, 0, 0.0, 4.0, 2.0)
+    assert boxes_overlap(a, box(3.9, 0, 0.0, 4.0, 2.0))
+    assert not boxes_overlap(a, box(4.1, 0, 0.0, 4.0, 2.0))
     # Rotated 90 degrees, the same centre offset along y now touches (length along y).
-    assert rectangles_overlap(a, rectangle_corners(0, 2.9, math.pi / 2, 4.0, 2.0))
-    assert not rectangles_overlap(a, rectangle_corners(0, 3.1, math.pi / 2, 4.0, 2.0))
+    assert boxes_overlap(a, box(0, 2.9, math.pi / 2, 4.0, 2.0))
+    assert not boxes_overlap(a, box(0, 3.1, math.pi / 2, 4.0, 2.0))
     # Diagonal near miss that axis-aligned boxes would call a hit.
-    assert not rectangles_overlap(rectangle_corners(0, 0, math.pi / 4, 4.0, 1.0),
-                                  rectangle_corners(2.2, -2.2, math.pi / 4, 4.0, 1.0))
+    assert not boxes_overlap(box(0, 0, math.pi / 4, 4.0, 1.0), box(2.2, -2.2, math.pi / 4, 4.0, 1.0))
 
 
 def _state(ego_xy: tuple[float, float], car_xy: tuple[float, float], car_heading: float) -> WorldState:
@@ -49,7 +52,7 @@ def test_ego_applies_commanded_acceleration_exactly(scenario: str) -> None:
         assert state.ego.s == pytest.approx(0.5 * 2.0 * 2.0**2, abs=1e-6)  # Eq. (1): ballistic update
         # The ego's rectangle from SUMO matches the path geometry the planner uses.
         x, y, heading = world.path.body(state.ego.s, state.ego.length)
-        assert math.hypot(x - state.ego.x, y - state.ego.y) < 0.15
+        assert math.hypot(x - state.ego.x, y - state.ego.y) < 0.15  # SUMO's interpolation of its own lane
         assert abs(math.remainder(heading - state.ego.heading, 2 * math.pi)) < 0.02
         for _ in range(10):
             state = world.step(-4.0)

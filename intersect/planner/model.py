@@ -41,7 +41,7 @@ from numba import njit
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.measures import CLOSING_EPS
+from intersect.kinematics import boxes_overlap, path_pose, time_to_line
 from intersect.planner.rng import RngState, normal, seeded, uniform
 from intersect.state import Belief
 
@@ -157,16 +157,12 @@ class EgoPose(NamedTuple):
 def ego_pose(path: np.ndarray, s: float, length: float) -> EgoPose:
     """The ego's pose with its front bumper at s.
 
-    As SUMO (and intersect.world) do: the heading is the chord from the back bumper's path point
-    to the front's, and the centre lies half a length behind the front along that heading.
+    As SUMO (and intersect.world) do: kinematics.path_pose of its front and back bumpers' path points.
     """
     fx, fy, fh = path_point(path, s)
     bx, by, _ = path_point(path, s - length)
-    dx, dy = fx - bx, fy - by
-    front_cos, front_sin = math.cos(fh), math.sin(fh)
-    chord = math.sqrt(dx * dx + dy * dy)
-    c, sn = (dx / chord, dy / chord) if chord > 1e-6 else (front_cos, front_sin)
-    return EgoPose(s, fx, fy, front_cos, front_sin, fx - 0.5 * length * c, fy - 0.5 * length * sn, c, sn)
+    x, y, c, sn = path_pose(fx, fy, bx, by, length)
+    return EgoPose(s, fx, fy, math.cos(fh), math.sin(fh), x, y, c, sn)
 
 
 @njit(cache=True, inline="always")
@@ -174,44 +170,6 @@ def ego_box(path: np.ndarray, s: float, length: float) -> tuple[float, float, fl
     """(centre x, centre y, heading) of the ego's rectangle when its front bumper is at s."""
     pose = ego_pose(path, s, length)
     return pose.x, pose.y, math.atan2(pose.sin, pose.cos)
-
-
-Corners = tuple[tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]]
-
-
-@njit(cache=True, inline="always")
-def rectangle_corners(x: float, y: float, c: float, s: float, length: float, width: float) -> Corners:
-    """The four corners of a centred rectangle heading (c, s) = (cos, sin), in
-    geometry.rectangle_corners' order; values, not an array (nothing to reference-count)."""
-    ul, us, wl, ws = 0.5 * length * c, 0.5 * length * s, 0.5 * width * c, 0.5 * width * s
-    return ((x + ul - ws, y + us + wl), (x + ul + ws, y + us - wl), (x - ul + ws, y - us - wl),
-            (x - ul - ws, y - us + wl))
-
-
-@njit(cache=True, inline="always")
-def _separated_along_edges(poly: Corners, a: Corners, b: Corners) -> bool:
-    for k in range(4):
-        j = (k + 1) % 4
-        nx = -(poly[j][1] - poly[k][1])
-        ny = poly[j][0] - poly[k][0]
-        a_min = a_max = a[0][0] * nx + a[0][1] * ny
-        b_min = b_max = b[0][0] * nx + b[0][1] * ny
-        for m in range(1, 4):
-            pa = a[m][0] * nx + a[m][1] * ny
-            pb = b[m][0] * nx + b[m][1] * ny
-            a_min = min(a_min, pa)
-            a_max = max(a_max, pa)
-            b_min = min(b_min, pb)
-            b_max = max(b_max, pb)
-        if a_max < b_min or b_max < a_min:
-            return True
-    return False
-
-
-@njit(cache=True, inline="always")
-def quads_overlap(a: Corners, b: Corners) -> bool:
-    """Separating-axis test of two convex quadrilaterals: geometry.rectangles_overlap compiled."""
-    return not (_separated_along_edges(a, a, b) or _separated_along_edges(b, a, b))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -377,9 +335,9 @@ def ego_collides(model: Model, ego: EgoPose, cars: np.ndarray) -> bool:
         reach = model.ego_reach + table[i, CAR_REACH]
         if dx * dx + dy * dy > reach * reach:  # bounding circles apart: cannot overlap
             continue
-        if quads_overlap(rectangle_corners(ego.x, ego.y, ego.cos, ego.sin, model.ego_length, model.ego_width),
-                         rectangle_corners(cars[i, X], cars[i, Y], table[i, CAR_COS], table[i, CAR_SIN],
-                                           table[i, CAR_LENGTH], table[i, CAR_WIDTH])):
+        if boxes_overlap((ego.x, ego.y, ego.cos, ego.sin, model.ego_length, model.ego_width),
+                         (cars[i, X], cars[i, Y], table[i, CAR_COS], table[i, CAR_SIN],
+                          table[i, CAR_LENGTH], table[i, CAR_WIDTH])):
             hit = True
             break
     return hit
@@ -420,22 +378,17 @@ def observe(model: Model, cars: np.ndarray, out: np.ndarray, rng: RngState) -> R
 def min_time_to_line(model: Model, ego_x: float, ego_y: float, ux: float, uy: float, cars: np.ndarray) -> float:
     """Smallest time for a car to reach the line through (ego_x, ego_y) along the direction (ux, uy).
 
-    For each car: its signed distance d to the line, less a clearance margin (half the car's length
-    plus half the ego's width), over its closing speed. A car already within the margin has TTC 0;
-    a car not approaching (closing speed below CLOSING_EPS) has TTC inf.
+    For each car kinematics.time_to_line of its signed distance to the line, with the clearance
+    half the car's length plus half the ego's width: 0 within it, inf while not closing.
     """
     ego_width, car_table = model.ego_width, model.car_table
     best = math.inf
     for i in range(cars.shape[0]):
         d = ux * (cars[i, Y] - ego_y) - uy * (cars[i, X] - ego_x)
         lateral_speed = ux * cars[i, VY] - uy * cars[i, VX]
-        gap = abs(d) - 0.5 * car_table[i, CAR_LENGTH] - 0.5 * ego_width
-        if gap <= 0.0:
-            best = 0.0
+        best = min(best, time_to_line(d, lateral_speed, 0.5 * car_table[i, CAR_LENGTH] + 0.5 * ego_width))
+        if best == 0.0:
             break
-        closing = -lateral_speed if d > 0.0 else lateral_speed
-        if closing > CLOSING_EPS:
-            best = min(best, gap / closing)
     return best
 
 

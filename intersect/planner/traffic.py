@@ -35,6 +35,7 @@ from numba import njit
 
 from intersect.config import DriverModelConfig, EpisodeConfig
 from intersect.geometry import EgoPath
+from intersect.kinematics import boxes_overlap, closing_speed, idm_accel, path_pose, time_to_line
 from intersect.measures import BRAKING_THRESHOLD, CLOSING_EPS
 from intersect.planner.model import action_costs, rollout_action_indices, step_ego
 from intersect.state import Belief
@@ -118,15 +119,14 @@ class Scene(NamedTuple):
 
 
 def ego_poses(path: EgoPath, s: np.ndarray, length: float) -> np.ndarray:
-    """(len(s), 8) table: the ego's body centre and heading (as EgoPath.body: the chord from back to
-    front) and its front point's heading, with its front at each arc length s."""
+    """(len(s), 8) table: the ego's body centre and heading (kinematics.path_pose, as EgoPath.body)
+    and its front point and heading, with its front at each arc length s."""
     heading = np.unwrap(path.heading)
     fx, fy = np.interp(s, path.s, path.x), np.interp(s, path.s, path.y)
     bx, by = np.interp(s - length, path.s, path.x), np.interp(s - length, path.s, path.y)
-    body = np.arctan2(fy - by, fx - bx)
+    x, y, c, sn = path_pose.py_func(fx, fy, bx, by, length)
     front = np.interp(s, path.s, heading)
-    return np.ascontiguousarray(np.column_stack(
-        [(fx + bx) / 2, (fy + by) / 2, np.cos(body), np.sin(body), fx, fy, np.cos(front), np.sin(front)]))
+    return np.ascontiguousarray(np.column_stack([x, y, c, sn, fx, fy, np.cos(front), np.sin(front)]))
 
 
 @njit(cache=True)
@@ -326,17 +326,6 @@ def ego_pose(scene: Scene, s: float, first: int) -> tuple[float, float, float, f
 
 
 @njit(cache=True)
-def idm_accel(v: float, v0: float, gap: float, lead_v: float, a_max: float, b: float, tau: float, s0: float,
-              delta: float) -> float:
-    """IDM: a (1 - (v / v0)^delta - (s* / gap)^2), s* = s0 + max(0, v T + v dv / (2 sqrt(a b)))."""
-    ratio = v / max(v0, 0.1)
-    free = 1.0 - (ratio * ratio * ratio * ratio if delta == 4.0 else ratio**delta)
-    s_star = s0 + max(0.0, v * tau + v * (v - lead_v) / (2.0 * math.sqrt(a_max * b)))
-    g = max(gap, 0.1)
-    return a_max * (free - (s_star / g) ** 2)
-
-
-@njit(cache=True)
 def time_to_cover(distance: float, v: float, accel: float, v_max: float) -> float:
     """Seconds to cover `distance` from speed v accelerating at `accel` up to v_max."""
     if distance <= 0.0:
@@ -473,31 +462,6 @@ def kind_accelerations(scene: Scene, cars: np.ndarray, ego_s: float, ego_v: floa
         if arrive < leave and can_stop and v >= TELLING_SPEED:
             out[i, 2] = 1.0
     return out
-
-
-Box = tuple[float, float, float, float, float, float]  # an oriented rectangle: x, y, cos, sin, length, width
-
-
-@njit(cache=True)
-def _separated(a: Box, b: Box) -> bool:
-    """Is one of a's two edge normals a separating axis of rectangles a and b?"""
-    ax, ay, ca, sa, al, aw = a
-    bx, by, cb, sb, bl, bw = b
-    dx, dy = bx - ax, by - ay
-    for axis in range(2):
-        nx, ny = (ca, sa) if axis == 0 else (-sa, ca)
-        half_a = 0.5 * al if axis == 0 else 0.5 * aw
-        half_b = 0.5 * bl * abs(nx * cb + ny * sb) + 0.5 * bw * abs(-nx * sb + ny * cb)
-        if abs(dx * nx + dy * ny) > half_a + half_b:
-            return True
-    return False
-
-
-@njit(cache=True)
-def boxes_overlap(a: Box, b: Box) -> bool:
-    """Separating-axis test of two oriented rectangles: geometry.rectangles_overlap's answer on
-    their corners, in closed form (four axes, no corners)."""
-    return not (_separated(a, b) or _separated(b, a))
 
 
 @njit(cache=True)
@@ -684,13 +648,11 @@ def time_to_path(scene: Scene, cars: np.ndarray, ego_s: float, passing_blocks: b
         x, y = car_position(scene, cars, i)
         d = ux * (y - fy) - uy * (x - fx)
         lateral_speed = cars[i, V] * (ux * scene.cars[i, SIN] - uy * scene.cars[i, COS])
-        gap = abs(d) - 0.5 * scene.cars[i, LENGTH] - 0.5 * scene.ego_width
-        closing = -lateral_speed if d > 0.0 else lateral_speed
-        if gap <= 0.0:
-            if passing_blocks or closing > CLOSING_EPS:
-                return 0.0
-        elif closing > CLOSING_EPS:
-            best = min(best, gap / closing)
+        clearance = 0.5 * scene.cars[i, LENGTH] + 0.5 * scene.ego_width
+        if abs(d) > clearance:
+            best = min(best, time_to_line(d, lateral_speed, clearance))
+        elif passing_blocks or closing_speed(d, lateral_speed) > CLOSING_EPS:
+            return 0.0
     return best
 
 

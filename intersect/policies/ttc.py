@@ -13,33 +13,28 @@ import math
 
 import numpy as np
 
+from intersect import kinematics
 from intersect.config import EpisodeConfig, TTCConfig
 from intersect.geometry import EgoPath
-from intersect.measures import CLOSING_EPS
 from intersect.policies.base import Decision
 from intersect.state import Belief, EgoState, Measurement, Observation
 
 
 def time_to_line(ego: EgoState, car: Measurement) -> float:
-    """Seconds until the car reaches the line through the ego along its heading (inf if never)."""
+    """Seconds until the car's centre reaches the line through the ego along its heading (inf if
+    never): kinematics.time_to_line without clearance, as the paper's rule measures it."""
     ux, uy = math.cos(ego.heading), math.sin(ego.heading)
     dx, dy = car.x - ego.x, car.y - ego.y
     signed_distance = ux * dy - uy * dx  # positive: car left of the line
     lateral_speed = car.speed * (ux * math.sin(car.heading) - uy * math.cos(car.heading))
-    closing = -math.copysign(1.0, signed_distance) * lateral_speed
-    if closing <= CLOSING_EPS:
-        return math.inf
-    return abs(signed_distance) / closing
+    return kinematics.time_to_line(signed_distance, lateral_speed, 0.0)
 
 
 def idm_accel(speed: float, gap: float, leader_speed: float, v0: float, cfg: TTCConfig) -> float:
-    """Intelligent Driver Model acceleration (Treiber et al. 2000); gap=inf means free road."""
-    free = 1.0 - (speed / v0) ** 4
-    if math.isinf(gap):
-        return cfg.idm_accel * free
-    desired = cfg.idm_min_gap + speed * cfg.idm_tau + speed * (speed - leader_speed) / (
-        2.0 * math.sqrt(cfg.idm_accel * cfg.idm_decel))
-    return cfg.idm_accel * (free - (max(desired, 0.0) / max(gap, 0.1)) ** 2)
+    """The ego's IDM acceleration while crossing (kinematics.idm_accel with the ttc section's
+    parameters, exponent 4); gap=inf means free road."""
+    return kinematics.idm_accel(speed, v0, gap, leader_speed, cfg.idm_accel, cfg.idm_decel, cfg.idm_tau,
+                                cfg.idm_min_gap, 4.0)
 
 
 def leader_on_path(path: EgoPath, ego: EgoState, cars: tuple[Measurement, ...],
