@@ -11,7 +11,7 @@ break the curve down by
 * distance band: the belief's distance |(x, y)| to the junction centre at t_made, in DISTANCE_BANDS (m).
 
 The second half replays the IMM tracker over the recorded true trajectories (/truth) on a grid of
-(sigma_cv, sigma_ca, p_stay) (`intersect.belief.prediction_rmse`) to choose those parameters by
+(sigma_cv, sigma_ca, p_stay) (`intersect.prediction_error.prediction_rmse`) to choose those parameters by
 measurement (`intersect fit-belief`). docs/prediction.md, docs/belief.md.
 """
 
@@ -209,7 +209,7 @@ def recorded_trajectories(paths: Iterable[Path]) -> tuple[list[np.ndarray], Sens
 
 
 def _score(args: tuple[list[np.ndarray], BeliefConfig, SensorConfig, float, int]) -> dict[str, Any]:
-    from intersect.belief import prediction_rmse
+    from intersect.prediction_error import prediction_rmse
 
     trajectories, config, sensor, period, seed = args
     score = prediction_rmse(trajectories, config, config.horizons, sensor=sensor, period=period, seed=seed)

@@ -15,13 +15,14 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from intersect.belief import BeliefTracker, PredictionError, PredictionLedger, predict_tracks
+from intersect.belief import BeliefTracker, predict_tracks
 from intersect.config import EpisodeConfig, to_dict
 from intersect.geometry import EgoPath
 from intersect.occlusion import Obstacle, episode_obstacles, occlusion_model
 from intersect.planner.kinds import KindTracker
 from intersect.policies import Decision, Policy, make_policy
 from intersect.policies.registry import settle
+from intersect.prediction_error import PredictionError, PredictionLedger
 from intersect.seeds import EpisodeSeeds
 from intersect.sensor import Sensor
 from intersect.sight import LineOfSight

@@ -13,16 +13,15 @@ from intersect.belief import (
     BeliefTracker,
     GaussianKalmanFilter,
     H,
-    PredictionLedger,
     measurement_noise,
     predict_positions,
     predict_tracks,
-    prediction_rmse,
     prior,
     switching_matrix,
     transition_matrices,
 )
 from intersect.config import BeliefConfig, ConfigError, SensorConfig
+from intersect.prediction_error import PredictionLedger, prediction_rmse
 from intersect.state import Belief, EgoState, Measurement, Observation, Track
 
 # Explicit parameters, so that refitting the defaults does not silently change what is tested.

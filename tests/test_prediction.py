@@ -21,10 +21,10 @@ from analysis.prediction import (
     load_errors,
 )
 from cli.main import app
-from intersect.belief import PredictionError
 from intersect.config import BeliefConfig, EpisodeConfig, to_dict
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
+from intersect.prediction_error import PredictionError
 from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, CarState, EgoState, Track, WorldState
 from recordings.format.history import read_history

@@ -19,12 +19,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import orjson
 
-from intersect.belief import PredictionError
 from intersect.config import KINDS, EpisodeConfig, from_recorded
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.occlusion import Obstacle
 from intersect.policies.base import Decision
+from intersect.prediction_error import PredictionError
 from intersect.seeds import EpisodeSeeds
 from intersect.state import (
     Belief,

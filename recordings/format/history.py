@@ -15,11 +15,11 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from intersect.belief import PredictionError
 from intersect.config import EpisodeConfig
 from intersect.episode import EpisodeHeader, EpisodeResult, Event, StepRecord
 from intersect.geometry import EgoPath
 from intersect.occlusion import Obstacle
+from intersect.prediction_error import PredictionError
 from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, Observation, Visibility, WorldState
 from recordings.format.codec import (
