@@ -29,9 +29,10 @@ import polars as pl  # noqa: E402
 from analysis.aggregate import config_defaults, group_metrics  # noqa: E402
 from analysis.cache import episodes, run_recordings  # noqa: E402
 from analysis.statistics import Z95  # noqa: E402
-from intersect.measures import PAPER_ERROR_M  # noqa: E402
+from intersect.paper import PREDICTION_ERROR_M as PAPER_ERROR_M  # noqa: E402
+from intersect.paper import PREDICTION_HORIZON, PREDICTION_STEP  # noqa: E402
 
-PAPER_HORIZON_S = 2.5
+PAPER_HORIZON_S = PREDICTION_HORIZON * PREDICTION_STEP
 PANELS = {"collision_rate": "collision rate (%)", "success_rate": "success rate (%)",
           "time_to_cross_mean": "time to cross (s)", "braking_time_mean": "braking time (s)",
           "waiting_time_mean": "waiting time (s)"}
@@ -168,8 +169,8 @@ def fig6(frame: pl.DataFrame, out: Path) -> list[Path]:
 BEYOND_DENSITIES = (0.2, 0.5)
 POMCPOW_WEIGHTS = ("pomcpow.politeness", "pomcpow.waiting_cost", "pomcpow.braking_cost", "pomcpow.drivers.max_decel")
 # Settings a label names only when off their default (short name: field)
-POMCPOW_EXTRAS = {"ym": "pomcpow.drivers.yield_margin", "bt": "pomcpow.braking_threshold",
-                  "rt": "pomcpow.rollout_threshold", "gap": "pomcpow.entry_gap"}
+POMCPOW_EXTRAS = {"ym": "pomcpow.drivers.yield_margin", "rt": "pomcpow.rollout_threshold",
+                  "gap": "pomcpow.entry_gap"}
 
 
 def setting_label(table: pl.DataFrame) -> pl.Expr:

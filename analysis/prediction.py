@@ -11,7 +11,7 @@ break the curve down by
 * distance band: the belief's distance |(x, y)| to the junction centre at t_made, in DISTANCE_BANDS (m).
 
 The second half replays the IMM tracker over the recorded true trajectories (/truth) on a grid of
-(sigma_cv, sigma_ca, p_stay) (`intersect.belief.prediction_rmse`) to choose those parameters by
+(sigma_cv, sigma_ca, p_stay) (`intersect.prediction_error.prediction_rmse`) to choose those parameters by
 measurement (`intersect fit-belief`). docs/prediction.md, docs/belief.md.
 """
 
@@ -29,12 +29,12 @@ import numpy as np
 import polars as pl
 
 from intersect.config import BeliefConfig, SensorConfig
-from intersect.measures import PAPER_ERROR_M
+from intersect.paper import PREDICTION_ERROR_M as PAPER_ERROR_M
+from intersect.paper import PREDICTION_HORIZON as PAPER_HORIZON
 from recordings.format.codec import CarTracks
 from recordings.format.history import EpisodeHistory, read_history
 from recordings.format.run import RunError
 
-PAPER_HORIZON = 10
 SPEED_BANDS = (2.0, 6.0, 10.0)  # m/s: edges of [0, 2), [2, 6), [6, 10), [10, inf)
 DISTANCE_BANDS = (20.0, 50.0, 100.0)  # m from the junction centre: [0, 20), [20, 50), [50, 100), [100, inf)
 GROUPS = ("model", "speed_band", "distance_band")
@@ -209,7 +209,7 @@ def recorded_trajectories(paths: Iterable[Path]) -> tuple[list[np.ndarray], Sens
 
 
 def _score(args: tuple[list[np.ndarray], BeliefConfig, SensorConfig, float, int]) -> dict[str, Any]:
-    from intersect.belief import prediction_rmse
+    from intersect.prediction_error import prediction_rmse
 
     trajectories, config, sensor, period, seed = args
     score = prediction_rmse(trajectories, config, config.horizons, sensor=sensor, period=period, seed=seed)

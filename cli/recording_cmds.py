@@ -33,9 +33,10 @@ def view(
     if len(episodes) > 2:
         fail(f"{len(episodes)} episodes given: view takes one, or two of the same seed")
     episode, ghost = episodes[0], (episodes[1] if len(episodes) == 2 else None)
-    from intersect.limits import LIMITS
+    from intersect.config import EpisodeConfig
+    from intersect.schema import ranges
 
-    longest = LIMITS["world.timeout"].high  # no episode lasts longer
+    longest = ranges(EpisodeConfig())["world.timeout"].high  # no episode lasts longer
     if at is not None and not (math.isfinite(at) and 0 <= at <= longest):
         fail(f"--at {at}: give a time in seconds from 0 to {longest:g} (the longest episode)")
     if screenshot is not None:
