@@ -145,6 +145,16 @@ def fit_belief(
                                       f"{result['holdout_episodes']} episodes (base = current defaults)"))
 
 
+def writable(tmp: Path) -> None:
+    """Refuse, before a fit that takes minutes, an output the disk will not take (a read-only
+    directory or file system): the partial file is created and removed again."""
+    try:
+        tmp.touch()
+        tmp.unlink()
+    except OSError as err:
+        fail(f"--out: {tmp.parent} cannot be written ({err.strerror}): choose another directory")
+
+
 def fit_model(
     dirs: Annotated[list[Path], typer.Argument(help="Training run directories (reactive traffic: pomcp, pomcpow)")],
     out: Annotated[Path, typer.Option(help="Write the fitted model here (JSON; `intersect run --config` takes it)")],
@@ -165,6 +175,8 @@ def fit_model(
         fail(f"--out {out} is a directory: give a file path ending in .json")
     if not out.parent.is_dir():
         fail(f"--out {out}: the directory {out.parent} does not exist: create it first")
+    tmp = out.with_name(f".{out.name}.part")
+    writable(tmp)
     train = recording_paths(dirs)
     held = held_out(train, holdout)
     result = fit(train, held, rounds=rounds)
@@ -173,7 +185,6 @@ def fit_model(
     if kinds is not None:
         result["kinds"] = kinds
         result["overrides"].update(kind_fit.overrides(kinds))
-    tmp = out.with_name(f".{out.name}.part")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(out)
     rows = [{"set": name, **{k: result[name][k] for k in ("cases", "mean_error_m", "imm_mean_error_m", "nees")}}

@@ -106,3 +106,10 @@ def test_fit_model_writes_a_model_that_run_accepts(runs: tuple[list[Path], list[
     assert replace(fitted.pomcpow.drivers, accel_noise=0.0) != replace(DriverModelConfig(), accel_noise=0.0)
     bad = CliRunner().invoke(app, ["fit-model", str(runs[0][0]), "--out", str(tmp_path / "model.txt")])
     assert bad.exit_code == 2 and not (tmp_path / "model.txt").exists()
+
+
+def test_fit_model_refuses_an_output_it_cannot_write_before_fitting(runs: tuple[list[Path], list[Path]]) -> None:
+    """sysfs takes no new files (even as root): the refusal comes before the fit, in one line."""
+    result = CliRunner().invoke(app, ["fit-model", str(runs[0][0]), "--out", "/sys/model.json"])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and "/sys cannot be written" in lines[0]
