@@ -21,7 +21,7 @@ import numpy as np
 import polars as pl
 
 from analysis.cache import run_episodes, run_recordings, unique_dirs, with_current_files
-from intersect.config import EpisodeConfig, dotted, from_dict, to_dict
+from intersect.config import EpisodeConfig, dotted, from_recorded, to_dict
 from recordings.format.history import EpisodeHistory, read_history
 from recordings.format.run import RunDirectory
 
@@ -71,7 +71,7 @@ def config_columns() -> dict[str, pl.DataType]:
 def _run_config(run: Path) -> dict[str, Any]:
     """A run's config (one per run, from its manifest) with every field, as `config.<dotted key>`: it
     fills what a recording leaves out (list fields; the occlusion keys of an open junction)."""
-    fields = dotted(to_dict(from_dict(RunDirectory(run).manifest()["config"]), full=True))
+    fields = dotted(to_dict(from_recorded(RunDirectory(run).manifest()["config"]), full=True))
     return {f"config.{k}": v for k, v in fields.items()}
 
 

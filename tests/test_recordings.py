@@ -411,7 +411,8 @@ def _jsonable(value: object) -> object:
 def test_a_recording_with_a_retired_config_key_still_reads_for_metrics_and_failures(ttc_run: Path,
                                                                                      tmp_path: Path) -> None:
     """Keys the config no longer has (intersect.config.RETIRED) in an older run's manifest and episode
-    headers: the run is still read (metrics, failures); a config given by hand with one is refused."""
+    headers: the run is still read (metrics, failures, episodes); a config given by hand with one is
+    refused."""
     from typer.testing import CliRunner
 
     from cli.main import app
@@ -434,7 +435,8 @@ def test_a_recording_with_a_retired_config_key_still_reads_for_metrics_and_failu
     original = json.loads((ttc_run / "manifest.json").read_text())["config"]
     assert history.config_dict["pomcpow"]["braking_threshold"] == 0.4 and history.config == from_dict(original)
     runner = CliRunner()
-    for args in (["metrics", str(old), "--format", "json"], ["failures", str(old)]):
+    for args in (["metrics", str(old), "--format", "json"], ["failures", str(old)],
+                 ["episodes", str(old), "--format", "json"]):
         result = runner.invoke(app, args)
         assert result.exit_code == 0, (args, result.output)
     before, after = (runner.invoke(app, ["metrics", str(run), "--format", "json"]).stdout for run in (ttc_run, old))
