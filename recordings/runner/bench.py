@@ -21,7 +21,7 @@ from recordings.format.memory import MemoryRecorder
 from recordings.rerun.recorder import RerunRecorder
 
 RecorderFactory = Callable[[Path, str], list[Recorder]]
-TARGET = 0.10  # issue 5: recording costs under 10% of a POMCP episode's wall time
+TARGET = 0.10  # the budget: recording costs under 10% of a POMCP episode's wall time
 
 
 def no_recorders(root: Path, name: str) -> list[Recorder]:
