@@ -3,6 +3,11 @@ there are many) and kept in a parquet cache beside each run: DIR/.cache/episodes
 
 Each cached row carries its file's name, size and mtime; a row is reused only while all three still
 match, so the cache rebuilds exactly what changed (new, rewritten or deleted recordings).
+
+A recording the cache does not hold is read from its side row (recordings.format.side: the same row,
+written by the runner as the episode finished) when that row's key matches the .mcap now, and is
+computed from the .mcap otherwise (its side row then rewritten). Either way the row is the same
+dict, so the frame is the same frame.
 """
 
 from __future__ import annotations
@@ -17,8 +22,10 @@ from typing import Any
 
 import polars as pl
 
-from analysis.metrics import episode_row
+from analysis.metrics import METRIC_TOPICS, episode_row
+from recordings.format.mcap_reader import EpisodeRecording
 from recordings.format.run import RunDirectory, RunError
+from recordings.format.side import RowMaker, read_side_row, write_side_row
 
 CACHE_DIR = ".cache"
 CACHE_FILE = "episodes.parquet"
@@ -55,10 +62,38 @@ def file_key(path: Path) -> tuple[str, int, int]:
     return (path.name, st.st_size, st.st_mtime_ns)
 
 
-def keyed_row(path: Path) -> dict[str, Any]:
+def keyed_row(path: Path, recording: EpisodeRecording | None = None) -> dict[str, Any]:
     """episode_row plus the file key it was computed from (top level: picklable for the pool)."""
     name, size, mtime = file_key(path)
-    return {**episode_row(path), "_name": name, "_size": size, "_mtime_ns": mtime, "_version": CACHE_VERSION}
+    return {**episode_row(path, recording), "_name": name, "_size": size, "_mtime_ns": mtime,
+            "_version": CACHE_VERSION}
+
+
+SIDE_ROWS = RowMaker(METRIC_TOPICS, keyed_row)  # what `intersect run` and `sweep` write beside each .mcap
+
+
+def side_row(path: Path, key: tuple[str, int, int]) -> dict[str, Any] | None:
+    """The side row of `path` if it is this code's row of the .mcap as it is now (its key), with
+    `file` naming the recording where it is now (as keyed_row(path) would); else None."""
+    row = read_side_row(path)
+    if row is None or row.get("_version") != CACHE_VERSION or (
+            row.get("_name"), row.get("_size"), row.get("_mtime_ns")) != key or "file" not in row:
+        return None
+    row["file"] = str(path)
+    return row
+
+
+def recording_rows(paths: Sequence[Path], keys: dict[str, tuple[str, int, int]], workers: int | None = None,
+                   side_rows: bool = True) -> list[dict[str, Any]]:
+    """keyed_row of each path, in order: from its side row where that is current, else computed
+    from the .mcap (and its side row rewritten)."""
+    rows = [side_row(p, keys[p.name]) for p in paths] if side_rows else [None] * len(paths)
+    todo = [i for i, row in enumerate(rows) if row is None]
+    for i, row in zip(todo, compute_rows([paths[i] for i in todo], workers), strict=True):
+        rows[i] = row
+        if side_rows:
+            write_side_row(paths[i], row)
+    return rows  # type: ignore[return-value] - every None was filled
 
 
 def _worker_init() -> None:
@@ -113,8 +148,12 @@ def save_cache(run: Path, frame: pl.DataFrame) -> None:
             tmp.unlink(missing_ok=True)  # a full disk: no half-written cache left behind
 
 
-def run_episodes(run: Path, workers: int | None = None, use_cache: bool = True) -> pl.DataFrame:
-    """Per-episode rows of one run directory, from its cache where the files are unchanged."""
+def run_episodes(run: Path, workers: int | None = None, use_cache: bool = True,
+                 side_rows: bool | None = None) -> pl.DataFrame:
+    """Per-episode rows of one run directory, from its cache where the files are unchanged, else from
+    their side rows where those are current (`side_rows`, by default as `use_cache`), else from the
+    recordings."""
+    side_rows = use_cache if side_rows is None else side_rows
     paths = run_recordings(run)
     keys = {p.name: file_key(p) for p in paths}
     kept = reusable(load_cached(run), keys) if use_cache else None
@@ -122,7 +161,7 @@ def run_episodes(run: Path, workers: int | None = None, use_cache: bool = True) 
     todo = [p for p in paths if p.name not in have]
     if not todo and kept is not None and kept.height == len(paths):
         return kept.sort("_name")
-    new = pl.DataFrame(compute_rows(todo, workers), infer_schema_length=None) if todo else None
+    new = pl.DataFrame(recording_rows(todo, keys, workers, side_rows), infer_schema_length=None) if todo else None
     parts = [f for f in (kept, new) if f is not None and not f.is_empty()]
     frame = pl.concat(parts, how="diagonal_relaxed").sort("_name")
     if use_cache:

@@ -40,6 +40,7 @@ from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
 from intersect.state import CarState, EgoState, Visibility
 from recordings.format.codec import CarTracks, loads
 from recordings.format.history import EpisodeHistory, read_history
+from recordings.format.mcap_reader import EpisodeRecording
 
 METRIC_TOPICS = ("/truth", "/event", "/episode", "/visibility")
 CREEP_SPEED = 2.0  # m/s: up to this the ego creeps
@@ -216,9 +217,11 @@ def episode_metrics(history: EpisodeHistory) -> dict[str, Any]:
     }
 
 
-def episode_row(path: Path) -> dict[str, Any]:
-    """The per-episode metrics of one recording, config fields flattened as `config.<key>`."""
-    history = read_history(path, topics=METRIC_TOPICS)
+def episode_row(path: Path, recording: EpisodeRecording | None = None) -> dict[str, Any]:
+    """The per-episode metrics of one recording, config fields flattened as `config.<key>`; from
+    `recording` when given (the messages its writer kept in memory), else read from `path`."""
+    history = (EpisodeHistory(recording, METRIC_TOPICS) if recording is not None
+               else read_history(path, topics=METRIC_TOPICS))
     row = episode_metrics(history)
     row.pop("config")
     row.update(_flat_config(history.header_fields["config"]))

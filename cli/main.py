@@ -123,6 +123,7 @@ def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: in
                        rrd: bool = True) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from analysis.cache import SIDE_ROWS
     from recordings.runner.local import run_batch
 
     failures = {"collision": 0, "timeout": 0}
@@ -137,7 +138,7 @@ def _run_with_progress(cfg: EpisodeConfig, out: Path, planned: list, workers: in
             progress.update(task, advance=1, failures=f"collisions {failures['collision']} "
                                                       f"timeouts {failures['timeout']}")
 
-        run_batch(cfg, out, planned, workers, on_done=done, rrd=rrd)
+        run_batch(cfg, out, planned, workers, on_done=done, rrd=rrd, rows=SIDE_ROWS)
 
 
 def _print_metrics(dirs: list[Path], fmt: str, by: list[str], columns: str | None = None,

@@ -116,7 +116,9 @@ class SweepArgs:
 def _sweep(sw: Any, exp: Any, root: Path, chosen: list[Any], todo: dict[int, list[Any]], args: SweepArgs) -> None:
     experiment, backend, workers, address = args.experiment, args.backend, args.workers, args.address
     episodes, points, quiet = args.episodes, args.points, args.quiet
-    tasks = sw.tasks_for(exp, root, todo)
+    from analysis.cache import SIDE_ROWS
+
+    tasks = sw.tasks_for(exp, root, todo, SIDE_ROWS)
     tallies = {p.index: PointTally(p.name, len(todo[p.index]), exp.episodes - len(todo[p.index])) for p in chosen}
     print(f"{exp.name}: {len(chosen)} points x {exp.episodes} episodes -> {root} ({len(tasks)} to run, "
           f"backend {backend}, workers {workers or ('all' if backend == 'local' else 'cluster CPUs')})",

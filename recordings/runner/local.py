@@ -19,6 +19,7 @@ from typing import Any
 
 from intersect.config import EpisodeConfig, to_dict
 from recordings.format.run import PlannedEpisode
+from recordings.format.side import RowMaker
 from recordings.runner.schedule import schedule
 from recordings.runner.task import EpisodeTask, TaskOutcome, quiet_imports, run_task, worker_init
 
@@ -108,11 +109,12 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
 
 
 def run_batch(config: EpisodeConfig, root: Path, planned: Iterable[PlannedEpisode], workers: int = 1,
-              on_done: Callable[[dict[str, Any]], None] | None = None, rrd: bool = True) -> list[dict[str, Any]]:
-    """Run every planned episode; results come back in completion order through `on_done`. The first
-    episode that raises stops the batch and re-raises."""
+              on_done: Callable[[dict[str, Any]], None] | None = None, rrd: bool = True,
+              rows: RowMaker | None = None) -> list[dict[str, Any]]:
+    """Run every planned episode (given `rows`, each with its side row); results come back in
+    completion order through `on_done`. The first episode that raises stops the batch and re-raises."""
     data = to_dict(config)
-    tasks = (EpisodeTask(data, str(root), p.to_dict(), rrd) for p in planned)
+    tasks = (EpisodeTask(data, str(root), p.to_dict(), rrd, rows=rows) for p in planned)
     results = []
     outcomes = iter_tasks(tasks, workers)
     try:

@@ -18,6 +18,7 @@ from typing import Any
 from intersect.config import to_dict
 from recordings.format.lock import DirectoryLock, in_use
 from recordings.format.run import MANIFEST, PlannedEpisode, RunDirectory, atomic_write_text
+from recordings.format.side import RowMaker
 from recordings.runner.experiment import SWEEP_FORMAT, Experiment, ExperimentError, Point
 from recordings.runner.local import iter_tasks
 from recordings.runner.ray_backend import run_ray
@@ -99,11 +100,12 @@ def _check_same(stored: dict[str, Any], plan: dict[str, Any], out: Path) -> None
         raise ExperimentError(f"{out} was swept with other points or settings: --resume needs the same experiment file")
 
 
-def tasks_for(experiment: Experiment, out: Path, todo: dict[int, list[PlannedEpisode]]) -> list[EpisodeTask]:
-    """Every episode still to run, point by point in grid order."""
+def tasks_for(experiment: Experiment, out: Path, todo: dict[int, list[PlannedEpisode]],
+              rows: RowMaker | None = None) -> list[EpisodeTask]:
+    """Every episode still to run, point by point in grid order (given `rows`, each with its side row)."""
     by_index = {p.index: p for p in experiment.points}
     return [EpisodeTask(to_dict(by_index[i].config), str(point_dir(out, by_index[i])), e.to_dict(), experiment.rrd,
-                        key=i) for i in sorted(todo) for e in todo[i]]
+                        key=i, rows=rows) for i in sorted(todo) for e in todo[i]]
 
 
 def expand_run_dirs(paths: Sequence[Path]) -> list[Path]:
