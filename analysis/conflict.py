@@ -20,7 +20,7 @@ import numpy as np
 from intersect.geometry import EgoPath, corner_arrays
 from intersect.measures import STOPPED_SPEED
 from intersect.state import CarState
-from recordings.format.codec import CarTracks, EgoTrack
+from recordings.format.columns import CarTracks, EgoTrack
 
 HEADING_ROUND = 1  # decimals: cars of one lane share their heading ...
 OFFSET_ROUND = 0  # ... and their lateral offset to the metre

@@ -38,7 +38,8 @@ from intersect.config import dotted
 from intersect.episode import EpisodeResult
 from intersect.measures import BRAKING_THRESHOLD, STOPPED_SPEED
 from intersect.state import CarState, EgoState, Visibility
-from recordings.format.codec import CarTracks, loads
+from recordings.format.codec import loads
+from recordings.format.columns import CarTracks
 from recordings.format.history import EpisodeHistory, read_history
 from recordings.format.mcap_reader import EpisodeRecording
 

@@ -31,7 +31,7 @@ import polars as pl
 from intersect.config import BeliefConfig, SensorConfig
 from intersect.paper import PREDICTION_ERROR_M as PAPER_ERROR_M
 from intersect.paper import PREDICTION_HORIZON as PAPER_HORIZON
-from recordings.format.codec import CarTracks
+from recordings.format.columns import CarTracks
 from recordings.format.history import EpisodeHistory, read_history
 from recordings.format.run import RunError
 

@@ -1,7 +1,9 @@
-"""How fast the per-episode metrics come out of recordings: cold (every recording read and decoded,
-no cache) and cached (the run's parquet cache), each in microseconds per recorded step, for the
-truth decoded the JSON way (orjson into dicts, then arrays) and the typed way (msgspec straight into
-the fields the metrics read; what `EpisodeHistory.tracks` does). Both ways must give the same rows."""
+"""How fast the per-episode metrics come out of recordings, in microseconds per recorded step: cold
+from the recordings (every .mcap read and decoded, no cache; the truth decoded the JSON way, orjson
+into dicts, then arrays, and the typed way, msgspec straight into the fields the metrics read, what
+`EpisodeHistory.tracks` does), cold from the side rows (no cache; each episode's row read from the
+file the runner wrote beside its .mcap), and cached (the run's parquet cache). Both decodings must
+give the same rows, and the side rows the same frame as the recordings."""
 
 from __future__ import annotations
 
@@ -11,9 +13,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import polars as pl
+
 from analysis.cache import run_episodes, unique_dirs
 from analysis.metrics import METRIC_TOPICS, episode_metrics, episode_row
-from recordings.format.codec import CarTracks, EgoTrack, decode_truth_tracks, decode_truth_tracks_raw
+from recordings.format.columns import CarTracks, EgoTrack, decode_truth_tracks, decode_truth_tracks_raw
 from recordings.format.history import EpisodeHistory
 from recordings.format.mcap_reader import read_episode
 from recordings.format.run import RunDirectory
@@ -70,22 +74,38 @@ def bench_analysis(dirs: Sequence[Path], repeats: int = 3) -> dict[str, Any]:
     steps = sum(read_episode(p, ("/episode",)).summary["steps"] for p in paths)
     (json_s, typed_s), (json_rows, typed_rows) = _timed((json_row, typed_row), paths, repeats)
     (json_truth_s, typed_truth_s), _ = _timed((json_truth, typed_truth), paths, repeats)
+    _frames(runs, side_rows=True)  # the side rows a run made before them lacks, written (as any analysis does)
+    (mcap_s, side_s), (mcap_frames, side_frames) = _timed((_mcap_frames, _side_frames), [runs], repeats)
     for run in runs:
         run_episodes(run, workers=1)  # the cache, written
-    cached_s = min(_cached_pass(runs) for _ in range(repeats))
+    (cached_s,), _ = _timed((_cached_frames,), [runs], repeats)
     return {"episodes": len(paths), "steps": steps, "repeats": repeats,
             "cold_json_us_per_step": 1e6 * json_s / steps, "cold_typed_us_per_step": 1e6 * typed_s / steps,
+            "cold_frame_mcap_us_per_step": 1e6 * mcap_s / steps, "cold_frame_side_us_per_step": 1e6 * side_s / steps,
             "cached_us_per_step": 1e6 * cached_s / steps, "speedup": json_s / typed_s,
+            "side_speedup_over_json": json_s / side_s, "side_speedup_over_mcap": mcap_s / side_s,
             "truth_read_json_us_per_step": 1e6 * json_truth_s / steps,
             "truth_read_typed_us_per_step": 1e6 * typed_truth_s / steps,
-            "same_rows": _comparable(json_rows) == _comparable(typed_rows)}
+            "same_rows": _comparable(json_rows) == _comparable(typed_rows),
+            "same_frame": all(a.schema == b.schema and a.equals(b)
+                              for a, b in zip(mcap_frames[0], side_frames[0], strict=True))}
 
 
-def _cached_pass(runs: Sequence[Path]) -> float:
-    start = time.perf_counter()
-    for run in runs:
-        run_episodes(run, workers=1)
-    return time.perf_counter() - start
+def _frames(runs: Sequence[Path], use_cache: bool = False, side_rows: bool = False) -> list[pl.DataFrame]:
+    """Each run's per-episode frame, as `intersect metrics` builds it (in this process)."""
+    return [run_episodes(run, workers=1, use_cache=use_cache, side_rows=side_rows) for run in runs]
+
+
+def _mcap_frames(runs: Sequence[Path]) -> list[pl.DataFrame]:
+    return _frames(runs)
+
+
+def _side_frames(runs: Sequence[Path]) -> list[pl.DataFrame]:
+    return _frames(runs, side_rows=True)
+
+
+def _cached_frames(runs: Sequence[Path]) -> list[pl.DataFrame]:
+    return _frames(runs, use_cache=True)
 
 
 def _comparable(rows: list[dict[str, Any]]) -> list[list[tuple[str, str]]]:

@@ -73,9 +73,10 @@ def bench_analysis(
     repeats: Annotated[int, typer.Option(help="Passes per path, interleaved; the best counts")] = 5,
     format: Annotated[str, typer.Option("--format", help="text or json")] = "text",
 ) -> None:
-    """Microseconds per recorded step for the per-episode metrics: cold (every recording decoded, the
-    truth the JSON way and the typed way) and cached (the run's parquet cache), in one run; the
-    two cold ways must give the same rows (docs/api.md)."""
+    """Microseconds per recorded step for the per-episode metrics: cold from the recordings (every
+    recording decoded, the truth the JSON way and the typed way), cold from the side rows written
+    beside them, and cached (the run's parquet cache), in one run; the two decodings must give the
+    same rows and the side rows the same frame (docs/analysis.md)."""
     import json
 
     from analysis.speed import bench_analysis as measure
@@ -98,11 +99,17 @@ def bench_analysis(
     print(f"cold, truth as JSON   {result['cold_json_us_per_step']:7.1f} us/step")
     print(f"cold, truth typed     {result['cold_typed_us_per_step']:7.1f} us/step "
           f"({result['speedup']:.2f}x)")
-    print(f"cached                {result['cached_us_per_step']:7.1f} us/step")
     print(f"of which reading /truth (the file's chunks, then decoding): JSON "
           f"{result['truth_read_json_us_per_step']:.1f}, typed {result['truth_read_typed_us_per_step']:.1f} us/step")
+    print(f"cold frame, recordings {result['cold_frame_mcap_us_per_step']:6.1f} us/step (what `metrics` does "
+          "without side rows)")
+    print(f"cold frame, side rows {result['cold_frame_side_us_per_step']:7.1f} us/step "
+          f"({result['side_speedup_over_json']:.1f}x the JSON way, {result['side_speedup_over_mcap']:.1f}x the "
+          "recordings' frame)")
+    print(f"cached                {result['cached_us_per_step']:7.1f} us/step")
     print(f"same rows both ways:  {'yes' if result['same_rows'] else 'NO'}")
-    if not result["same_rows"]:
+    print(f"same frame from side rows and recordings: {'yes' if result['same_frame'] else 'NO'}")
+    if not (result["same_rows"] and result["same_frame"]):
         raise typer.Exit(1)
 
 

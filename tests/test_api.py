@@ -140,7 +140,8 @@ def _same_tracks(a: tuple, b: tuple) -> bool:
 
 
 def test_typed_truth_decoder_matches_the_json_one(ttc_run: Path, pomcpow_run: Path) -> None:
-    from recordings.format.codec import decode_truth_tracks, decode_truth_tracks_raw, loads
+    from recordings.format.codec import loads
+    from recordings.format.columns import decode_truth_tracks, decode_truth_tracks_raw
     from recordings.format.mcap_reader import read_episode
 
     for path in [*RunDirectory(ttc_run).completed(), *RunDirectory(pomcpow_run).completed()]:

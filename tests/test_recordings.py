@@ -19,7 +19,7 @@ import pytest
 
 from intersect.config import EpisodeConfig, from_dict, with_overrides
 from intersect.episode import StepRecord, run_episode
-from recordings.format.codec import BELIEF_COLUMNS, PREDICTION_ERROR_COLUMNS
+from recordings.format.columns import BELIEF_COLUMNS, PREDICTION_ERROR_COLUMNS
 from recordings.format.history import read_history
 from recordings.format.interactions import InteractionTracker
 from recordings.format.mcap_reader import RecordingError, iter_episodes, read_episode

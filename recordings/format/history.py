@@ -23,13 +23,10 @@ from intersect.prediction_error import PredictionError
 from intersect.seeds import EpisodeSeeds
 from intersect.state import Belief, Observation, Visibility, WorldState
 from recordings.format.codec import (
-    CarTracks,
-    EgoTrack,
     EpisodeEncoder,
     Prediction,
     RecordedDecision,
     RecordedInteraction,
-    belief_columns,
     decode_belief,
     decode_config,
     decode_decision,
@@ -43,11 +40,16 @@ from recordings.format.codec import (
     decode_prediction_errors,
     decode_seeds,
     decode_truth,
-    decode_truth_tracks_raw,
     decode_visibility,
     encode,
     episode_message,
     loads,
+)
+from recordings.format.columns import (
+    CarTracks,
+    EgoTrack,
+    belief_columns,
+    decode_truth_tracks_raw,
     prediction_error_columns,
 )
 from recordings.format.mcap_reader import EpisodeRecording, RecordingError, read_episode
@@ -175,7 +177,7 @@ class EpisodeHistory:
     @functools.cached_property
     def tracks(self) -> tuple[EgoTrack, CarTracks]:
         """The ego's and the other cars' true rows as arrays (what the metrics read), decoded from the
-        recorded bytes straight into arrays (codec.decode_truth_tracks_raw)."""
+        recorded bytes straight into arrays (columns.decode_truth_tracks_raw)."""
         self._require("/truth")
         try:
             return decode_truth_tracks_raw(self.recording.messages.get("/truth", []))
@@ -233,11 +235,11 @@ class EpisodeHistory:
         return tuple(decode_interaction(m) for m in self._messages("/interaction"))
 
     def belief_columns(self) -> pl.DataFrame:
-        """/belief as columns, one row per (belief time, track) (codec.belief_columns)."""
+        """/belief as columns, one row per (belief time, track) (columns.belief_columns)."""
         return belief_columns(self.frame("/belief"))
 
     def prediction_error_columns(self) -> pl.DataFrame:
-        """/prediction_error as columns, one row per realised error (codec.prediction_error_columns)."""
+        """/prediction_error as columns, one row per realised error (columns.prediction_error_columns)."""
         return prediction_error_columns(self.frame("/prediction_error"))
 
     def steps(self) -> list[StepRecord]:
