@@ -43,16 +43,18 @@ def typed_row(path: Path) -> dict[str, Any]:
     return {k: v for k, v in row.items() if not k.startswith("config.")}
 
 
-def _timed(fns: Sequence[Callable[[Path], Any]], paths: Sequence[Path], repeats: int) -> tuple[list[float], list]:
-    """The best of `repeats` passes over `paths` (seconds) of each function, the passes interleaved
-    (one of each in turn, so that a change of the machine's load falls on all alike), and the
-    results of each function's last pass."""
-    best, results = [float("inf")] * len(fns), [[] for _ in fns]
+def _timed(fns: Sequence[Callable[[Path], Any]], paths: Sequence[Path],
+           repeats: int) -> tuple[list[tuple[float, float]], list]:
+    """The best of `repeats` passes over `paths` of each function, as (wall, CPU) seconds (the CPU
+    time of this process, all its threads: on a loaded machine the wall time also counts the time
+    the process waited for a core), the passes interleaved (one of each in turn, so that a change of
+    the machine's load falls on all alike), and the results of each function's last pass."""
+    best, results = [(float("inf"), float("inf"))] * len(fns), [[] for _ in fns]
     for _ in range(repeats):
         for k, fn in enumerate(fns):
-            start = time.perf_counter()
+            wall, cpu = time.perf_counter(), time.process_time()
             results[k] = [fn(p) for p in paths]
-            best[k] = min(best[k], time.perf_counter() - start)
+            best[k] = (min(best[k][0], time.perf_counter() - wall), min(best[k][1], time.process_time() - cpu))
     return best, results
 
 
@@ -65,27 +67,29 @@ def typed_truth(path: Path) -> object:
 
 
 def bench_analysis(dirs: Sequence[Path], repeats: int = 3) -> dict[str, Any]:
-    """Cold and cached microseconds per recorded step, JSON and typed truth, over the runs' episodes
-    (in this process, one after the other; the best of `repeats` passes, files in the OS cache)."""
+    """Cold and cached microseconds per recorded step (wall and CPU) over the runs' episodes: per row
+    from the recordings (truth JSON and typed), the truth alone, the whole frame from the recordings
+    and from the side rows, and from the cache (in this process, one after the other; the best of
+    `repeats` passes, files in the OS cache)."""
     runs = unique_dirs(dirs)
     paths = [p for run in runs for p in RunDirectory(run).completed()]
     if not paths:
         raise ValueError("the run directories hold no finished episodes")
     steps = sum(read_episode(p, ("/episode",)).summary["steps"] for p in paths)
-    (json_s, typed_s), (json_rows, typed_rows) = _timed((json_row, typed_row), paths, repeats)
-    (json_truth_s, typed_truth_s), _ = _timed((json_truth, typed_truth), paths, repeats)
+    (json_t, typed_t), (json_rows, typed_rows) = _timed((json_row, typed_row), paths, repeats)
+    truth = _timed((json_truth, typed_truth), paths, repeats)[0]
     _frames(runs, side_rows=True)  # the side rows a run made before them lacks, written (as any analysis does)
-    (mcap_s, side_s), (mcap_frames, side_frames) = _timed((_mcap_frames, _side_frames), [runs], repeats)
+    (mcap_t, side_t), (mcap_frames, side_frames) = _timed((_mcap_frames, _side_frames), [runs], repeats)
     for run in runs:
         run_episodes(run, workers=1)  # the cache, written
-    (cached_s,), _ = _timed((_cached_frames,), [runs], repeats)
-    return {"episodes": len(paths), "steps": steps, "repeats": repeats,
-            "cold_json_us_per_step": 1e6 * json_s / steps, "cold_typed_us_per_step": 1e6 * typed_s / steps,
-            "cold_frame_mcap_us_per_step": 1e6 * mcap_s / steps, "cold_frame_side_us_per_step": 1e6 * side_s / steps,
-            "cached_us_per_step": 1e6 * cached_s / steps, "speedup": json_s / typed_s,
-            "side_speedup_over_json": json_s / side_s, "side_speedup_over_mcap": mcap_s / side_s,
-            "truth_read_json_us_per_step": 1e6 * json_truth_s / steps,
-            "truth_read_typed_us_per_step": 1e6 * typed_truth_s / steps,
+    (cached_t,), _ = _timed((_cached_frames,), [runs], repeats)
+    timings = {"cold_json": json_t, "cold_typed": typed_t, "truth_read_json": truth[0], "truth_read_typed": truth[1],
+               "cold_frame_mcap": mcap_t, "cold_frame_side": side_t, "cached": cached_t}
+    out: dict[str, Any] = {"episodes": len(paths), "steps": steps, "repeats": repeats}
+    for name, (wall, cpu) in timings.items():
+        out[f"{name}_us_per_step"], out[f"{name}_cpu_us_per_step"] = 1e6 * wall / steps, 1e6 * cpu / steps
+    return {**out, "speedup": json_t[0] / typed_t[0], "side_speedup_over_json": json_t[0] / side_t[0],
+            "side_speedup_over_mcap": mcap_t[0] / side_t[0],
             "same_rows": _comparable(json_rows) == _comparable(typed_rows),
             "same_frame": all(a.schema == b.schema and a.equals(b)
                               for a, b in zip(mcap_frames[0], side_frames[0], strict=True))}

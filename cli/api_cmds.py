@@ -95,18 +95,15 @@ def bench_analysis(
     if format == "json":
         print(json.dumps(result))
         return
-    print(f"{result['episodes']} episodes, {result['steps']} steps, best of {repeats}")
-    print(f"cold, truth as JSON   {result['cold_json_us_per_step']:7.1f} us/step")
-    print(f"cold, truth typed     {result['cold_typed_us_per_step']:7.1f} us/step "
-          f"({result['speedup']:.2f}x)")
-    print(f"of which reading /truth (the file's chunks, then decoding): JSON "
-          f"{result['truth_read_json_us_per_step']:.1f}, typed {result['truth_read_typed_us_per_step']:.1f} us/step")
-    print(f"cold frame, recordings {result['cold_frame_mcap_us_per_step']:6.1f} us/step (what `metrics` does "
-          "without side rows)")
-    print(f"cold frame, side rows {result['cold_frame_side_us_per_step']:7.1f} us/step "
-          f"({result['side_speedup_over_json']:.1f}x the JSON way, {result['side_speedup_over_mcap']:.1f}x the "
-          "recordings' frame)")
-    print(f"cached                {result['cached_us_per_step']:7.1f} us/step")
+    print(f"{result['episodes']} episodes, {result['steps']} steps, best of {repeats}; us/step, wall and CPU")
+    lines = (("cold, truth as JSON", "cold_json"), ("cold, truth typed", "cold_typed"),
+             ("  reading /truth alone, JSON", "truth_read_json"), ("  reading /truth alone, typed", "truth_read_typed"),
+             ("cold frame, recordings", "cold_frame_mcap"), ("cold frame, side rows", "cold_frame_side"),
+             ("cached", "cached"))
+    for label, key in lines:
+        print(f"{label:<30} {result[f'{key}_us_per_step']:8.1f} {result[f'{key}_cpu_us_per_step']:8.1f}")
+    print(f"side rows: {result['side_speedup_over_json']:.1f}x the JSON way, {result['side_speedup_over_mcap']:.1f}x "
+          f"the frame from the recordings; typed truth {result['speedup']:.2f}x JSON (wall)")
     print(f"same rows both ways:  {'yes' if result['same_rows'] else 'NO'}")
     print(f"same frame from side rows and recordings: {'yes' if result['same_frame'] else 'NO'}")
     if not (result["same_rows"] and result["same_frame"]):
