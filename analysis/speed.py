@@ -66,31 +66,36 @@ def typed_truth(path: Path) -> object:
     return decode_truth_tracks_raw(read_episode(path, ("/truth",)).messages.get("/truth", []))
 
 
-def bench_analysis(dirs: Sequence[Path], repeats: int = 3) -> dict[str, Any]:
+def bench_analysis(dirs: Sequence[Path], repeats: int = 3, breakdown: bool = True) -> dict[str, Any]:
     """Cold and cached microseconds per recorded step (wall and CPU) over the runs' episodes: per row
-    from the recordings (truth JSON and typed), the truth alone, the whole frame from the recordings
-    and from the side rows, and from the cache (in this process, one after the other; the best of
-    `repeats` passes, files in the OS cache)."""
+    from the recordings with the truth as JSON (the reference) and, with `breakdown`, typed, and the
+    truth alone both ways; the whole frame from the recordings and from the side rows; and from the
+    cache (in this process, one after the other; the best of `repeats` passes, files in the OS cache)."""
     runs = unique_dirs(dirs)
     paths = [p for run in runs for p in RunDirectory(run).completed()]
     if not paths:
         raise ValueError("the run directories hold no finished episodes")
     steps = sum(read_episode(p, ("/episode",)).summary["steps"] for p in paths)
-    (json_t, typed_t), (json_rows, typed_rows) = _timed((json_row, typed_row), paths, repeats)
-    truth = _timed((json_truth, typed_truth), paths, repeats)[0]
+    json_row(paths[0])  # the compiled kernels and lazy imports loaded before any pass is timed
+    (json_t, *typed), (json_rows, *typed_rows) = _timed((json_row, typed_row) if breakdown else (json_row,),
+                                                        paths, repeats)
+    truth = _timed((json_truth, typed_truth), paths, repeats)[0] if breakdown else []
     _frames(runs, side_rows=True)  # the side rows a run made before them lacks, written (as any analysis does)
     (mcap_t, side_t), (mcap_frames, side_frames) = _timed((_mcap_frames, _side_frames), [runs], repeats)
     for run in runs:
         run_episodes(run, workers=1)  # the cache, written
     (cached_t,), _ = _timed((_cached_frames,), [runs], repeats)
-    timings = {"cold_json": json_t, "cold_typed": typed_t, "truth_read_json": truth[0], "truth_read_typed": truth[1],
+    timings = {"cold_json": json_t, "cold_typed": typed[0] if typed else None,
+               "truth_read_json": truth[0] if truth else None, "truth_read_typed": truth[1] if truth else None,
                "cold_frame_mcap": mcap_t, "cold_frame_side": side_t, "cached": cached_t}
     out: dict[str, Any] = {"episodes": len(paths), "steps": steps, "repeats": repeats}
-    for name, (wall, cpu) in timings.items():
-        out[f"{name}_us_per_step"], out[f"{name}_cpu_us_per_step"] = 1e6 * wall / steps, 1e6 * cpu / steps
-    return {**out, "speedup": json_t[0] / typed_t[0], "side_speedup_over_json": json_t[0] / side_t[0],
-            "side_speedup_over_mcap": mcap_t[0] / side_t[0],
-            "same_rows": _comparable(json_rows) == _comparable(typed_rows),
+    for name, timing in timings.items():
+        wall, cpu = timing if timing is not None else (None, None)
+        out[f"{name}_us_per_step"] = None if wall is None else 1e6 * wall / steps
+        out[f"{name}_cpu_us_per_step"] = None if cpu is None else 1e6 * cpu / steps
+    return {**out, "speedup": json_t[0] / typed[0][0] if typed else None,
+            "side_speedup_over_json": json_t[0] / side_t[0], "side_speedup_over_mcap": mcap_t[0] / side_t[0],
+            "same_rows": _comparable(json_rows) == _comparable(typed_rows[0]) if typed else None,
             "same_frame": all(a.schema == b.schema and a.equals(b)
                               for a, b in zip(mcap_frames[0], side_frames[0], strict=True))}
 

@@ -72,6 +72,8 @@ def bench_analysis(
     dirs: Annotated[list[Path], typer.Argument(help="Run directories")],
     repeats: Annotated[int, typer.Option(help="Passes per path, interleaved; the best counts")] = 5,
     format: Annotated[str, typer.Option("--format", help="text or json")] = "text",
+    breakdown: Annotated[bool, typer.Option(help="Also the typed per-row pass and the truth read alone "
+                                                 "(three more passes over the recordings)")] = True,
 ) -> None:
     """Microseconds per recorded step for the per-episode metrics: cold from the recordings (every
     recording decoded, the truth the JSON way and the typed way), cold from the side rows written
@@ -89,7 +91,7 @@ def bench_analysis(
         if not d.is_dir():
             fail(f"{d} is not a directory: give run directories written by `intersect run`")
     try:
-        result = measure(dirs, repeats)
+        result = measure(dirs, repeats, breakdown)
     except ValueError as err:
         fail(str(err))
     if format == "json":
@@ -101,12 +103,16 @@ def bench_analysis(
              ("cold frame, recordings", "cold_frame_mcap"), ("cold frame, side rows", "cold_frame_side"),
              ("cached", "cached"))
     for label, key in lines:
-        print(f"{label:<30} {result[f'{key}_us_per_step']:8.1f} {result[f'{key}_cpu_us_per_step']:8.1f}")
+        if result[f"{key}_us_per_step"] is not None:
+            print(f"{label:<30} {result[f'{key}_us_per_step']:8.1f} {result[f'{key}_cpu_us_per_step']:8.1f}")
     print(f"side rows: {result['side_speedup_over_json']:.1f}x the JSON way, {result['side_speedup_over_mcap']:.1f}x "
-          f"the frame from the recordings; typed truth {result['speedup']:.2f}x JSON (wall)")
-    print(f"same rows both ways:  {'yes' if result['same_rows'] else 'NO'}")
+          "the frame from the recordings (wall)")
+    if breakdown:
+        print(f"typed truth: {result['speedup']:.2f}x JSON (wall)")
+    if breakdown:
+        print(f"same rows both ways:  {'yes' if result['same_rows'] else 'NO'}")
     print(f"same frame from side rows and recordings: {'yes' if result['same_frame'] else 'NO'}")
-    if not (result["same_rows"] and result["same_frame"]):
+    if result["same_rows"] is False or not result["same_frame"]:
         raise typer.Exit(1)
 
 

@@ -16,6 +16,7 @@ from cli.main import app
 from intersect.config import EpisodeConfig
 from recordings.format.history import read_history
 from recordings.format.run import RunDirectory
+from recordings.format.side import side_path
 from recordings.runner.local import run_batch
 
 runner = CliRunner()
@@ -161,10 +162,13 @@ def test_bench_analysis_reports_both_paths(ttc_run: Path) -> None:
     result = runner.invoke(app, ["bench", "analysis", str(ttc_run), "--repeats", "1", "--format", "json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
-    assert report["same_rows"] is True and report["episodes"] == 3
+    assert report["same_rows"] is True and report["same_frame"] is True and report["episodes"] == 3
     assert report["steps"] == sum(read_history(p, topics=("/episode",)).result.steps
                                   for p in RunDirectory(ttc_run).completed())
-    assert min(report["cold_json_us_per_step"], report["cold_typed_us_per_step"], report["cached_us_per_step"]) > 0
+    measures = ("cold_json", "cold_typed", "truth_read_json", "truth_read_typed", "cold_frame_mcap",
+                "cold_frame_side", "cached")
+    assert min(report[f"{m}_{clock}us_per_step"] for m in measures for clock in ("", "cpu_")) > 0
+    assert all(side_path(p).exists() for p in RunDirectory(ttc_run).completed())  # a run made without: built
     bad = runner.invoke(app, ["bench", "analysis", str(ttc_run), "--repeats", "0"])
     assert bad.exit_code == 2 and "--repeats 0" in bad.output
 

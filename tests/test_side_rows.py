@@ -21,12 +21,14 @@ from recordings.format.side import SIDE_FORMAT, read_side_row, side_path
 from recordings.runner.local import run_batch
 
 runner = CliRunner()
-# (name, config overrides, rrd): every policy, both turns, the kinds pomcpow plans over, an occluded corner
+# (name, config overrides, rrd): every policy, both turns, the kinds pomcpow plans over, an occluded
+# corner; the planners' budgets small and the episodes at most 20 s long, to keep the module quick
 RUNS = (
     ("ttc-right", {"scenario": "right", "policy": "ttc"}, True),
     ("random-left", {"scenario": "left", "policy": "random"}, False),
-    ("pomcp-right", {"scenario": "right", "policy": "pomcp", "planner.queries": 200}, False),
-    ("pomcpow-kinds-left", {"scenario": "left", "policy": "pomcpow", "world.kinds.blind": 0.5}, False),
+    ("pomcp-right", {"scenario": "right", "policy": "pomcp", "planner.queries": 100}, False),
+    ("pomcpow-kinds-left", {"scenario": "left", "policy": "pomcpow", "pomcpow.queries": 300,
+                            "world.kinds.blind": 0.5}, False),
     ("ttc-occluded-left", {"scenario": "left", "policy": "ttc", "world.occlusion": "urban"}, False),
 )
 
@@ -42,7 +44,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     tmp = tmp_path_factory.mktemp("side")
     out = {}
     for name, overrides, rrd in RUNS:
-        config = with_overrides(EpisodeConfig(), {"world.density": 0.3, **overrides})
+        config = with_overrides(EpisodeConfig(), {"world.density": 0.3, "world.timeout": 20.0, **overrides})
         root = tmp / name
         run_batch(config, root, RunDirectory(root).create(config, run_seed=23, episodes=1, rrd=rrd), rrd=rrd,
                   rows=cache.SIDE_ROWS)
