@@ -38,18 +38,31 @@ def encoded(row: dict) -> bytes:
     return msgspec.msgpack.encode(row)
 
 
+class Runs:
+    """The runs of RUNS, each recorded when first asked for (as `intersect run` records them: with side
+    rows), so that a test reading one run does not wait for the planners of the others."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.made: dict[str, Path] = {}
+
+    def __getitem__(self, name: str) -> Path:
+        if name not in self.made:
+            overrides, rrd = next((o, r) for n, o, r in RUNS if n == name)
+            config = with_overrides(EpisodeConfig(), {"world.density": 0.3, "world.timeout": 20.0, **overrides})
+            root = self.root / name
+            run_batch(config, root, RunDirectory(root).create(config, run_seed=23, episodes=1, rrd=rrd), rrd=rrd,
+                      rows=cache.SIDE_ROWS)
+            self.made[name] = root
+        return self.made[name]
+
+    def all(self) -> list[Path]:
+        return [self[name] for name, _, _ in RUNS]
+
+
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """One real episode of each kind, run as `intersect run` runs them (with side rows)."""
-    tmp = tmp_path_factory.mktemp("side")
-    out = {}
-    for name, overrides, rrd in RUNS:
-        config = with_overrides(EpisodeConfig(), {"world.density": 0.3, "world.timeout": 20.0, **overrides})
-        root = tmp / name
-        run_batch(config, root, RunDirectory(root).create(config, run_seed=23, episodes=1, rrd=rrd), rrd=rrd,
-                  rows=cache.SIDE_ROWS)
-        out[name] = root
-    return out
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Runs:
+    return Runs(tmp_path_factory.mktemp("side"))
 
 
 def copy_run(src: Path, dst: Path) -> Path:
@@ -57,9 +70,9 @@ def copy_run(src: Path, dst: Path) -> Path:
     return dst
 
 
-def test_side_row_is_the_cache_row_of_the_mcap(runs: dict[str, Path]) -> None:
+def test_side_row_is_the_cache_row_of_the_mcap(runs: Runs) -> None:
     kinds, occluded = False, False
-    for root in runs.values():
+    for root in runs.all():
         (mcap,) = cache.run_recordings(root)
         assert side_path(mcap).exists()
         written = read_side_row(mcap)
@@ -84,8 +97,8 @@ def computed(monkeypatch: pytest.MonkeyPatch) -> list[Path]:
     return paths
 
 
-def test_frame_from_side_rows_is_the_frame_from_the_recordings(runs: dict[str, Path], computed: list[Path]) -> None:
-    dirs = list(runs.values())
+def test_frame_from_side_rows_is_the_frame_from_the_recordings(runs: Runs, computed: list[Path]) -> None:
+    dirs = runs.all()
     from_side = pl.concat([cache.run_episodes(d, use_cache=False, side_rows=True) for d in dirs],
                           how="diagonal_relaxed")
     assert computed == []
@@ -94,7 +107,7 @@ def test_frame_from_side_rows_is_the_frame_from_the_recordings(runs: dict[str, P
     assert from_side.schema == from_mcap.schema and from_side.equals(from_mcap)
 
 
-def test_side_row_names_the_recording_where_it_is_now(runs: dict[str, Path], tmp_path: Path) -> None:
+def test_side_row_names_the_recording_where_it_is_now(runs: Runs, tmp_path: Path) -> None:
     moved = copy_run(runs["ttc-right"], tmp_path / "moved")
     (mcap,) = cache.run_recordings(moved)
     row = cache.side_row(mcap, cache.file_key(mcap))
@@ -110,9 +123,9 @@ def _older_format(side: Path) -> None:
 
 @pytest.mark.parametrize("spoil", ["missing", "truncated", "damaged", "older format", "mcap touched",
                                    "mcap replaced", "other code"])
-def test_spoilt_side_row_is_rebuilt_from_the_mcap(runs: dict[str, Path], tmp_path: Path, computed: list[Path],
+def test_spoilt_side_row_is_rebuilt_from_the_mcap(runs: Runs, tmp_path: Path, computed: list[Path],
                                                   monkeypatch: pytest.MonkeyPatch, spoil: str) -> None:
-    root = copy_run(runs["pomcpow-kinds-left"], tmp_path / "run")
+    root = copy_run(runs["ttc-occluded-left"], tmp_path / "run")
     (mcap,) = cache.run_recordings(root)
     side = side_path(mcap)
     if spoil == "missing":
@@ -129,7 +142,7 @@ def test_spoilt_side_row_is_rebuilt_from_the_mcap(runs: dict[str, Path], tmp_pat
         st = mcap.stat()
         os.utime(mcap, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
     elif spoil == "mcap replaced":
-        shutil.copyfile(cache.run_recordings(runs["ttc-occluded-left"])[0], mcap)  # another episode, same name
+        shutil.copyfile(cache.run_recordings(runs["ttc-right"])[0], mcap)  # another episode, same name
     elif spoil == "other code":
         monkeypatch.setattr(cache, "CACHE_VERSION", cache.CACHE_VERSION + 1)
     assert cache.side_row(mcap, cache.file_key(mcap)) is None
@@ -141,7 +154,7 @@ def test_spoilt_side_row_is_rebuilt_from_the_mcap(runs: dict[str, Path], tmp_pat
     assert computed == [mcap]  # the rebuilt row is the one read next time
 
 
-def test_run_without_side_rows_reads_and_gets_them(runs: dict[str, Path], tmp_path: Path) -> None:
+def test_run_without_side_rows_reads_and_gets_them(runs: Runs, tmp_path: Path) -> None:
     root = copy_run(runs["random-left"], tmp_path / "old")
     (mcap,) = cache.run_recordings(root)
     side_path(mcap).unlink()
