@@ -78,7 +78,7 @@ def bench_analysis(
     """Microseconds per recorded step for the per-episode metrics: cold from the recordings (every
     recording decoded, the truth the JSON way and the typed way), cold from the side rows written
     beside them, and cached (the run's parquet cache), in one run; the two decodings must give the
-    same rows and the side rows the same frame (docs/analysis.md)."""
+    same rows and the side rows the same frame (docs/api.md)."""
     import json
 
     from analysis.speed import bench_analysis as measure
@@ -109,7 +109,6 @@ def bench_analysis(
           "the frame from the recordings (wall)")
     if breakdown:
         print(f"typed truth: {result['speedup']:.2f}x JSON (wall)")
-    if breakdown:
         print(f"same rows both ways:  {'yes' if result['same_rows'] else 'NO'}")
     print(f"same frame from side rows and recordings: {'yes' if result['same_frame'] else 'NO'}")
     if result["same_rows"] is False or not result["same_frame"]:
