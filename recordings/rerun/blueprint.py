@@ -18,16 +18,22 @@ DECISION = "/decision"  # the decision in force, as a text document
 # stop line with the ego behind it and both turns' goal lines, filling the view's width.
 VIEW_X = (-21.0, 21.0)
 VIEW_Y = (-6.0, 13.0)
+# On an occluded junction the view also shows the lanes behind the corner buildings, where the
+# hidden cars and the phantoms are: the main road out to 50 m on either side.
+OCCLUDED_VIEW_X = (-50.0, 50.0)
+OCCLUDED_VIEW_Y = (-20.0, 24.0)
 JUNCTION_VIEW = "Junction (top-down, y north; boxes: cars, ellipses: belief 2σ, lines: predictions)"
 
 
 @functools.cache
-def default_blueprint(has_q: bool = True) -> rrb.Blueprint:
+def default_blueprint(has_q: bool = True, occluded: bool = False) -> rrb.Blueprint:
     """The layout; `has_q`: the policy's decisions carry root Q values (POMCP, POMCPOW), plotted apart
-    from the action; without them that view shows the TTC rule's time to collision per car."""
+    from the action; without them that view shows the TTC rule's time to collision per car.
+    `occluded`: the episode has obstacles, and the junction view is framed wider."""
+    x_range, y_range = (OCCLUDED_VIEW_X, OCCLUDED_VIEW_Y) if occluded else (VIEW_X, VIEW_Y)
     junction = rrb.Spatial2DView(
         name=JUNCTION_VIEW, origin="/", contents=[f"{WORLD}/**"],
-        visual_bounds=rrb.VisualBounds2D(x_range=list(VIEW_X), y_range=list(VIEW_Y)))
+        visual_bounds=rrb.VisualBounds2D(x_range=list(x_range), y_range=list(y_range)))
     # Each legend in the corner its lines leave empty: speed rises from the bottom left; early on only
     # the short horizons' small errors fall due; root Q starts high and falls late; mu_CA (0..1) gets
     # an axis to 1.6, the legend above its lines.

@@ -63,7 +63,8 @@ class RerunRecorder:
                                  send_properties=False)
         try:
             save_with_blueprint(rec, self.part, has_q=any(
-                r.decision is not None and "q" in r.decision.info for r, _, _ in self._steps))
+                r.decision is not None and "q" in r.decision.info for r, _, _ in self._steps),
+                occluded=bool(header.obstacles))
             rec.send_recording_name(header.episode_id)
             log_static_map(rec, header.path, header.config)
             log_obstacles(rec, header.obstacles)
@@ -86,16 +87,16 @@ class RerunRecorder:
         self.part.unlink(missing_ok=True)
 
 
-def save_with_blueprint(rec: rr.RecordingStream, path: Path, has_q: bool = True) -> None:
-    """`rec.save(path, default_blueprint=default_blueprint(has_q))`, without its leak and most of its
-    cost (see `private_api.save_with_blueprint`)."""
-    private_api.save_with_blueprint(rec, path, blueprint_chunks(has_q), APP_ID)
+def save_with_blueprint(rec: rr.RecordingStream, path: Path, has_q: bool = True, occluded: bool = False) -> None:
+    """`rec.save(path, default_blueprint=default_blueprint(has_q, occluded))`, without its leak and most
+    of its cost (see `private_api.save_with_blueprint`)."""
+    private_api.save_with_blueprint(rec, path, blueprint_chunks(has_q, occluded), APP_ID)
 
 
 @functools.cache
-def blueprint_chunks(has_q: bool = True) -> list[Any]:
-    """The default blueprint as rerun chunks, built once per process (per kind of policy)."""
-    return private_api.blueprint_chunks(default_blueprint(has_q), APP_ID)
+def blueprint_chunks(has_q: bool = True, occluded: bool = False) -> list[Any]:
+    """The default blueprint as rerun chunks, built once per process (per kind of policy and junction)."""
+    return private_api.blueprint_chunks(default_blueprint(has_q, occluded), APP_ID)
 
 
 def cut_short(path: Path) -> OSError:
