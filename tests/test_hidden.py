@@ -21,10 +21,7 @@ from intersect.planner.synthetic import ego_at, turn_path
 from intersect.planner.traffic import (
     ABSENT,
     CAR_SIZE,
-    BLIND,
     HIDDEN,
-    KIND,
-    P_BLIND,
     Scene,
     U,
     belief_lane_states,
@@ -94,24 +91,6 @@ def test_each_particle_draws_its_hidden_cars_over_the_occluded_stretch_at_the_tr
     assert len(set(map(tuple, np.round(u, 3)))) > 0.5 * len(u)  # the particles differ
     assert (-u[filled] >= visibility.visible_distance["eastbound"] - 1e-9).all()
     assert (-u[filled] <= CONFIG.sensor.range + 1e-9).all()
-
-
-def test_with_drivers_who_may_not_yield_a_hidden_car_is_of_a_kind_drawn_from_the_mix() -> None:
-    belief, visibility = look_from(0.0)
-    yielding = particle_scene(belief, visibility)[0]
-    assert (yielding.cars[:, P_BLIND] == 0.0).all()  # an all-yielding world: every hidden car yields
-    mixed = with_overrides(CONFIG, {"world.kinds.blind": 0.4})
-    hidden = HiddenCars.of(visibility, mixed)
-    imagined = occluded_belief(belief, hidden, mixed)
-    assert all(t.kinds is not None and t.kinds[1] == pytest.approx(0.4) for t in imagined.tracks)
-    means, factors = belief_lane_states(imagined)
-    scene = with_hidden(scene_of(imagined, PATH, mixed), hidden, 0, means, mixed.world.lane_width / 2)
-    assert np.allclose(scene.cars[:, P_BLIND], 0.4)
-    desired = np.array([mixed.pomcpow.drivers.desired_speed, mixed.pomcpow.drivers.desired_speed_dev])
-    particles = draw_particles(scene, means, factors, desired, 4000, 7)
-    filled = particles[:, :, U] > 0.5 * ABSENT
-    blind = (particles[:, :, KIND] == BLIND)[filled]
-    assert abs(blind.mean() - 0.4) < 4 * math.sqrt(0.24 / blind.size)
 
 
 def test_hidden_cars_vanish_from_the_stretch_the_sensor_has_seen_empty() -> None:

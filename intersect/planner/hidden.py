@@ -8,14 +8,13 @@ hidden cars (enough for the birth model's count but once in a thousand draws, at
 the search a slot's car is observed only when a line from the imagined ego's front reaches it
 (traffic.observe): "nothing seen" weighs the particles whose car would have been in sight to 0. At
 the next real decision the stretches are the sensor's again, so a stretch it saw empty holds no
-hidden car: that is the belief's update. With drivers of several kinds (world.kinds), a hidden
-car is of a kind drawn from the mix, as a car just seen is.
+hidden car: that is the belief's update.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -79,15 +78,9 @@ def slot_cars(hidden: HiddenCars, lane_width: float) -> tuple[Phantom, ...]:
 
 
 def occluded_belief(belief: Belief, hidden: HiddenCars, config: EpisodeConfig) -> Belief:
-    """The belief with one track per hidden-car slot, after its own tracks. In a world with a mix
-    of driver kinds, a hidden car's kind is the mix's prior: nobody has seen it drive."""
+    """The belief with one track per hidden-car slot, after its own tracks."""
     world = config.world
-    imagined = with_phantoms(belief, slot_cars(hidden, world.lane_width), world.idm.length, world.idm.width)
-    if not world.kinds.mixed:
-        return imagined
-    prior = np.asarray(world.kinds.shares(), float)
-    slots = tuple(replace(t, kinds=prior.copy()) for t in imagined.tracks[len(belief.tracks):])
-    return replace(imagined, tracks=belief.tracks + slots)
+    return with_phantoms(belief, slot_cars(hidden, world.lane_width), world.idm.length, world.idm.width)
 
 
 def stretch_rows(hidden: HiddenCars) -> np.ndarray:
