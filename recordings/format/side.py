@@ -56,9 +56,11 @@ def write_side_row(mcap: Path, row: dict[str, Any]) -> None:
         data = _encoder.encode(row)
         tmp.write_bytes(_encoder.encode({"format": SIDE_FORMAT, "crc": zlib.crc32(data), "row": data}))
         os.replace(tmp, target)
-    except OSError:
+    except BaseException as err:
         with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)  # interrupted or refused: no temporary file stays behind
+        if not isinstance(err, OSError):
+            raise
 
 
 def read_side_row(mcap: Path) -> dict[str, Any] | None:
