@@ -61,7 +61,8 @@ def planner_code() -> dict[str, types.CodeType]:
 def test_no_planner_function_takes_more_than_ten_parameters() -> None:
     found = planner_code()
     # the search and its kernels are found (numba dispatchers, nested helpers and methods too)
-    assert {"pomcp_search.search", "pomcpow_search.search", "model.step_world", "model.rollout", "traffic.step",
-            "model.root_belief_of.<locals>.stacked", "pomcp_search.SearchTree.best_action"} <= set(found)
+    assert {"pomcp_search.search", "pomcpow_search.search", "tree.ucb_best", "tree.back_up", "model.step_world",
+            "model.rollout", "traffic.step", "model.root_belief_of.<locals>.stacked",
+            "pomcp_search.SearchTree.best_action"} <= set(found)
     too_long = {name: parameters(code) for name, code in found.items() if parameters(code) > MAX_PARAMETERS}
     assert not too_long, too_long

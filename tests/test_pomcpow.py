@@ -12,7 +12,7 @@ from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD
 from intersect.planner import traffic
 from intersect.planner.budget import Budget
-from intersect.planner.pomcpow_search import NO_NODE, rest_and_cruise, search
+from intersect.planner.pomcpow_search import NO_NODE, Particles, rest_and_cruise, search
 from intersect.planner.synthetic import car_track, ego_at, turn_path
 from intersect.policies.pomcpow import plan, root_of
 from intersect.state import Belief
@@ -57,11 +57,11 @@ def test_braking_at_rest_shares_the_value_of_holding(config: EpisodeConfig) -> N
     assert list(root_of(moving, right, config, seed=3, queries=500).canonical) == [0, 1, 2, 3]
 
 
-def particles_of(tree: traffic.Scene, h: int) -> list[int]:  # type: ignore[valid-type]
-    out, p = [], tree.node_first_particle[h]
+def particles_of(particles: Particles, h: int) -> list[int]:
+    out, p = [], particles.node_first_particle[h]
     while p != NO_NODE:
         out.append(p)
-        p = tree.particle_next[p]
+        p = particles.particle_next[p]
     return out
 
 
@@ -76,17 +76,17 @@ def test_observation_nodes_hold_particles_weighted_towards_their_observation(con
     scene = traffic.scene_of(belief, right, config)
     means, factors = traffic.belief_lane_states(belief)
     rest, cruise = rest_and_cruise(scene.actions[:, 0], scene.actions[:, 1])
-    tree = search(scene, Budget(2000, 20, 100.0, 2.0, 0.1, 5), means, factors,
-                  np.array([13.88, 1.39]), np.array([0.0, 0.0]), rest, cruise)
+    root = traffic.RootBelief(means, factors, np.array([13.88, 1.39]), 0.0, 0.0)
+    tree, particles = search(scene, root, Budget(2000, 20, 100.0, 2.0, 0.1, 5), rest, cruise)
     children = [h for h in range(1, int(tree.count[0])) if tree.node_depth[h] == 1]
     assert children
     moved = 0
     for h in children:
-        ps = particles_of(tree, h)
+        ps = particles_of(particles, h)
         assert len(ps) >= 10  # a belief, not one state
-        speed = tree.particle_cars[ps, 0, traffic.V]
-        weight = tree.particle_weight[ps]
-        observed = tree.node_observation[h, 0, 1]
+        speed = particles.particle_cars[ps, 0, traffic.V]
+        weight = particles.particle_weight[ps]
+        observed = particles.node_observation[h, 0, 1]
         weighted = float((weight * speed).sum() / weight.sum())
         assert abs(weighted - observed) < 1.5
         moved += abs(weighted - observed) < abs(speed.mean() - observed)
@@ -94,25 +94,25 @@ def test_observation_nodes_hold_particles_weighted_towards_their_observation(con
 
 
 def test_particles_are_drawn_in_proportion_to_their_weights() -> None:
-    from intersect.planner.pomcpow_search import add_node, add_particle, new_tree, pick_particle
+    from intersect.planner.pomcpow_search import add_particle, new_particles, pick_particle
 
-    tree = new_tree(4, 2, 4, 1)
-    h = add_node(tree, NO_NODE, 0.0, 0.0, 0)
+    particles = new_particles(1, 4, 1)
+    h = 0
     weights = [0.1, 0.0, 0.6, 0.3]
     for w in weights:
-        add_particle(tree, h, np.zeros((1, traffic.CAR_SIZE)), 0.0, False, w)
+        add_particle(particles, h, np.zeros((1, traffic.CAR_SIZE)), 0.0, False, w)
     traffic.bare_rollouts  # noqa: B018 - the compiled module is loaded
     from numba import njit
 
     @njit
-    def draws(tree: object, h: int, n: int) -> np.ndarray:
+    def draws(particles: object, h: int, n: int) -> np.ndarray:
         np.random.seed(0)
         out = np.zeros(4)
         for _ in range(n):
-            out[pick_particle(tree, h)] += 1
+            out[pick_particle(particles, h)] += 1
         return out
 
-    counts = draws(tree, h, 20000) / 20000
+    counts = draws(particles, h, 20000) / 20000
     assert counts[1] == 0.0
     np.testing.assert_allclose(counts, weights, atol=0.015)
 

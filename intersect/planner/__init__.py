@@ -22,7 +22,8 @@ import os
 import types
 from pathlib import Path
 
-_COMPILED_SOURCES = ("rng.py", "model.py", "pomcp_search.py", "traffic.py", "pomcpow_search.py", "budget.py")
+_COMPILED_SOURCES = ("rng.py", "tree.py", "model.py", "pomcp_search.py", "traffic.py", "pomcpow_search.py",
+                     "budget.py")
 
 
 def _probe() -> None:

@@ -20,16 +20,18 @@ One simulation (iterative; d counts steps from the root):
    was terminal); at the depth limit, the value beyond the horizon;
 6. back up G = r + gamma G along the path: N(h), N(h, a), Q(h, a) as running means.
 
-The tree is a struct of arrays (`Tree`, a namedtuple numba compiles as a struct), preallocated for
-`queries + 1` observation nodes and `queries * depth` particles (each simulation adds at most one
-node and one particle per step), grown by small mutators (`add_node`, `add_particle`). Particles are
-the cars' lane states; the ego's state is the same for every particle of a node (its dynamics are
-deterministic), so it is stored per node.
+The tree is the shared core's (tree.Tree: N(h), depth, the ego's s and v, siblings; N(h, a),
+Q(h, a) and its spread, children), preallocated for `queries + 1` observation nodes. What POMCPOW
+adds beside it (`Particles`, grown by `add_particle`): per node its observation and its particles'
+total weight, and `queries * depth` particles (each simulation adds at most one per step), the
+cars' lane states with the reward and terminal flag of the transition that made them. The ego's
+state is the same for every particle of a node (its dynamics are deterministic), so it is the
+tree's per node. Its random draws are numba's generator (np.random), as traffic.py's are, seeded
+once per search.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -39,6 +41,7 @@ from numba import njit
 from intersect.planner.budget import NO_NODE, Budget
 from intersect.planner.traffic import (
     CAR_SIZE,
+    RootBelief,
     Scene,
     observation_weight,
     observe,
@@ -47,26 +50,30 @@ from intersect.planner.traffic import (
     sample_state,
     step,
 )
+from intersect.planner.tree import (
+    EGO_S,
+    EGO_V,
+    Tree,
+    add_node,
+    back_up,
+    best_tried,
+    new_tree,
+    nth_untried,
+    standard_errors,
+    ucb_best,
+    untried_count,
+    widens,
+)
 
-NODES, PARTICLES = 0, 1  # indices into Tree.count
 
+class Particles(NamedTuple):
+    """POMCPOW's weighted particles beside the shared tree: node h's observation and first particle;
+    particle p's state and transition."""
 
-class Tree(NamedTuple):
-    """POMCPOW's tree. Observation node h; action node h * n_actions + a; particle p."""
-
-    count: np.ndarray  # [nodes, particles] in use
-    node_visits: np.ndarray  # N(h)
-    node_depth: np.ndarray
-    node_ego: np.ndarray  # (nodes, 2): the ego's s, v at h
+    count: np.ndarray  # [particles in use]
     node_observation: np.ndarray  # (nodes, cars, 2): the observation that made h
-    node_next_sibling: np.ndarray
     node_first_particle: np.ndarray
     node_weight: np.ndarray  # sum of the particles' weights
-    action_visits: np.ndarray  # N(h, a)
-    action_value: np.ndarray  # Q(h, a)
-    action_spread: np.ndarray  # sum of squared deviations of the returns from Q(h, a) (Welford)
-    action_children: np.ndarray
-    action_first_child: np.ndarray
     particle_cars: np.ndarray  # (particles, cars, CAR_SIZE)
     particle_reward: np.ndarray  # reward of the transition that made the particle
     particle_terminal: np.ndarray
@@ -75,22 +82,12 @@ class Tree(NamedTuple):
 
 
 @njit(cache=True)
-def new_tree(queries: int, depth: int, n_actions: int, n_cars: int) -> Tree:
-    nodes, particles = queries + 1, queries * depth + 1
-    return Tree(
-        count=np.zeros(2, dtype=np.int64),
-        node_visits=np.zeros(nodes, dtype=np.int64),
-        node_depth=np.zeros(nodes, dtype=np.int64),
-        node_ego=np.zeros((nodes, 2)),
+def new_particles(nodes: int, particles: int, n_cars: int) -> Particles:
+    return Particles(
+        count=np.zeros(1, dtype=np.int64),
         node_observation=np.zeros((nodes, n_cars, 2)),
-        node_next_sibling=np.full(nodes, NO_NODE, dtype=np.int64),
         node_first_particle=np.full(nodes, NO_NODE, dtype=np.int64),
         node_weight=np.zeros(nodes),
-        action_visits=np.zeros(nodes * n_actions, dtype=np.int64),
-        action_value=np.zeros(nodes * n_actions),
-        action_spread=np.zeros(nodes * n_actions),
-        action_children=np.zeros(nodes * n_actions, dtype=np.int64),
-        action_first_child=np.full(nodes * n_actions, NO_NODE, dtype=np.int64),
         particle_cars=np.empty((particles, n_cars, CAR_SIZE)),
         particle_reward=np.zeros(particles),
         particle_terminal=np.zeros(particles, dtype=np.bool_),
@@ -100,29 +97,16 @@ def new_tree(queries: int, depth: int, n_actions: int, n_cars: int) -> Tree:
 
 
 @njit(cache=True, inline="always")
-def add_node(tree: Tree, parent_action: int, ego_s: float, ego_v: float, depth: int) -> int:
-    """A new observation child of action node `parent_action` (-1: the root)."""
-    h = tree.count[NODES]
-    tree.count[NODES] += 1
-    tree.node_depth[h] = depth
-    tree.node_ego[h, 0], tree.node_ego[h, 1] = ego_s, ego_v
-    if parent_action >= 0:
-        tree.node_next_sibling[h] = tree.action_first_child[parent_action]
-        tree.action_first_child[parent_action] = h
-        tree.action_children[parent_action] += 1
-    return h
-
-
-@njit(cache=True, inline="always")
-def add_particle(tree: Tree, h: int, cars: np.ndarray, reward: float, terminal: bool,
+def add_particle(particles: Particles, h: int, cars: np.ndarray, reward: float, terminal: bool,
                  weight: float) -> int:
-    p = tree.count[PARTICLES]
-    tree.count[PARTICLES] += 1
-    tree.particle_cars[p] = cars
-    tree.particle_reward[p], tree.particle_terminal[p], tree.particle_weight[p] = reward, terminal, weight
-    tree.particle_next[p] = tree.node_first_particle[h]
-    tree.node_first_particle[h] = p
-    tree.node_weight[h] += weight
+    p = particles.count[0]
+    particles.count[0] += 1
+    particles.particle_cars[p] = cars
+    particles.particle_reward[p], particles.particle_terminal[p] = reward, terminal
+    particles.particle_weight[p] = weight
+    particles.particle_next[p] = particles.node_first_particle[h]
+    particles.node_first_particle[h] = p
+    particles.node_weight[h] += weight
     return p
 
 
@@ -138,18 +122,18 @@ def pick_child(tree: Tree, ha: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def pick_particle(tree: Tree, h: int) -> int:
+def pick_particle(particles: Particles, h: int) -> int:
     """A particle of node h with probability weight / sum of weights (the newest if all are 0)."""
-    p = tree.node_first_particle[h]
-    total = tree.node_weight[h]
+    p = particles.node_first_particle[h]
+    total = particles.node_weight[h]
     if total <= 0.0:
         return p
     target = np.random.random() * total
     while True:
-        target -= tree.particle_weight[p]
-        if target < 0.0 or tree.particle_next[p] == NO_NODE:
+        target -= particles.particle_weight[p]
+        if target < 0.0 or particles.particle_next[p] == NO_NODE:
             return p
-        p = tree.particle_next[p]
+        p = particles.particle_next[p]
 
 
 @njit(cache=True)
@@ -164,64 +148,57 @@ def canonical(action: int, accel: float, ego_v: float, v_max: float, rest: int, 
 
 
 @njit(cache=True, inline="always")
+def distinct_actions(accelerations: np.ndarray, ego_v: float, v_max: float, rest: int, cruise: int) -> int:
+    """The bit mask (tree.py) of the actions that stand for themselves at speed ego_v (`canonical`)."""
+    distinct = 0
+    for a in range(accelerations.shape[0]):
+        if canonical(a, accelerations[a], ego_v, v_max, rest, cruise) == a:
+            distinct |= 1 << a
+    return distinct
+
+
+@njit(cache=True, inline="always")
 def select_action(tree: Tree, h: int, scene: Scene, exploration: float, rest: int, cruise: int) -> int:
-    """UCB1 over the node's distinct actions, untried ones first in random order."""
-    actions = scene.actions[:, 0]
-    n_actions = actions.shape[0]
+    """UCB1 over the node's distinct actions (tree.ucb_best), untried ones first in random order."""
+    n_actions = scene.actions.shape[0]
     base = h * n_actions
-    ego_v, v_max = tree.node_ego[h, 1], scene.v_max
-    untried = 0
-    for a in range(n_actions):
-        if canonical(a, actions[a], ego_v, v_max, rest, cruise) == a and tree.action_visits[base + a] == 0:
-            untried += 1
+    distinct = distinct_actions(scene.actions[:, 0], tree.node_ego[h, EGO_V], scene.v_max, rest, cruise)
+    untried = untried_count(tree.action_visits, base, n_actions, distinct)
     if untried > 0:
-        pick = int(np.random.random() * untried)
-        for a in range(n_actions):
-            if canonical(a, actions[a], ego_v, v_max, rest, cruise) == a and tree.action_visits[base + a] == 0:
-                if pick == 0:
-                    return a
-                pick -= 1
-    log_n = math.log(max(tree.node_visits[h], 1))
-    best_a, best = 0, -math.inf
-    for a in range(n_actions):
-        if canonical(a, actions[a], ego_v, v_max, rest, cruise) != a:
-            continue
-        score = tree.action_value[base + a] + exploration * math.sqrt(log_n / tree.action_visits[base + a])
-        if score > best:
-            best, best_a = score, a
-    return best_a
+        return nth_untried(tree.action_visits, base, n_actions, distinct, int(np.random.random() * untried))
+    return ucb_best(tree.node_visits[h], tree.action_visits, tree.action_value, base, n_actions, distinct,
+                    exploration)
 
 
 @njit(cache=True)
-def search(scene: Scene, budget: Budget, means: np.ndarray, factors: np.ndarray, desired: np.ndarray,
-           ego: np.ndarray, rest: int, cruise: int) -> Tree:
-    """Grow a tree of `budget.queries` simulations from the belief (means, factors: per car the
-    Gaussian over [u, v, a]; desired: [mean, spread] of desired speeds; ego: [s, v])."""
+def search(scene: Scene, root: RootBelief, budget: Budget, rest: int, cruise: int) -> tuple[Tree, Particles]:
+    """Grow a tree of `budget.queries` simulations from the belief `root` (see the module docstring)."""
     np.random.seed(budget.seed)
-    n_actions, n_cars, depth = scene.actions.shape[0], means.shape[0], budget.depth
-    tree = new_tree(budget.queries, depth, n_actions, n_cars)
-    add_node(tree, NO_NODE, ego[0], ego[1], 0)
+    n_actions, n_cars, depth = scene.actions.shape[0], root.means.shape[0], budget.depth
+    tree = new_tree(budget.queries + 1, n_actions)
+    particles = new_particles(budget.queries + 1, budget.queries * depth + 1, n_cars)
+    add_node(tree, NO_NODE, 0, root.ego_s, root.ego_v)
     cars = np.empty((n_cars, CAR_SIZE))
     path_nodes = np.empty(depth + 1, dtype=np.int64)
     path_actions = np.empty(depth + 1, dtype=np.int64)
     path_rewards = np.empty(depth + 1)
     for _ in range(budget.queries):
-        sample_state(scene, means, factors, desired, cars)
+        sample_state(scene, root.means, root.factors, root.desired, cars)
         h, d, steps, leaf = 0, 0, 0, 0.0
         terminal = False
         while d < depth:
-            s, v = tree.node_ego[h, 0], tree.node_ego[h, 1]
+            s, v = tree.node_ego[h, EGO_S], tree.node_ego[h, EGO_V]
             a = select_action(tree, h, scene, budget.exploration, rest, cruise)
             ha = h * n_actions + a
             s_next, v_next, reward, ended = step(scene, cars, s, v, a)
-            widen = tree.action_children[ha] <= budget.obs_k * tree.action_visits[ha] ** budget.obs_alpha
+            widen = widens(tree, ha, budget.obs_k, budget.obs_alpha)
             if widen:
-                child = add_node(tree, ha, s_next, v_next, d + 1)
-                observe(scene, cars, s_next, tree.node_observation[child])
+                child = add_node(tree, ha, d + 1, s_next, v_next)
+                observe(scene, cars, s_next, particles.node_observation[child])
             else:
                 child = pick_child(tree, ha)
-            weight = observation_weight(scene, cars, s_next, tree.node_observation[child])
-            add_particle(tree, child, cars, reward, ended, weight)
+            weight = observation_weight(scene, cars, s_next, particles.node_observation[child])
+            add_particle(particles, child, cars, reward, ended, weight)
             path_nodes[steps], path_actions[steps] = h, ha
             if widen:
                 path_rewards[steps] = reward
@@ -230,27 +207,19 @@ def search(scene: Scene, budget: Budget, means: np.ndarray, factors: np.ndarray,
                     leaf = rollout(scene, cars, s_next, v_next, depth - (d + 1))
                 terminal = True
                 break
-            p = pick_particle(tree, child)
-            path_rewards[steps] = tree.particle_reward[p]
+            p = pick_particle(particles, child)
+            path_rewards[steps] = particles.particle_reward[p]
             steps += 1
-            if tree.particle_terminal[p]:
+            if particles.particle_terminal[p]:
                 terminal = True
                 break
-            cars[:, :] = tree.particle_cars[p]
+            cars[:, :] = particles.particle_cars[p]
             h = child
             d += 1
         if not terminal:
-            leaf = progress_value(scene, tree.node_ego[h, 0], tree.node_ego[h, 1])
-        value = leaf
-        for i in range(steps - 1, -1, -1):
-            value = path_rewards[i] + scene.discount * value
-            ha = path_actions[i]
-            tree.action_visits[ha] += 1
-            delta = value - tree.action_value[ha]
-            tree.action_value[ha] += delta / tree.action_visits[ha]
-            tree.action_spread[ha] += delta * (value - tree.action_value[ha])
-            tree.node_visits[path_nodes[i]] += 1
-    return tree
+            leaf = progress_value(scene, tree.node_ego[h, EGO_S], tree.node_ego[h, EGO_V])
+        back_up(tree, path_nodes, path_actions, path_rewards, steps, leaf, scene.discount)
+    return tree, particles
 
 
 @dataclass(frozen=True)
@@ -276,7 +245,7 @@ class RootEstimate:
         tried = (self.n > 0) & (self.canonical == np.arange(len(self.q)))
         if allowed is not None:
             tried &= np.isin(np.arange(len(self.q)), self.canonical[allowed])
-        best = int(np.argmax(np.where(tried, self.q, -np.inf)))
+        best = best_tried(self.q, tried)
         if margin <= 0.0 and tolerance <= 0.0:
             return best
         gap = self.q[best] - self.q
@@ -298,16 +267,15 @@ def rest_and_cruise(actions: np.ndarray, costs: np.ndarray) -> tuple[int, int]:
     return cheapest(actions <= 0.0), cheapest(actions >= 0.0)
 
 
-def root_estimate(tree: Tree, scene: Scene, ego_v: float, rest: int, cruise: int) -> RootEstimate:
+def root_estimate(tree: Tree, particles: Particles, scene: Scene, ego_v: float, rest: int,
+                  cruise: int) -> RootEstimate:
     n_actions = len(scene.actions)
     mapping = np.array([canonical(a, float(scene.actions[a, 0]), ego_v, scene.v_max, rest, cruise)
                         for a in range(n_actions)])
     q = tree.action_value[:n_actions][mapping]
     visits = tree.action_visits[:n_actions][mapping]
-    spread = tree.action_spread[:n_actions][mapping]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        se = np.where(visits > 1, np.sqrt(spread / np.maximum(visits - 1, 1) / np.maximum(visits, 1)), np.inf)
+    se = standard_errors(visits, tree.action_spread[:n_actions][mapping])
     n = np.where(mapping == np.arange(n_actions), tree.action_visits[:n_actions], 0)
-    nodes = int(tree.count[NODES])
+    nodes = int(tree.count[0])
     return RootEstimate(q=q.copy(), n=n.copy(), se=se, canonical=mapping, nodes=nodes,
-                        particles=int(tree.count[PARTICLES]), max_depth=int(tree.node_depth[:nodes].max()))
+                        particles=int(particles.count[0]), max_depth=int(tree.node_depth[:nodes].max()))

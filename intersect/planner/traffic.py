@@ -124,6 +124,17 @@ class Scene(NamedTuple):
     birth_speed_dev: float = 0.0
 
 
+class RootBelief(NamedTuple):
+    """The belief at the root, as the compiled kernels sample particles from it (model.RootBelief's
+    counterpart): per car a Gaussian over its lane state [u, v, a], the drivers' desired speeds."""
+
+    means: np.ndarray  # (n, 3)
+    factors: np.ndarray  # (n, 3, 3): square-root factors of the covariances
+    desired: np.ndarray  # [mean, spread] of the desired speeds
+    ego_s: float  # the ego, known exactly
+    ego_v: float
+
+
 # ----------------------------------------------------------------------------------------------
 # The scene of one decision (setup)
 # ----------------------------------------------------------------------------------------------

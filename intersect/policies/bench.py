@@ -106,7 +106,7 @@ def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right
     every track carries the kind posterior (1 - blind, blind, 0), so each particle draws its drivers'
     kinds (docs/drivers.md)."""
     from intersect.planner.pomcpow_search import rest_and_cruise, search
-    from intersect.planner.traffic import bare_rollouts, belief_lane_states, scene_of
+    from intersect.planner.traffic import RootBelief, bare_rollouts, belief_lane_states, scene_of
     from intersect.policies.pomcpow import root_of
 
     config = EpisodeConfig(policy="pomcpow")
@@ -122,8 +122,8 @@ def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right
     desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
     rest, cruise = rest_and_cruise(scene.actions[:, 0], scene.actions[:, 1])
     ego = np.array([belief.ego.s, belief.ego.speed])
-    search(scene, Budget(10, p.depth, p.exploration, p.obs_k, p.obs_alpha, 0), means, factors, desired, ego,
-           rest, cruise)
+    search(scene, RootBelief(means, factors, desired, ego[0], ego[1]),
+           Budget(10, p.depth, p.exploration, p.obs_k, p.obs_alpha, 0), rest, cruise)
     bare_rollouts(scene, means, factors, desired, ego[0], ego[1], 10, p.depth, 0)
     plan_ms, bare_ms, nodes, depths = [], [], [], []
     for i in range(repeats):

@@ -12,7 +12,7 @@ from intersect.interrupts import compiled_decision
 from intersect.planner.budget import Budget
 from intersect.planner.hidden import HiddenCars, occluded_belief, with_hidden
 from intersect.planner.pomcpow_search import RootEstimate, rest_and_cruise, root_estimate, search
-from intersect.planner.traffic import CAR_SIZE, Scene, belief_lane_states, scene_of, time_to_path
+from intersect.planner.traffic import CAR_SIZE, RootBelief, Scene, belief_lane_states, scene_of, time_to_path
 from intersect.policies.base import Decision
 from intersect.policies.pomcp import SEED_BOUND, TreeSearchPolicy
 from intersect.sight import imagined_belief
@@ -43,9 +43,9 @@ def search_belief(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: in
                     p.obs_alpha, seed)
     rest, cruise = rest_and_cruise(scene.actions[:, 0], scene.actions[:, 1])
     desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
-    ego = np.array([belief.ego.s, belief.ego.speed])
-    tree = search(scene, budget, means, factors, desired, ego, rest, cruise)
-    return root_estimate(tree, scene, float(belief.ego.speed), rest, cruise), scene, means[:tracks]
+    root = RootBelief(means, factors, desired, float(belief.ego.s), float(belief.ego.speed))
+    tree, particles = search(scene, root, budget, rest, cruise)
+    return root_estimate(tree, particles, scene, root.ego_v, rest, cruise), scene, means[:tracks]
 
 
 @compiled_decision
