@@ -312,35 +312,13 @@ class BeliefTracker:
 # ----------------------------------------------------------------------------------------------
 
 
-def stop_at_rest(after: np.ndarray, before: np.ndarray, headings: np.ndarray, dt: float) -> np.ndarray:
-    """`after` (N, M, 6) with every state whose speed along its car's heading (N,) went negative
-    in this step stopped where it came to rest instead, with no speed or acceleration (the numpy
-    twin of `intersect.planner.model.stop_at_rest`)."""
-    c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
-    v1 = c * after[..., 1] + s * after[..., 4]
-    reversed_ = v1 < 0.0
-    if not reversed_.any():
-        return after
-    v0 = np.maximum(c * before[..., 1] + s * before[..., 4], 0.0)
-    lateral = -s * (after[..., 0] - before[..., 0]) + c * (after[..., 3] - before[..., 3])
-    advance = 0.5 * v0 * v0 * dt / np.where(reversed_, v0 - v1, 1.0)
-    out = after.copy()
-    out[..., 0] = np.where(reversed_, before[..., 0] + advance * c - lateral * s, after[..., 0])
-    out[..., 3] = np.where(reversed_, before[..., 3] + advance * s + lateral * c, after[..., 3])
-    for index in (1, 2, 4, 5):
-        out[..., index] = np.where(reversed_, 0.0, after[..., index])
-    return out
-
-
 def _expected_positions(means: np.ndarray, mu: np.ndarray, horizons: int, dt: float,
-                        config: BeliefConfig, headings: np.ndarray | None = None) -> np.ndarray:
+                        config: BeliefConfig) -> np.ndarray:
     """(N, horizons, 2) expected positions of N cars, from their means (N, 6) and mu (N, 2).
 
     One IMM interaction and prediction per step, without measurements: with
     omega[i, j] = Pr(model i before | model j after) = p[i, j] mu[i] / cbar[j], cbar = mu p,
-    the model-conditioned means follow m_j <- F_j sum_i omega[i, j] m_i and mu <- cbar. With
-    `config.no_reversing` (and the cars' headings), each conditioned mean stops at rest rather than
-    reverse: then the prediction is the path of the means, no longer the exact mean of the model.
+    the model-conditioned means follow m_j <- F_j sum_i omega[i, j] m_i and mu <- cbar.
     """
     f_cv, _, f_ca, _ = transition_matrices(dt, config)
     f = np.stack([f_cv, f_ca])  # (model, 6, 6)
@@ -352,8 +330,6 @@ def _expected_positions(means: np.ndarray, mu: np.ndarray, horizons: int, dt: fl
         omega = p[None] * mu[:, :, None] / cbar[:, None, :]
         mixed = np.einsum("nij,nis->njs", omega, conditioned)
         conditioned = np.einsum("jab,njb->nja", f, mixed)
-        if config.no_reversing and headings is not None:
-            conditioned = stop_at_rest(conditioned, mixed, headings, dt)
         mu = cbar
         out[:, k] = np.einsum("nj,njs->ns", mu, conditioned)[:, list(POSITION)]
     return out
@@ -368,8 +344,7 @@ def predict_positions(track: Track, horizons: int, dt: float, config: BeliefConf
     is the mu-weighted mixture of the model-conditioned means (`_expected_positions`).
     """
     means = np.asarray(track.mean, dtype=float)[None]
-    return _expected_positions(means, np.asarray(track.mu, dtype=float)[None], horizons, dt, config,
-                               np.array([track.heading], float))[0]
+    return _expected_positions(means, np.asarray(track.mu, dtype=float)[None], horizons, dt, config)[0]
 
 
 def predict_tracks(belief: Belief, config: BeliefConfig) -> dict[str, np.ndarray]:
@@ -378,6 +353,5 @@ def predict_tracks(belief: Belief, config: BeliefConfig) -> dict[str, np.ndarray
         return {}
     means = np.stack([t.mean for t in belief.tracks]).astype(float)
     mu = np.stack([t.mu for t in belief.tracks]).astype(float)
-    headings = np.array([t.heading for t in belief.tracks], float)
-    xy = _expected_positions(means, mu, config.horizons, config.prediction_dt, config, headings)
+    xy = _expected_positions(means, mu, config.horizons, config.prediction_dt, config)
     return {t.id: xy[n] for n, t in enumerate(belief.tracks)}

@@ -12,6 +12,7 @@ import re
 import tomllib
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
@@ -139,6 +140,9 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
+            if Ellipsis not in typing.get_args(hint):
+                raise ConfigError(f"{key}={value!r} is not an interval: give two numbers [low, high], for example "
+                                  f"{key}=[5, 20]")
             raise ConfigError(f"{key} must be a list, got {value!r}")
         (item,) = typing.get_args(hint)[:1]
         return tuple(_coerce(v, item, key) for v in value)
@@ -182,23 +186,60 @@ def from_dict(data: dict[str, Any]) -> EpisodeConfig:
 
 
 # Keys older recordings carry that the config no longer has: variants that were measured, shipped
-# switched off and then removed (docs/pomcpow.md), and planner.rollout, which had one choice. A
-# recording is read without them.
-RETIRED: frozenset[str] = frozenset({
-    "planner.rollout",
-    "pomcpow.braking_threshold", "pomcpow.rollout_politeness", "pomcpow.leaf_value",
-    "pomcpow.drivers.commit_offset", "pomcpow.drivers.reaction_steps",
-    "pomcpow.drivers.surprise_prob", "pomcpow.drivers.surprise_noise",
-})
+# switched off and then removed (docs/pomcpow.md, docs/planner.md), and planner.rollout, which had
+# one choice. Each with the value whose behaviour is today's (ANY: a setting of a retired switch,
+# which acts only with the switch on): a recording is read without them, and one that set another
+# value is a retired variant, which cannot be re-run (`retired_variants`).
+ANY = object()
+RETIRED: dict[str, Any] = {
+    "planner.rollout": "ttc",
+    "pomcpow.braking_threshold": 1.0, "pomcpow.rollout_politeness": 1.0, "pomcpow.leaf_value": "progress",
+    "pomcpow.drivers.commit_offset": 0.0, "pomcpow.drivers.reaction_steps": 1,
+    "pomcpow.drivers.surprise_prob": 0.0, "pomcpow.drivers.surprise_noise": 0.0,
+    "planner.lateral_noise": 0.0, "planner.yielding": False, "planner.yield_min_gap": ANY,
+    "planner.yield_max_decel": ANY, "planner.junction_commit": False, "belief.no_reversing": False,
+    "planner.crossing_at": "exit", "world.idm.sigma": 0.0,
+}
+
+
+# Pairs of keys older recordings carry that are one [low, high] key now.
+JOINED: dict[str, tuple[str, str]] = {
+    "occlusion.building_width": ("building_width_min", "building_width_max"),
+    "occlusion.building_depth": ("building_depth_min", "building_depth_max"),
+    "occlusion.setback_main": ("setback_main_min", "setback_main_max"),
+    "occlusion.setback_minor": ("setback_minor_min", "setback_minor_max"),
+    "occlusion.parked_bays": ("parked_from", "parked_to"),
+}
 
 
 def from_recorded(data: dict[str, Any]) -> EpisodeConfig:
     """A recording's config as the typed EpisodeConfig: fields it lacks at their defaults (the
-    ones that keep the behaviour from before they existed), RETIRED keys left out."""
-    return from_dict(_without(data, RETIRED))
+    ones that keep the behaviour from before they existed), JOINED pairs as their one key, RETIRED
+    keys left out."""
+    return from_dict(_without(_joined(data), RETIRED))
 
 
-def _without(data: dict[str, Any], retired: frozenset[str], prefix: str = "") -> dict[str, Any]:
+def _joined(data: dict[str, Any]) -> dict[str, Any]:
+    out = dict(data)
+    for key, (low, high) in JOINED.items():
+        section, name = key.split(".")
+        table = out.get(section)
+        if isinstance(table, dict) and (low in table or high in table):
+            table = out[section] = dict(table)
+            default = getattr(getattr(EpisodeConfig(), section), name)
+            table[name] = [table.pop(low, default[0]), table.pop(high, default[1])]
+    return out
+
+
+def retired_variants(data: dict[str, Any]) -> list[str]:
+    """`key=value` of each RETIRED key a recording's config sets to another value than today's
+    behaviour: a variant whose code is gone, so the episode cannot be re-run as it was recorded."""
+    recorded = dotted({k: v for k, v in data.items() if k != "policy_config"})
+    return [f"{key}={json.dumps(recorded[key])}" for key, kept in RETIRED.items()
+            if key in recorded and kept is not ANY and recorded[key] != kept]
+
+
+def _without(data: dict[str, Any], retired: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return {key: _without(value, retired, f"{prefix}{key}.") if isinstance(value, dict) and key != "policy_config"
             else value for key, value in data.items() if f"{prefix}{key}" not in retired}
 

@@ -96,19 +96,7 @@ def _kinds(config: Any) -> Iterator[str]:
                "than 1: the shares of the kinds (the rest yield) must sum to at most 1")
 
 
-def _occlusion_ranges(config: Any) -> Iterator[str]:
-    """Each drawn occlusion quantity's minimum at most its maximum."""
-    occ = config.occlusion
-    for low, high in (("building_width_min", "building_width_max"), ("building_depth_min", "building_depth_max"),
-                      ("setback_main_min", "setback_main_max"), ("setback_minor_min", "setback_minor_max"),
-                      ("parked_from", "parked_to")):
-        if getattr(occ, low) > getattr(occ, high):
-            yield (f"occlusion.{low}={getattr(occ, low)} is above occlusion.{high}={getattr(occ, high)}: "
-                   "give a minimum at most the maximum")
-
-
-RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _policy_period, _actions, _decelerations, _kinds,
-                                                   _occlusion_ranges]
+RELATIONS: list[Callable[[Any], Iterator[str]]] = [_periods, _policy_period, _actions, _decelerations, _kinds]
 
 
 def problems(config: Any) -> Iterator[str]:

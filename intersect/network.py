@@ -88,9 +88,10 @@ def build_network(world: WorldConfig) -> Path:
 
 def _idm_vtype(world: WorldConfig, type_id: str, ignore_junction_foe: float) -> str:
     idm = world.idm
+    # sigma: SUMO's driver imperfection, which its IDM does not use; written 0 to say so
     return (f'  <vType id="{type_id}" carFollowModel="IDM" accel="{idm.accel}" decel="{idm.decel}" '
             f'emergencyDecel="{idm.emergency_decel}" tau="{idm.tau}" minGap="{idm.min_gap}" '
-            f'delta="{idm.delta}" sigma="{idm.sigma}" speedFactor="{idm.speed_factor}" '
+            f'delta="{idm.delta}" sigma="0.0" speedFactor="{idm.speed_factor}" '
             f'speedDev="{idm.speed_dev}" length="{idm.length}" width="{idm.width}" '
             f'maxSpeed="{world.speed_limit}" actionStepLength="{idm.reaction_time}" '
             f'jmIgnoreJunctionFoeProb="{ignore_junction_foe}"/>')

@@ -20,16 +20,14 @@ from intersect.config import EpisodeConfig, OcclusionConfig
 
 # A typical urban corner: buildings at both corners behind a 2-4 m pavement, the far side built up,
 # and half the parking bays along the near kerb taken (from 8 m out: no parking at the corner).
-URBAN = OcclusionConfig(building_prob=1.0, building_width_min=15.0, building_width_max=40.0,
-                        building_depth_min=15.0, building_depth_max=30.0, setback_main_min=2.5,
-                        setback_main_max=4.0, setback_minor_min=2.0, setback_minor_max=4.0, far_side=True,
-                        parked_prob=0.5, parked_from=8.0, parked_to=50.0)
+URBAN = OcclusionConfig(building_prob=1.0, building_width=(15.0, 40.0), building_depth=(15.0, 30.0),
+                        setback_main=(2.5, 4.0), setback_minor=(2.0, 4.0), far_side=True,
+                        parked_prob=0.5, parked_bays=(8.0, 50.0))
 # ICRA 2018 (AutomotivePOMDPs.jl, src/envs/obstacles.jl): each corner's obstacle present with
 # probability 0.75, reaching the main road's kerb, its width one of 1, 3/4, 1/2, 1/4 of the
 # corner's space and centred in it (so a narrower one stands further from the minor road).
-ICRA2018 = OcclusionConfig(building_prob=0.75, building_width_min=20.0, building_width_max=20.0,
-                           building_depth_min=15.0, building_depth_max=15.0, setback_main_min=0.0,
-                           setback_main_max=0.0, setback_minor_min=0.0, setback_minor_max=0.0, far_side=True,
+ICRA2018 = OcclusionConfig(building_prob=0.75, building_width=(20.0, 20.0), building_depth=(15.0, 15.0),
+                           setback_main=(0.0, 0.0), setback_minor=(0.0, 0.0), far_side=True,
                            width_fractions=(1.0, 0.75, 0.5, 0.25))
 PRESETS: dict[str, OcclusionConfig] = {"icra2018": ICRA2018, "urban": URBAN}
 BAY_LENGTH = 6.0  # m per parking bay
@@ -75,38 +73,39 @@ def box(x0: float, y0: float, x1: float, y1: float) -> tuple[tuple[float, float]
 def _width_and_setback(model: OcclusionConfig, rng: np.random.Generator) -> tuple[float, float]:
     """A building's width along the main road and its set-back from the minor road's kerb."""
     if model.width_fractions:
-        width = model.building_width_max * float(rng.choice(model.width_fractions))
-        return width, model.setback_minor_min + 0.5 * (model.building_width_max - width)
-    return (float(rng.uniform(model.building_width_min, model.building_width_max)),
-            float(rng.uniform(model.setback_minor_min, model.setback_minor_max)))
+        widest = model.building_width[1]
+        width = widest * float(rng.choice(model.width_fractions))
+        return width, model.setback_minor[0] + 0.5 * (widest - width)
+    return float(rng.uniform(*model.building_width)), float(rng.uniform(*model.setback_minor))
 
 
 def _building(side: float, kerb: float, model: OcclusionConfig, rng: np.random.Generator) -> tuple:
     """A corner building's polygon: `side` -1 west, +1 east of the minor road."""
     width, setback_minor = _width_and_setback(model, rng)
-    depth = float(rng.uniform(model.building_depth_min, model.building_depth_max))
-    setback_main = float(rng.uniform(model.setback_main_min, model.setback_main_max))
+    depth = float(rng.uniform(*model.building_depth))
+    setback_main = float(rng.uniform(*model.setback_main))
     inner = side * (kerb + setback_minor)
     top = -(kerb + setback_main)
     return box(inner, top, inner + side * width, top - depth)
 
 
 def _far_side(kerb: float, model: OcclusionConfig, rng: np.random.Generator) -> tuple:
-    width = float(rng.uniform(model.building_width_min, model.building_width_max))
-    depth = float(rng.uniform(model.building_depth_min, model.building_depth_max))
-    near = kerb + float(rng.uniform(model.setback_main_min, model.setback_main_max))
+    width = float(rng.uniform(*model.building_width))
+    depth = float(rng.uniform(*model.building_depth))
+    near = kerb + float(rng.uniform(*model.setback_main))
     return box(-width, near, width, near + depth)
 
 
 def _parked(kerb: float, model: OcclusionConfig, rng: np.random.Generator) -> list[Obstacle]:
     """Cars in the bays along the south kerb, west and east of the minor road."""
     out = []
-    bays = int((model.parked_to - model.parked_from) // BAY_LENGTH)
+    start, end = model.parked_bays
+    bays = int((end - start) // BAY_LENGTH)
     y_in, y_out = -(kerb + KERB_GAP), -(kerb + KERB_GAP + PARKED_WIDTH)
     for side, name in ((-1.0, "w"), (1.0, "e")):
         taken = rng.random(bays) < model.parked_prob
         for bay in np.flatnonzero(taken):
-            near = model.parked_from + bay * BAY_LENGTH + 0.5 * (BAY_LENGTH - PARKED_LENGTH)
+            near = start + bay * BAY_LENGTH + 0.5 * (BAY_LENGTH - PARKED_LENGTH)
             out.append(Obstacle(f"parked_{name}{bay}", "parked",
                                 box(side * near, y_in, side * (near + PARKED_LENGTH), y_out)))
     return out

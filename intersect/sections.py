@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from intersect import paper
-from intersect.schema import HOUR, PROBABILITY, Range, at_least, positive, setting
+from intersect.schema import DIMENSIONLESS, HOUR, PROBABILITY, Range, at_least, positive, setting
 
 
 @dataclass(frozen=True)
@@ -19,10 +19,9 @@ class IDMConfig:
     emergency_decel: float = setting(9.0, positive(50.0, "m/s^2"))
     tau: float = setting(1.0, positive(10.0, "s"))  # desired time headway
     min_gap: float = setting(2.5, at_least(0.0, 50.0, "m"))
-    delta: float = setting(4.0, positive(20.0))  # acceleration exponent
-    sigma: float = setting(0.0, PROBABILITY)  # SUMO's driver imperfection (unused by IDM, kept explicit)
-    speed_factor: float = setting(1.0, positive(3.0))  # desired speed = speed_factor * speed limit
-    speed_dev: float = setting(0.1, at_least(0.0, 1.0))  # spread of speed_factor across drivers
+    delta: float = setting(4.0, positive(20.0, DIMENSIONLESS))  # acceleration exponent
+    speed_factor: float = setting(1.0, positive(3.0, DIMENSIONLESS))  # desired speed = speed_factor * speed limit
+    speed_dev: float = setting(0.1, at_least(0.0, 1.0, DIMENSIONLESS))  # spread of speed_factor across drivers
     length: float = setting(5.0, Range(1.0, 30.0, unit="m"))
     width: float = setting(1.8, Range(0.5, 5.0, unit="m"))
     # SUMO actionStepLength, how often a driver revises its speed
@@ -92,24 +91,23 @@ class OcclusionConfig:
     """The distribution static occluders are drawn from, per episode (as ObstacleDistribution of
     Bouton et al., ICRA 2018), what the sensor's line of sight counts as an obstacle, and the belief
     over what it cannot see. Used as given when `world.occlusion = "custom"`; the presets fill it in
-    otherwise (intersect.occlusion.PRESETS). Distances are from the kerb of the road they face."""
+    otherwise (intersect.occlusion.PRESETS). Distances are from the kerb of the road they face; each
+    [low, high] pair is the interval a quantity is drawn from uniformly, per building."""
 
     building_prob: float = setting(0.75, PROBABILITY)  # probability a building stands at each corner
-    building_width_min: float = setting(5.0, at_least(0.0, 500.0, "m"))  # along the main road
-    building_width_max: float = setting(20.0, at_least(0.0, 500.0, "m"))
-    building_depth_min: float = setting(10.0, at_least(0.0, 500.0, "m"))  # along the minor road
-    building_depth_max: float = setting(20.0, at_least(0.0, 500.0, "m"))
-    setback_main_min: float = setting(0.0, at_least(0.0, 500.0, "m"))  # from the main road's kerb
-    setback_main_max: float = setting(0.0, at_least(0.0, 500.0, "m"))
-    setback_minor_min: float = setting(0.0, at_least(0.0, 500.0, "m"))  # from the minor road's kerb
-    setback_minor_max: float = setting(15.0, at_least(0.0, 500.0, "m"))
-    # ICRA 2018's widths: fractions of building_width_max, drawn uniformly, each building centred in
-    # its corner's space (set-back from the minor road = its share of the space left); empty: uniform
-    width_fractions: tuple[float, ...] = setting((), Range(0.0, 1.0, low_open=True), may_be_empty=True)
+    # along the main road; along the minor road; set back from the main road's kerb, and the minor road's
+    building_width: tuple[float, float] = setting((5.0, 20.0), at_least(0.0, 500.0, "m"), interval=True)
+    building_depth: tuple[float, float] = setting((10.0, 20.0), at_least(0.0, 500.0, "m"), interval=True)
+    setback_main: tuple[float, float] = setting((0.0, 0.0), at_least(0.0, 500.0, "m"), interval=True)
+    setback_minor: tuple[float, float] = setting((0.0, 15.0), at_least(0.0, 500.0, "m"), interval=True)
+    # ICRA 2018's widths: fractions of building_width's high end, drawn uniformly, each building centred
+    # in its corner's space (set-back from the minor road = its share of the space left); empty: uniform
+    width_fractions: tuple[float, ...] = setting((), Range(0.0, 1.0, low_open=True, unit=DIMENSIONLESS),
+                                                 may_be_empty=True)
     far_side: bool = False  # a building across the main road too (it hides nothing the ego needs)
     parked_prob: float = setting(0.0, PROBABILITY)  # probability each parking bay along the near kerb holds a car
-    parked_from: float = setting(8.0, at_least(0.0, 1000.0, "m"))  # from the junction centre to the first bay
-    parked_to: float = setting(40.0, at_least(0.0, 1000.0, "m"))  # to the end of the last bay
+    # from the junction centre to the first bay's start and to the last bay's end
+    parked_bays: tuple[float, float] = setting((8.0, 40.0), at_least(0.0, 1000.0, "m"), interval=True)
     vehicles_occlude: bool = False  # other cars hide the cars behind them
     rays: int = setting(180, at_least(8, 10_000, "rays"))  # of the recorded visibility polygon
     # The belief: an unseen track is predicted on until its position's standard deviation exceeds
@@ -152,21 +150,16 @@ class BeliefConfig:
     sigma_cv: float = setting(0.05, positive(100.0, "m/s^2/sqrt(Hz)"))  # spectral density of the CV white noise
     sigma_ca: float = setting(0.5, positive(100.0, "m/s^3/sqrt(Hz)"))  # spectral density of the CA white-noise jerk
     # probability a model persists over one 0.25 s step (p_ii)
-    p_stay: float = setting(0.95, Range(0.0, 1.0, low_open=True))
+    p_stay: float = setting(0.95, Range(0.0, 1.0, low_open=True, unit=DIMENSIONLESS))
     mu0_cv: float = setting(0.5, PROBABILITY)  # prior probability of the CV model for a new track
     prior_sigma_a: float = setting(2.0, positive(100.0, "m/s^2"))  # prior std of a new track's acceleration
     sigma_v_cross: float = setting(0.05, positive(100.0, "m/s"))  # velocity noise floor across the (exact) heading
     # The measurement noise the IMM assumes, as a multiple of the sensor's (sensor.sigma_p, sigma_v):
     # 1 = the noise the sensor truly has; below 1 the belief trusts its measurements more than they
     # deserve and its stated uncertainty is too small (a belief wrong by construction, docs/metrics.md).
-    noise_scale: float = setting(1.0, positive(100.0))
+    noise_scale: float = setting(1.0, positive(100.0, DIMENSIONLESS))
     horizons: int = setting(15, at_least(1, 200, "steps"))  # prediction horizons in planner steps
     prediction_dt: float = setting(0.25, Range(0.01, 10.0, unit="s"))  # per horizon step
-    # Beyond the paper: the motion model's predictions (the belief's, and the planner's imagined
-    # cars) stop a decelerating car at rest instead of driving it backwards, as the linear CA model
-    # does (a car braking at 4 m/s^2 from 10 m/s is "predicted" 20 m behind where it stops, 3.75 s
-    # on). The IMM filter itself stays linear. False = the paper's linear CV/CA model.
-    no_reversing: bool = False
     # Beyond the paper: the belief over each driver's kind (intersect.planner.kinds, docs/drivers.md), kept
     # while the world's mix has drivers of another kind than yielding; prior: world.kinds' shares.
     # Bayes on each car's measured acceleration against what each kind would do given the ego.
@@ -196,45 +189,25 @@ class TTCConfig:
 class RewardConfig:
     """Reward model (Table III)."""
 
-    collision: float = setting(-2000.0, Range(-1e6, 1e6))
-    accelerate: float = setting(-4.98, Range(-1e6, 1e6))  # action +2 m/s^2
-    maintain: float = setting(-4.99, Range(-1e6, 1e6))  # action 0
-    moderate_brake: float = setting(-5.0, Range(-1e6, 1e6))  # action -2
-    strong_brake: float = setting(-5.02, Range(-1e6, 1e6))  # action -4
-    crossing: float = setting(100.0, Range(-1e6, 1e6))
+    collision: float = setting(-2000.0, Range(-1e6, 1e6, unit=DIMENSIONLESS))
+    accelerate: float = setting(-4.98, Range(-1e6, 1e6, unit=DIMENSIONLESS))  # action +2 m/s^2
+    maintain: float = setting(-4.99, Range(-1e6, 1e6, unit=DIMENSIONLESS))  # action 0
+    moderate_brake: float = setting(-5.0, Range(-1e6, 1e6, unit=DIMENSIONLESS))  # action -2
+    strong_brake: float = setting(-5.02, Range(-1e6, 1e6, unit=DIMENSIONLESS))  # action -4
+    crossing: float = setting(100.0, Range(-1e6, 1e6, unit=DIMENSIONLESS))
 
 
 @dataclass(frozen=True)
 class PlannerConfig:
     """POMCP with progressive widening (Table II)."""
 
-    queries: int = setting(2000, at_least(1, 100_000))
+    queries: int = setting(2000, at_least(1, 100_000, "queries"))
     depth: int = setting(15, at_least(1, 200, "steps"))
-    exploration: float = setting(20.0, at_least(0.0, 1e6))  # UCB constant c
+    exploration: float = setting(20.0, at_least(0.0, 1e6, DIMENSIONLESS))  # UCB constant c
     pw_alpha: float = setting(0.2, PROBABILITY)
-    pw_k: float = setting(4.0, positive(1000.0))
-    discount: float = setting(0.95, Range(0.0, 1.0, low_open=True))  # per 0.25 s step
+    pw_k: float = setting(4.0, positive(1000.0, DIMENSIONLESS))
+    discount: float = setting(0.95, Range(0.0, 1.0, low_open=True, unit=DIMENSIONLESS))  # per 0.25 s step
     period: float = setting(0.25, positive(10.0, "s"))  # between decisions
-    # Where the planner's crossing reward is paid: "exit" = the ego's front leaves the junction
-    # (its conflict zone), "goal" = the episode's success point (exit + ego length + goal margin).
-    # From rest at +2 m/s^2 the goal lies beyond the 15-step horizon (4.3 s on the right turn), so
-    # with "goal" no simulation from the stop line ever sees the reward.
-    crossing_at: Literal["exit", "goal"] = "exit"
-    # Scale of the belief's process noise ACROSS each car's heading in the planner's imagined world.
-    # The paper's car state (x, y, theta, v, a) moves along its known heading theta, so its noise is
-    # along-track only: 0.0. With 1.0 (the IMM's isotropic noise) imagined CA cars spread ~5 m
-    # sideways in 2 s and "hit" an ego standing at the stop line (docs/planner.md).
-    lateral_noise: float = setting(0.0, at_least(0.0, 10.0))
-    # Beyond the paper: imagined drivers brake for the ego when it stands in their lane ahead (up
-    # to yield_max_decel, reacting one step late), as SUMO's do. False = the paper's independent cars.
-    yielding: bool = False
-    yield_min_gap: float = setting(2.5, at_least(0.0, 50.0, "m"))  # the IDM drivers' minGap
-    yield_max_decel: float = setting(4.5, positive(50.0, "m/s^2"))  # the IDM drivers' comfortable deceleration
-    # Beyond the paper: once the ego's front is past the junction's entry and it is moving, the
-    # chosen action is the best of those that do not brake (accel >= 0), so that it never comes to
-    # a stop inside the junction, where SUMO's drivers yield to it with their nose in its path and
-    # neither can move (the left turn's deadlock). False = the paper's argmax over every action.
-    junction_commit: bool = False
 
 
 @dataclass(frozen=True)
@@ -253,7 +226,7 @@ class DriverModelConfig:
     decel: float = setting(4.5, positive(20.0, "m/s^2"))  # IDM comfortable deceleration
     tau: float = setting(1.0, positive(10.0, "s"))  # desired time headway
     min_gap: float = setting(2.5, at_least(0.0, 50.0, "m"))  # standstill gap
-    delta: float = setting(4.0, positive(20.0))  # free-road exponent
+    delta: float = setting(4.0, positive(20.0, DIMENSIONLESS))  # free-road exponent
     # the hardest braking the planner counts on (SUMO's drivers can brake at 9)
     max_decel: float = setting(4.5, positive(50.0, "m/s^2"))
     desired_speed: float = setting(13.88, positive(100.0, "m/s"))  # mean desired speed of a car whose own is not seen
@@ -300,23 +273,24 @@ class PomcpowConfig:
     node's state (braking at rest) share one value.
     """
 
-    queries: int = setting(2000, at_least(1, 100_000))
+    queries: int = setting(2000, at_least(1, 100_000, "queries"))
     # of `planner.period`: 5 s, so crossing is reachable from rest on both turns
     depth: int = setting(20, at_least(1, 200, "steps"))
-    exploration: float = setting(30.0, at_least(0.0, 1e6))  # UCB constant
+    exploration: float = setting(30.0, at_least(0.0, 1e6, DIMENSIONLESS))  # UCB constant
     # observation widening: a new child while children <= obs_k N(h,a)^obs_alpha
-    obs_k: float = setting(2.0, positive(1000.0))
+    obs_k: float = setting(2.0, positive(1000.0, DIMENSIONLESS))
     obs_alpha: float = setting(0.1, PROBABILITY)
     # planning observation noise along each car's lane (weights)
     obs_sigma_p: float = setting(1.0, positive(100.0, "m"))
     # planning observation noise of each car's speed (weights)
     obs_sigma_v: float = setting(0.5, positive(100.0, "m/s"))
-    substeps: int = setting(5, at_least(1, 100))  # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
+    # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
+    substeps: int = setting(5, at_least(1, 100, "per step"))
     # reward per m/s of speed the ego's presence takes from other drivers
-    politeness: float = setting(2.0, at_least(0.0, 1e6))
+    politeness: float = setting(2.0, at_least(0.0, 1e6, "per m/s"))
     # reward per second a driver brakes harder than the metrics' 1 m/s^2 for the ego
-    braking_cost: float = setting(0.0, at_least(0.0, 1e6))
-    waiting_cost: float = setting(2.0, at_least(0.0, 1e6))  # reward per second a driver stands for the ego
+    braking_cost: float = setting(0.0, at_least(0.0, 1e6, "per s"))
+    waiting_cost: float = setting(2.0, at_least(0.0, 1e6, "per s"))  # reward per second a driver stands for the ego
     # The rollout policy is the paper's TTC rule with its own threshold (s): the imagined drivers
     # react to the ego, so a rollout may go into gaps the independent CV/CA cars of `pomcp` forbid.
     rollout_threshold: float = setting(2.0, at_least(0.0, 100.0, "s"))
@@ -330,8 +304,8 @@ class PomcpowConfig:
     # tie_tolerance of it (a fifth of one step's action cost), are ties: before the
     # junction the slowest of them is taken (no creeping in on flat values), inside it the fastest
     # (no stopping in other drivers' way). 0: plain argmax Q.
-    tie_margin: float = setting(2.0, at_least(0.0, 100.0))
-    tie_tolerance: float = setting(1.0, at_least(0.0, 1e6))
+    tie_margin: float = setting(2.0, at_least(0.0, 100.0, "std errors"))
+    tie_tolerance: float = setting(1.0, at_least(0.0, 1e6, DIMENSIONLESS))
     # Beyond the paper (docs/drivers.md): each particle's drivers are of the kind drawn from their
     # track's kind posterior (a blind driver does not yield to the ego). False: every driver yields
     # (the ablation). Without a kind posterior (an all-yielding world) it makes no difference.

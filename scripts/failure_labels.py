@@ -17,9 +17,9 @@ Each construction sets one cause and nothing else that fails:
   (density 0.05, timeout 20 s): the ego stands in the near lane; a blind driver never stands for it
   (it drives into it: a collision, not counted), so every timeout is a stand with no car waiting.
 - never_found_gap: the TTC rule at 30 s, which no gap in this traffic meets.
-- deadlock: not forced but known: the two left-turn deadlocks of 300 episodes of POMCP imagining
-  yielding drivers (run seed 11, episodes 131 and 254; docs/forensics.md establishes the mechanism:
-  the ego stands in the junction, a driver stands for it with its nose in the ego's path).
+- deadlock: EnterAndStop among drivers who yield (density 0.2, timeout 20 s): the ego stands in the
+  junction, and a driver who arrives after it stops short of its path and stands for it, each
+  waiting for the other (docs/forensics.md has the mechanism, as POMCP once met it).
 Only the failures of the construction's kind count (a go run's timeouts are no short gap).
 
     .venv/bin/python scripts/failure_labels.py --episodes 30 --out runs/failure-labels
@@ -67,9 +67,8 @@ CONSTRUCTIONS: dict[str, Construction] = {
                                                         "world.timeout": 20.0, **BLIND}, "stopped_in_lane"),
     "never_found_gap": Construction("timeout", {"policy": "ttc", "ttc.threshold": 30.0, "world.density": 0.4,
                                                 "world.timeout": 15.0}),
-    "deadlock": Construction("timeout", {"policy": "pomcp", "planner.yielding": True}),
+    "deadlock": Construction("timeout", {**ENTER_AND_STOP, "world.density": 0.2, "world.timeout": 20.0}),
 }
-KNOWN = {"deadlock": (11, (131, 254))}  # label -> (run seed, episode indices): the known cases
 
 
 def construction(label: str, overrides: dict[str, Any] | None = None) -> EpisodeConfig:
@@ -89,10 +88,8 @@ def record_episode(label: str, seed: int, path: Path, overrides: dict[str, Any] 
 
 
 def record(label: str, episodes: int, seed: int, out: Path) -> list[Path]:
-    """Run one construction's episodes into OUT/LABEL/ (episode i's seed: episode_seed(seed, i)); a
-    known case's own episodes."""
-    seed, indices = KNOWN.get(label, (seed, tuple(range(episodes))))
-    return [record_episode(label, episode_seed(seed, i), out / label / f"ep-{i:05d}.mcap") for i in indices]
+    """Run one construction's episodes into OUT/LABEL/ (episode i's seed: episode_seed(seed, i))."""
+    return [record_episode(label, episode_seed(seed, i), out / label / f"ep-{i:05d}.mcap") for i in range(episodes)]
 
 
 def labelled(paths_by_label: dict[str, list[Path]]) -> list[dict[str, Any]]:
@@ -143,10 +140,9 @@ def main() -> None:
         for label, row in scores.items():
             given = ", ".join(f"{k} {v}" for k, v in sorted(row["classes"].items()))
             share = "-" if row["accuracy"] is None else f"{row['accuracy']:.0%}"
-            count = len(KNOWN[label][1]) if label in KNOWN else args.episodes
             made = CONSTRUCTIONS[label]
-            print(f"| `{label}` | {made.kind} `{made.expected(label)}` | {count} | {row['failures']} | {row['right']} "
-                  f"| {share} | {given or '-'} |")
+            print(f"| `{label}` | {made.kind} `{made.expected(label)}` | {args.episodes} | {row['failures']} "
+                  f"| {row['right']} | {share} | {given or '-'} |")
     else:
         for label, row in scores.items():
             print(json.dumps({"label": label, **row}))

@@ -315,20 +315,3 @@ def test_prediction_rmse_replays_trajectories() -> None:
     stopping = prediction_rmse([straight_road(braking, 10.0, 0.05)], CONFIG, horizons=10)
     assert stopping.mean[9] > 2 * score.mean[9]  # a manoeuvre is harder to predict
     assert np.all(stopping.rmse >= stopping.mean - 1e-12)
-
-
-def test_no_reversing_predictions_stop_a_braking_car_at_rest() -> None:
-    """Beyond the paper (`belief.no_reversing`): the linear CA prediction of a car braking at 4 m/s^2
-    from 10 m/s turns back after 2.5 s; with the flag it stays where it stops, 12.5 m on."""
-    from intersect.planner.synthetic import car_track
-
-    track = car_track("b", -30.0, "east", 10.0, mu_cv=0.0, accel=-4.0)
-    linear = predict_positions(track, 15, 0.25, BeliefConfig(p_stay=1.0))
-    assert linear[-1, 0] < linear[9, 0] - 2.0  # premise: the paper's model drives it backwards
-    stopping = predict_positions(track, 15, 0.25, BeliefConfig(p_stay=1.0, no_reversing=True))
-    np.testing.assert_allclose(stopping[:10], linear[:10])  # identical until it comes to rest
-    np.testing.assert_allclose(stopping[10:, 0], -30.0 + 12.5)
-    np.testing.assert_allclose(stopping[:, 1], track.mean[3])
-    westbound = car_track("w", 30.0, "west", 10.0, mu_cv=0.0, accel=-4.0)  # the other direction too
-    ahead = predict_positions(westbound, 15, 0.25, BeliefConfig(p_stay=1.0, no_reversing=True))
-    np.testing.assert_allclose(ahead[10:, 0], 30.0 - 12.5)

@@ -55,6 +55,30 @@ def test_config_lists_every_key_with_its_default_unit_and_range() -> None:
     assert refused.exit_code == 2 and "use table or json" in refused.stderr
 
 
+MAX_KEYS = 121  # `intersect config`'s keys: a key more is a choice a user must understand
+
+
+def test_the_config_stays_small_and_every_key_says_its_unit_and_range() -> None:
+    """At most MAX_KEYS keys, each number with its range and its unit (or dimensionless), each other
+    value with its choices; shown to catch a key that says neither."""
+    from dataclasses import dataclass
+
+    from intersect.config import EpisodeConfig
+    from intersect.schema import DIMENSIONLESS, Range, keys, setting, undeclared
+
+    assert len(list(keys(EpisodeConfig()))) <= MAX_KEYS
+    assert list(undeclared(EpisodeConfig())) == []
+
+    @dataclass(frozen=True)
+    class Planted:
+        said: float = setting(1.0, Range(0.0, 2.0, unit=DIMENSIONLESS))
+        no_unit: float = setting(1.0, Range(0.0, 2.0))
+        no_range: int = 3
+        no_choices: object = None
+
+    assert list(undeclared(Planted())) == ["no_unit", "no_range", "no_choices"]
+
+
 def test_output_path_that_is_a_file(tmp_path: Path) -> None:
     target = tmp_path / "file"
     target.write_text("x")

@@ -17,8 +17,7 @@ from intersect.state import CarState, Track
 from recordings.format.history import read_history
 from scripts.failure_labels import CONSTRUCTIONS, accuracy, record_episode
 
-# label -> episode seeds of its construction that fail (scripts/failure_labels.py --cases, seed 2026;
-# the deadlock: the worked example's ep-00254 of run seed 11, scripts.failure_labels.KNOWN)
+# label -> episode seeds of its construction that fail (scripts/failure_labels.py --cases, seed 2026)
 CASES = {
     "short_gap_accepted": (5492695125929133942, 5959592022951105135),
     "driver_did_not_yield": (8577556932213666844, 4358408267261260074),
@@ -26,7 +25,7 @@ CASES = {
     "belief_wrong": (5492695125929133942, 4739820308868465158),
     "stopped_in_lane_timeout": (5972952440663913667, 5079162714327252394),
     "never_found_gap": (5079162714327252394, 5413933645563854592),
-    "deadlock": (episode_seed(11, 254),),
+    "deadlock": (episode_seed(2026, 0),),
 }
 
 
@@ -64,8 +63,7 @@ def test_the_wrong_belief_is_the_cause_the_same_episode_with_the_noise_assumed_r
 def test_a_driver_who_came_after_the_ego_stopped_and_stands_for_it_makes_a_deadlock(tmp_path: Path) -> None:
     """The ego stands in the junction from t = 3 s; westbound.4 arrives, stops short of the ego's path
     at t = 10 s and stands there to the timeout at 20 s: each waits for the other."""
-    yielding = {"world.idm.ignore_junction_foe_prob": 0.0, "world.density": 0.2}
-    path = record_episode("stopped_in_lane_timeout", episode_seed(2026, 0), tmp_path / "ep-00000.mcap", yielding)
+    path = record_episode("deadlock", episode_seed(2026, 0), tmp_path / "ep-00000.mcap")
     failure = classify(read_history(path))
     assert failure is not None and failure.kind == "timeout"
     assert (failure.failure_class, failure.car) == ("deadlock", "westbound.4"), failure.detail

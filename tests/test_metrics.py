@@ -105,10 +105,10 @@ def test_grouping_by_a_field_older_recordings_lack_counts_them_as_its_default() 
     frame = pl.DataFrame({
         "policy": ["pomcp"] * 4, "scenario": ["left"] * 4, "density": [0.2] * 4,
         "collision": [False] * 4, "success": [True] * 4, "timeout": [False] * 4, "ego_at_fault": [False] * 4,
-        "config.belief.no_reversing": [None, None, True, False],  # two made before the field existed
+        "config.pomcpow.kind_belief": [None, None, False, True],  # two made before the field existed
     })
-    rows = group_metrics(frame, by=["belief.no_reversing"])
-    assert {r["belief.no_reversing"]: r["episodes"] for r in rows} == {False: 3, True: 1}
+    rows = group_metrics(frame, by=["pomcpow.kind_belief"])
+    assert {r["pomcpow.kind_belief"]: r["episodes"] for r in rows} == {True: 3, False: 1}
     assert with_defaults(frame, ["policy"]) is frame  # not a config field: left alone
 
 

@@ -128,8 +128,44 @@ def test_the_open_junction_is_left_as_it_was() -> None:
 def test_bad_occlusion_settings_are_refused_with_one_line() -> None:
     with pytest.raises(ConfigError, match="unknown occlusion 'suburb'"):
         with_overrides(EpisodeConfig(), {"world.occlusion": "suburb"})
-    with pytest.raises(ConfigError, match="occlusion.building_width_min=30.0 is above"):
-        with_overrides(EpisodeConfig(), {"occlusion.building_width_min": 30.0})
+    with pytest.raises(ConfigError, match=r"occlusion.building_width=\[30.0, 20.0\] has its low end above"):
+        with_overrides(EpisodeConfig(), {"occlusion.building_width": [30.0, 20.0]})
+
+
+@pytest.mark.parametrize(("text", "refusal"), [
+    ("[30, 20]", r"=\[30.0, 20.0\] has its low end above its high end"),
+    ("[5]", r"=\[5.0\] is not an interval: give two numbers \[low, high\]"),
+    ("[5, 20, 30]", r"=\[5.0, 20.0, 30.0\] is not an interval"),
+    ("5", r"=5 is not an interval"),
+    ("[-1, 5]", r"=-1.0 is outside the allowed range \[0, 500\] m"),
+    ("[5, inf]", r"=inf is not a finite number"),
+    ("[5, nan]", r"=nan is not a finite number"),
+])
+def test_an_interval_key_takes_two_finite_numbers_in_range_low_first(text: str, refusal: str) -> None:
+    """`--set occlusion.building_width=[low,high]`: both ends in the key's range, low <= high."""
+    from intersect.config import parse_overrides
+
+    given = parse_overrides([f"occlusion.building_width={text}"])
+    with pytest.raises(ConfigError, match=f"^occlusion.building_width{refusal}"):
+        with_overrides(EpisodeConfig(), given)
+    wide = with_overrides(EpisodeConfig(), parse_overrides(["occlusion.building_width=[5, 30]"]))
+    assert wide.occlusion.building_width == (5.0, 30.0)
+
+
+def test_a_recording_made_with_the_min_and_max_keys_reads_as_one_interval() -> None:
+    """Occluded recordings from before the intervals carry `building_width_min`/`_max` and
+    `parked_from`/`_to`: they read as the one [low, high] key (intersect.config.JOINED)."""
+    from intersect.config import JOINED, from_recorded
+
+    config = to_dict(with_overrides(EpisodeConfig(), {"world.occlusion": "custom"}), full=True)
+    occlusion = config["occlusion"]
+    for key, (low, high) in JOINED.items():
+        name = key.split(".")[1]
+        occlusion[low], occlusion[high] = occlusion.pop(name)
+    occlusion["building_width_min"], occlusion["parked_to"] = 7.5, 44.0
+    read = from_recorded(config).occlusion
+    assert read.building_width == (7.5, 20.0) and read.parked_bays == (8.0, 44.0)
+    assert read.setback_minor == (0.0, 15.0) and read.building_depth == (10.0, 20.0)
 
 
 # --- the belief over what cannot be seen ------------------------------------------------------------

@@ -74,23 +74,6 @@ def test_closed_form_box_overlap_agrees_with_the_corner_test() -> None:
     assert 0.2 < np.mean(outcomes) < 0.8
 
 
-def test_stop_at_rest_agrees_with_the_belief_twin() -> None:
-    """model.stop_at_rest (one car in place) against belief.stop_at_rest (all cars at once), on
-    random linear steps of which about half reverse."""
-    rng = np.random.default_rng(3)
-    n, dt = 400, 0.25
-    headings = rng.uniform(-math.pi, math.pi, n)
-    before = rng.normal(0.0, 3.0, (n, 6))
-    after = before + rng.normal(0.0, 2.0, (n, 6))
-    expected = imm.stop_at_rest(after[:, None, :], before[:, None, :], headings, dt)[:, 0]
-    got = after.copy()
-    for i in range(n):
-        pm.stop_at_rest(got[i], before[i], headings[i], dt)
-    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
-    changed = np.any(got != after, axis=1).mean()
-    assert 0.2 < changed < 0.8
-
-
 def test_time_to_line_agrees_with_the_ttc_policy(one_car_model: pm.Model) -> None:
     """model.min_time_to_line without clearance margins (car length and ego width 0) is the TTC
     policy's time_to_line, minimised over the cars."""
@@ -142,13 +125,13 @@ def test_body_table_agrees_with_the_path(left: EgoPath) -> None:
 
 
 def dense_noise_factors(config: EpisodeConfig, headings: np.ndarray) -> np.ndarray:
-    """(n, 2, 6, 6) per car and model: kron(T, I3) L, L L^T = the belief's Q, T = R diag(1,
-    lateral_noise) R^T (how model.py drew the noise before its low-rank draw)."""
+    """(n, 2, 6, 6) per car and model: kron(T, I3) L, L L^T = the belief's Q, T = R diag(1, 0) R^T
+    (how model.py drew the noise before its low-rank draw)."""
     _, q_cv, _, q_ca = imm.transition_matrices(config.planner.period, config.belief)
     out = np.empty((headings.shape[0], 2, 6, 6))
     for i, h in enumerate(headings):
         rotation = np.array([[math.cos(h), -math.sin(h)], [math.sin(h), math.cos(h)]])
-        t6 = np.kron(rotation @ np.diag([1.0, config.planner.lateral_noise]) @ rotation.T, np.eye(3))
+        t6 = np.kron(rotation @ np.diag([1.0, 0.0]) @ rotation.T, np.eye(3))
         for m, q in enumerate((q_cv, q_ca)):
             out[i, m] = t6 @ pm.psd_factor(q)
     return out
@@ -167,13 +150,11 @@ def one_step_samples(model: pm.Model, state: np.ndarray, car_model: int, count: 
     return out
 
 
-@pytest.mark.parametrize("lateral_noise", [0.0, 0.5])
-def test_one_step_of_an_imagined_car_has_the_belief_models_mean_and_covariance(lateral_noise: float) -> None:
+def test_one_step_of_an_imagined_car_has_the_belief_models_mean_and_covariance() -> None:
     """step_cars (low-rank draws, per-axis kinematics) from a fixed state, no switching: mean F x
     and covariance T Q T^T, for a CV and a CA car on a diagonal heading."""
     config = EpisodeConfig(policy="pomcp")
-    config = replace(config, belief=replace(config.belief, p_stay=1.0),
-                     planner=replace(config.planner, lateral_noise=lateral_noise))
+    config = replace(config, belief=replace(config.belief, p_stay=1.0))
     heading = 0.7
     track = replace(car_track("c", -20.0, "east", 10.0), heading=heading)
     belief = Belief(0.0, ego_at(turn_path("right")), (track,))
@@ -247,7 +228,7 @@ def quads_overlap_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def twin_returns(belief: Belief, path: EgoPath, config: EpisodeConfig, count: int, seed: int) -> np.ndarray:
     """Returns of `count` TTC-rule rollouts of the planner's model (docs/planner.md) from fresh
     belief samples, in numpy and as the model was first drawn: six normals per car and step
-    through the dense noise factor. Without `planner.yielding` (not twinned here)."""
+    through the dense noise factor."""
     gen = np.random.default_rng(seed)
     p, reward, ego = config.planner, config.reward, belief.ego
     dt, v_max = p.period, config.world.ego_max_speed
@@ -264,7 +245,7 @@ def twin_returns(belief: Belief, path: EgoPath, config: EpisodeConfig, count: in
     models = np.where(gen.random((count, n)) < np.array([t.mu[0] for t in tracks]), pm.CV, pm.CA)
     accel, cost = np.asarray(config.actions, float), pm.action_costs(config)
     accelerate, hold, brake, strong = pm.rollout_action_indices(config.actions)
-    s_goal = path.s_exit if p.crossing_at == "exit" else path.s_goal
+    s_goal = path.s_exit
     s, v = np.full(count, ego.s), np.full(count, ego.speed)
     total, weight, alive = np.zeros(count), np.ones(count), np.ones(count, dtype=bool)
     for _ in range(p.depth):
@@ -282,11 +263,8 @@ def twin_returns(belief: Belief, path: EgoPath, config: EpisodeConfig, count: in
         s, v = ego_steps(s, v, accel[a], dt, v_max)
         switch = gen.random((count, n)) >= stay[models]
         models = np.where(switch, 1 - models, models)
-        before = cars
         cars = (np.einsum("knrc,knc->knr", transition[models], cars)
                 + np.einsum("knrc,knc->knr", noise[np.arange(n), models], gen.standard_normal((count, n, 6))))
-        if config.belief.no_reversing:
-            cars = imm.stop_at_rest(cars.transpose(1, 0, 2), before.transpose(1, 0, 2), headings, dt).transpose(1, 0, 2)
         bx, by, _ = path_points(path, s - ego.length)
         fx, fy, _ = path_points(path, s)
         chord = np.hypot(fx - bx, fy - by)
@@ -322,10 +300,7 @@ def left_belief(path: EgoPath) -> Belief:
 ROLLOUT_CASES = {  # name: (turn, belief maker, config changes, shares of rollouts that collide / cross at least)
     "bench": ("right", lambda path, config: six_track_belief(path, config), {}, (0.0, 0.0)),
     "merge": ("right", lambda path, config: merge_belief(path, 3.0, 4.0), {}, (0.3, 0.3)),
-    "merge, lateral 0.5": ("right", lambda path, config: merge_belief(path, 3.0, 4.0), {"lateral_noise": 0.5},
-                           (0.3, 0.3)),
-    "braking inside, no reversing": ("right", lambda path, config: merge_belief(path, 2.0, 3.0),
-                                     {"no_reversing": True}, (0.02, 0.0)),
+    "braking inside": ("right", lambda path, config: merge_belief(path, 2.0, 3.0), {}, (0.02, 0.0)),
     "left turn": ("left", lambda path, config: left_belief(path), {}, (0.1, 0.5)),
 }
 
@@ -336,8 +311,6 @@ def test_rollout_mean_return_matches_the_dense_six_normal_model(case: str) -> No
     return of twin_returns within statistical error, on fixed beliefs that collide, cross and brake."""
     turn, make_belief, changes, (collide, cross) = ROLLOUT_CASES[case]
     config = EpisodeConfig(policy="pomcp", scenario=turn)
-    config = replace(config, planner=replace(config.planner, lateral_noise=changes.get("lateral_noise", 0.0)),
-                     belief=replace(config.belief, no_reversing=changes.get("no_reversing", False)))
     path = turn_path(turn)
     belief = make_belief(path, config)
     count = 20_000

@@ -12,7 +12,6 @@ from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
 from intersect.kinematics import boxes_overlap
 from intersect.planner import model as pm
-from intersect.planner.rng import as_state, seeded
 from intersect.planner.synthetic import car_track, ego_at, six_track_belief, turn_path
 from intersect.policies.pomcp import PomcpPolicy, plan, search_tree
 from intersect.state import Belief, Observation
@@ -59,10 +58,10 @@ def nominal_collides(path: EgoPath, belief: Belief, accels: list[float], config:
 
 
 def test_car_about_to_cross_makes_the_planner_brake(config: EpisodeConfig, right: EgoPath) -> None:
-    """Brakes in (almost) every seed at the paper's settings; in every seed without lateral noise.
+    """Brakes in (almost) every seed at the paper's settings, and in each of the first six.
 
-    Not every seed at the defaults: with c = 20 against a -2000 penalty the root turns greedy after
-    one sample per action (see docs/planner.md), so one unlucky first sample can decide.
+    Not every seed: with c = 20 against a -2000 penalty the root turns greedy after one sample per
+    action (see docs/planner.md), so one unlucky first sample can decide.
     """
     belief = crossing_car_belief(right, config)
     # premise: accelerating even once is a collision on the nominal motion; braking hard now is not
@@ -70,9 +69,7 @@ def test_car_about_to_cross_makes_the_planner_brake(config: EpisodeConfig, right
     assert not nominal_collides(right, belief, [-4.0] * 15, config)
     decisions = [plan(belief, right, config, seed) for seed in range(12)]
     assert sum(d.accel < 0.0 for d in decisions) >= 10, [d.info for d in decisions]
-    in_lane = replace(config, planner=replace(config.planner, lateral_noise=0.0))
-    for seed in range(6):
-        decision = plan(belief, right, in_lane, seed)
+    for decision in decisions[:6]:
         assert decision.accel < 0.0, decision.info  # moving towards the conflict: brake, not hold
 
 
@@ -111,15 +108,14 @@ def test_more_queries_do_not_make_the_chosen_action_worse(config: EpisodeConfig,
 
     Regret is measured against reference Q values from large trees (20000 queries, 4 seeds). The
     visit-weighted root value is NOT monotone in queries (more queries explore more bad subtrees),
-    so the test is on action optimality. The problem: the crossing car, cars kept in lane.
+    so the test is on action optimality. The problem: the crossing car.
     """
-    in_lane = replace(config, planner=replace(config.planner, lateral_noise=0.0))
-    belief = crossing_car_belief(right, in_lane)
-    reference = np.mean([search_tree(belief, right, in_lane, seed=1000 + i, queries=20000).root_q
+    belief = crossing_car_belief(right, config)
+    reference = np.mean([search_tree(belief, right, config, seed=1000 + i, queries=20000).root_q
                          for i in range(4)], axis=0)
 
     def regret(queries: int) -> float:
-        trees = [search_tree(belief, right, in_lane, seed=s, queries=queries) for s in range(10)]
+        trees = [search_tree(belief, right, config, seed=s, queries=queries) for s in range(10)]
         return float(np.mean([reference.max() - reference[t.best_action()] for t in trees]))
 
     assert regret(2000) <= regret(20)
@@ -161,9 +157,9 @@ def test_ego_kinematics_clamp_speed(config: EpisodeConfig) -> None:
 
 
 def test_planner_noise_is_the_belief_noise_scaled_across_the_heading(config: EpisodeConfig) -> None:
-    """step_cars draws u (x) L z + lateral n (x) L z' (u the heading, n its normal, L the per-axis
-    factor): covariance kron(u u^T + lateral^2 n n^T, L L^T), which is the belief's Q with its
-    across-heading part scaled, T Q T^T for T = R diag(1, lateral) R^T; with lateral 1 it is Q."""
+    """The per-axis factors L give the belief's Q scaled across the heading: u (x) L z + lateral
+    n (x) L z' (u the heading, n its normal) has covariance kron(u u^T + lateral^2 n n^T, L L^T),
+    T Q T^T for T = R diag(1, lateral) R^T; step_cars draws lateral 0, and with lateral 1 it is Q."""
     from intersect.belief import transition_matrices
 
     _, q_cv, _, q_ca = transition_matrices(config.planner.period, config.belief)
@@ -180,78 +176,3 @@ def test_planner_noise_is_the_belief_noise_scaled_across_the_heading(config: Epi
                 np.testing.assert_allclose(drawn, t6 @ q @ t6.T, rtol=0.0, atol=1e-15)
                 if lateral == 1.0:
                     np.testing.assert_allclose(drawn, q, rtol=0.0, atol=1e-15)
-
-
-def test_junction_commit_forbids_braking_inside_the_junction_only(config: EpisodeConfig) -> None:
-    """Beyond the paper (`planner.junction_commit`): a moving ego inside the junction does not brake;
-    at the stop line, or with the flag off, the same planner brakes for the same car."""
-    from intersect.policies.pomcp import allowed_actions, in_junction
-
-    left = turn_path("left")
-    left_config = replace(config, scenario="left")
-    commit = replace(left_config, planner=replace(left_config.planner, junction_commit=True))
-    car = car_track("w", 10.0, "west", 10.0, mu_cv=0.9)  # a westbound car ~1 s from the ego's path
-    inside = Belief(0.0, ego_at(left, 4.0, 3.0, 4.5, 1.8), (car,))
-    assert in_junction(inside, left)
-    free = [plan(inside, left, left_config, seed) for seed in range(6)]
-    assert all(d.accel < 0 for d in free), [d.info for d in free]  # premise: it would brake here
-    committed = [plan(inside, left, commit, seed) for seed in range(6)]
-    assert all(d.accel >= 0 for d in committed), [d.info for d in committed]
-    assert all(d.info["allowed"] == [False, False, True, True] for d in committed)
-    for d, f in zip(committed, free, strict=True):  # the same search: only the choice differs
-        assert d.info["q"] == f.info["q"] and d.info["n"] == f.info["n"]
-    stopped = Belief(0.0, ego_at(left, 4.0, 0.0, 4.5, 1.8), (car,))
-    at_line = Belief(0.0, ego_at(left, -2.0, 3.0, 4.5, 1.8), (car,))
-    assert allowed_actions(stopped, left, commit) is None and allowed_actions(at_line, left, commit) is None
-    assert allowed_actions(inside, left, left_config) is None
-
-
-def braking_car_world(no_reversing: bool) -> tuple[pm.Model, pm.RootBelief]:
-    """An eastbound car at 10 m/s braking at 4 m/s^2 (CA), far from a stopped ego on the right turn."""
-    right = turn_path("right")
-    config = EpisodeConfig(policy="pomcp")
-    config = replace(config, belief=replace(config.belief, no_reversing=no_reversing, p_stay=1.0))
-    car = car_track("b", -40.0, "east", 10.0, mu_cv=0.0, accel=-4.0, accel_sigma=0.1, speed_sigma=0.1)
-    belief = Belief(0.0, ego_at(right, 0.0, 0.0, 4.5, 1.8), (car,))
-    return pm.model_of(belief, right, config), pm.root_belief_of(belief)
-
-
-def imagined_car_paths(world: tuple[pm.Model, pm.RootBelief], samples: int, steps: int = 15,
-                       seed: int = 7) -> np.ndarray:
-    """(samples, steps + 1, 6) states of the one imagined car, the ego holding at the stop line."""
-    model, root = world
-    hold = int(np.flatnonzero(model.actions[:, pm.ACCEL] == 0.0)[0])
-    out = np.empty((samples, steps + 1, 6))
-    rng = seeded(seed)
-    for k in range(samples):
-        cars, models = root.track_mean.copy(), np.array([pm.CA])
-        scratch = pm.work_space(1)
-        out[k, 0] = cars[0]
-        pose = pm.ego_pose(model.path, root.ego_s, model.ego_length)
-        for step in range(steps):
-            pose, _, _, _, rng = pm.step_world(model, cars, models, pose, root.ego_v, hold, scratch, as_state(rng))
-            out[k, step + 1] = cars[0]
-    return out
-
-
-def test_no_reversing_stops_imagined_braking_cars_at_rest() -> None:
-    """Beyond the paper (`belief.no_reversing`): the linear CA car brakes through zero speed and drives
-    backwards; with the flag it comes to rest near where braking from 10 m/s at 4 m/s^2 ends (12.5 m)."""
-    linear = imagined_car_paths(braking_car_world(False), 40)
-    assert (linear[:, -1, 1] < -1.0).mean() > 0.9  # premise: 3.75 s on, the paper's model reverses
-    stopping = imagined_car_paths(braking_car_world(True), 40)
-    assert (stopping[:, :, 1] >= -1e-12).all()  # never a negative speed along +x
-    assert np.diff(stopping[:, :, 0], axis=1).min() > -0.02  # no step backwards beyond the process noise
-    rest = stopping[:, -1, 0]  # spread by the sampled initial state and the CA model's jerk noise
-    assert abs(rest.mean() - (-40.0 + 12.5)) < 0.75 and np.abs(rest - (-40.0 + 12.5)).max() < 3.0
-
-
-def test_stop_at_rest_places_the_car_where_it_stopped() -> None:
-    before = np.array([0.0, 1.0, -8.0, 2.0, 0.0, 0.0])
-    after = before.copy()
-    after[0], after[1] = 0.0, -1.0  # the linear step's result: v 1 -> -1 over 0.25 s
-    pm.stop_at_rest(after, before, 0.0, 0.25)
-    np.testing.assert_allclose(after, [0.0625, 0.0, 0.0, 2.0, 0.0, 0.0])  # v0 t_stop / 2, at rest
-    moving = before.copy()
-    pm.stop_at_rest(moving, before, 0.0, 0.25)  # a car still going forwards is left alone
-    np.testing.assert_allclose(moving, before)

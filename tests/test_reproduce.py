@@ -83,6 +83,32 @@ def test_a_damaged_recording_is_one_line_exit_2(recorded: tuple[Path, MemoryReco
     assert bad.exit_code == 2 and "unknown config key" in bad.stderr
 
 
+def test_a_recording_of_a_retired_variant_is_refused_by_name_and_one_of_retired_defaults_reproduces(
+        recorded: tuple[Path, MemoryRecorder], tmp_path: Path) -> None:
+    """A recording whose config switched on a variant since removed (intersect.config.RETIRED) is
+    not re-run as something else: one line naming the variant, exit 2. The same recording with the
+    retired keys at today's behaviour, and with an occlusion pair written as the two keys it once
+    was (intersect.config.JOINED), reproduces step for step."""
+    from tests.mcap_edit import rewrite_mcap
+
+    path, _ = recorded
+    config = read_episode(path).config
+    retired = tmp_path / "retired.mcap"
+    config["planner"].update({"yielding": True, "yield_min_gap": 2.5, "lateral_noise": 0.0})
+    rewrite_mcap(path, retired, header={"config": json.dumps(config)})
+    result = runner.invoke(app, ["reproduce", str(retired)])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and "Traceback" not in result.output, result.output
+    assert "it used planner.yielding=true, a variant that is retired" in lines[0] and "lateral_noise" not in lines[0]
+    kept = tmp_path / "kept.mcap"
+    config["planner"]["yielding"] = False
+    config["belief"]["no_reversing"] = False
+    config["occlusion"] = {"building_width_min": 5.0, "building_width_max": 20.0}
+    rewrite_mcap(path, kept, header={"config": json.dumps(config)})
+    result = runner.invoke(app, ["reproduce", str(kept), "--format", "json"])
+    assert result.exit_code == 0 and json.loads(result.stdout)["identical"], result.output
+
+
 def test_a_run_directory_is_audited_on_a_sample_of_its_episodes(tmp_path: Path) -> None:
     from recordings.runner.reproduce import sample_episodes
 

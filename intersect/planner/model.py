@@ -11,8 +11,8 @@ What must be fast is written for speed (docs/planner.md, "Speed"): the whole sim
 one loop in `simulate`, not helpers handed arrays per step (numba counted references at each such
 call, which cost more than the step); the random numbers are the planner's own (intersect.planner.
 rng, a value-typed xoshiro256++ state with ziggurat normals: numba's np.random cost ~28 ns a
-normal); each car's noise is drawn at its rank (2 normals per CV car and step, 3 per CA car, at
-lateral_noise = 0) rather than six through a full factor; the ego's pose is computed once per
+normal); each car's noise is drawn at its rank (2 normals per CV car and step, 3 per CA car)
+rather than six through a full factor; the ego's pose is computed once per
 position and reused while it stands still.
 
 State of one sampled world (a "particle"):
@@ -26,7 +26,7 @@ One step of dt seconds under action `a`:
   speed reaches a bound, so the ego never rolls backwards);
 * each car first switches model by the matrix p (row = current model), then moves by the new
   model's linear Gaussian dynamics x' = F x + w, w ~ N(0, T Q T^T) (Q the belief's noise, T its
-  across-heading scaling by planner.lateral_noise; see step_cars);
+  projection on the car's heading; see step_cars);
 * reward: the action's cost, plus the collision penalty (terminal) if the ego's rectangle overlaps
   any car's, else the crossing reward (terminal) once the ego's front reaches s_goal.
 """
@@ -49,10 +49,6 @@ CV, CA = 0, 1
 STATE_SIZE = 6
 X, VX, AX, Y, VY, AY = range(6)
 
-# TTC rollout rule constants (see ttc_rollout_action).
-YIELD_LOOKAHEAD = 10.0  # m beyond its stopping distance at which a driver starts to yield to the ego
-YIELD_CREEP = 1e-3  # m/s^2: a yielding driver that need not brake yet holds its speed, without noise
-
 PATH_S, PATH_X, PATH_Y, PATH_HEADING = range(4)  # columns of Model.path
 ACCEL, COST = 0, 1  # columns of Model.actions
 # columns of Model.car_table: the track's heading, length and width, the heading's cos and sin, and
@@ -66,7 +62,6 @@ class Model(NamedTuple):
     path: np.ndarray  # (points, 4): the ego's path by arc length (heading unwrapped)
     actions: np.ndarray  # (n_actions, 2): acceleration m/s^2, cost
     axis_noise: np.ndarray  # (2, 3, 3) CV, CA: lower-triangular L with L L^T = one axis's process noise
-    lateral_noise: float  # planner.lateral_noise: the noise across a car's heading, as a share of along
     car_table: np.ndarray  # (n, 6): each car's heading, length, width, cos, sin, reach (CAR_*)
     stay_cv: float  # p[CV, CV], the chance a CV car stays CV over one step
     stay_ca: float  # p[CA, CA]
@@ -88,10 +83,6 @@ class Model(NamedTuple):
     ttc_threshold: float
     sigma_p: float
     sigma_v: float
-    yielding: bool  # imagined drivers brake for the ego in their lane (yield_decel)
-    yield_gap: float
-    yield_decel: float
-    no_reversing: bool  # imagined cars stop at rest instead of reversing (stop_at_rest)
 
 
 class RootBelief(NamedTuple):
@@ -191,76 +182,6 @@ def step_ego(s: float, v: float, accel: float, dt: float, v_max: float) -> tuple
     return s + v * dt + 0.5 * accel * dt * dt, v_next
 
 
-@njit(cache=True)
-def work_space(n_cars: int) -> np.ndarray:
-    """The scratch array step_world needs: a row per car for yielding and no_reversing."""
-    return np.empty((n_cars, STATE_SIZE + 1))
-
-
-@njit(cache=True, inline="always")
-def yield_decel(model: Model, cars: np.ndarray, i: int, ego: EgoPose) -> float:
-    """Deceleration (>= 0) the driver of car i applies for the ego's rectangle (at `ego`) standing
-    in its lane ahead, or 0.
-
-    The interaction the paper's independent CV/CA cars lack (`model.yielding` enables it): a car
-    whose forward corridor holds the ego's rectangle brakes to stop `yield_gap` short of it, as
-    SUMO's drivers do for a car on the junction, but never harder than `yield_decel`, so a car too
-    close to stop still collides.
-    """
-    table = model.car_table
-    length, width, c, s = table[i, CAR_LENGTH], table[i, CAR_WIDTH], table[i, CAR_COS], table[i, CAR_SIN]
-    ego_length, ego_width, max_decel = model.ego_length, model.ego_width, model.yield_decel
-    dx, dy = ego.x - cars[i, X], ego.y - cars[i, Y]
-    along = c * dx + s * dy
-    lateral = -s * dx + c * dy
-    cos_rel, sin_rel = abs(ego.cos * c + ego.sin * s), abs(ego.sin * c - ego.cos * s)  # of ego minus car heading
-    half_along = 0.5 * ego_length * cos_rel + 0.5 * ego_width * sin_rel
-    half_across = 0.5 * ego_length * sin_rel + 0.5 * ego_width * cos_rel
-    if along <= 0.0 or abs(lateral) > half_across + 0.5 * width:
-        return 0.0
-    gap = along - half_along - 0.5 * length - model.yield_gap
-    v = max(c * cars[i, VX] + s * cars[i, VY], 0.0)
-    if gap > YIELD_LOOKAHEAD + v * v / (2.0 * max_decel):
-        return 0.0
-    if gap <= 0.05:
-        return max_decel  # at (or inside) the minimum gap: stop, or stay stopped
-    return min(max(v * v / (2.0 * gap), YIELD_CREEP), max_decel)
-
-
-@njit(cache=True, inline="always")
-def brake_along_heading(car: np.ndarray, heading: float, decel: float, dt: float) -> None:
-    """Deterministic braking at `decel` along the heading for dt (stops, never reverses)."""
-    c, s = math.cos(heading), math.sin(heading)
-    v = max(c * car[VX] + s * car[VY], 0.0)
-    t_stop = v / decel
-    if t_stop < dt:
-        advance, v_next = 0.5 * v * t_stop, 0.0
-    else:
-        advance, v_next = v * dt - 0.5 * decel * dt * dt, v - decel * dt
-    car[X] += advance * c
-    car[Y] += advance * s
-    car[VX], car[VY] = v_next * c, v_next * s
-    car[AX], car[AY] = -decel * c, -decel * s
-
-
-@njit(cache=True, inline="always")
-def stop_at_rest(car: np.ndarray, before: np.ndarray, heading: float, dt: float) -> None:
-    """A car whose speed along its heading went negative in this step stopped within it instead:
-    placed where it came to rest (its along-heading speed falling linearly over the step), with no
-    speed or acceleration. The linear CV/CA step would have it drive backwards, which drivers on
-    a road do not do (beyond the paper: `belief.no_reversing`)."""
-    c, s = math.cos(heading), math.sin(heading)
-    v1 = c * car[VX] + s * car[VY]
-    if v1 >= 0.0:
-        return
-    v0 = max(c * before[VX] + s * before[VY], 0.0)
-    lateral = -s * (car[X] - before[X]) + c * (car[Y] - before[Y])
-    advance = 0.5 * v0 * v0 * dt / (v0 - v1)  # v0 * t_stop / 2 with t_stop = dt v0 / (v0 - v1)
-    car[X] = before[X] + advance * c - lateral * s
-    car[Y] = before[Y] + advance * s + lateral * c
-    car[VX] = car[VY] = car[AX] = car[AY] = 0.0
-
-
 @njit(cache=True, inline="always")
 def axis_noise_draw(factor: tuple[float, float, float, float, float, float], rank: int,
                     rng: RngState) -> tuple[float, float, float, RngState]:
@@ -287,12 +208,13 @@ def step_cars(model: Model, cars: np.ndarray, models: np.ndarray, rng: RngState)
     """Switch each car's model by p, then move it by the model: x' = F x + w, w ~ N(0, T Q T^T).
 
     F and Q act on each axis alone (intersect.belief.transition_matrices: Q = kron(I2, Q_axis)),
-    and T = R(h) diag(1, lateral_noise) R(h)^T, so T Q T^T = kron(u u^T + lateral_noise^2 n n^T,
-    Q_axis) with u the car's heading and n its normal: the noise is u (x) L z + lateral_noise
-    n (x) L z' (L from axis_noise_factors). At lateral_noise = 0 that is the same Gaussian as six
-    normals through a full 6x6 factor, drawn from 2 (CV) or 3 (CA).
+    and T = R(h) diag(1, 0) R(h)^T, so T Q T^T = kron(u u^T, Q_axis) with u the car's heading: the
+    paper's car state moves along its known heading, so its noise is along-track only, u (x) L z
+    (L from axis_noise_factors), the same Gaussian as six normals through a full 6x6 factor, drawn
+    from 2 (CV) or 3 (CA). (Isotropic noise spread imagined CA cars ~5 m sideways in 2 s, onto an
+    ego standing at the stop line: docs/planner.md.)
     """
-    car_table, dt, lateral = model.car_table, model.dt, model.lateral_noise
+    car_table, dt = model.car_table, model.dt
     factor_cv, factor_ca = lower_entries(model.axis_noise, CV), lower_entries(model.axis_noise, CA)
     for i in range(cars.shape[0]):
         m = models[i]
@@ -304,10 +226,6 @@ def step_cars(model: Model, cars: np.ndarray, models: np.ndarray, rng: RngState)
         c, s = car_table[i, CAR_COS], car_table[i, CAR_SIN]
         p, v, a, rng = axis_noise_draw(factor, rank, rng)
         dx, dvx, dax, dy, dvy, day = c * p, c * v, c * a, s * p, s * v, s * a
-        if lateral > 0.0:  # across the heading, scaled
-            p, v, a, rng = axis_noise_draw(factor, rank, rng)
-            dx, dvx, dax = dx - lateral * s * p, dvx - lateral * s * v, dax - lateral * s * a
-            dy, dvy, day = dy + lateral * c * p, dvy + lateral * c * v, day + lateral * c * a
         if m == CV:  # the CV rows of F: position += dt velocity, acceleration zero
             cars[i, X] += dt * cars[i, VX] + dx
             cars[i, VX] += dvx
@@ -511,7 +429,6 @@ def model_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Model:
         path=np.ascontiguousarray(np.column_stack([path.s, path.x, path.y, np.unwrap(path.heading)]), dtype=np.float64),
         actions=np.ascontiguousarray(np.column_stack([np.asarray(config.actions, float), action_costs(config)])),
         axis_noise=axis_noise_factors(np.stack([q_cv, q_ca])),
-        lateral_noise=float(planner.lateral_noise),
         car_table=car_table_of(np.array([[t.heading, t.length, t.width] for t in belief.tracks])),
         stay_cv=float(switching[CV, CV]),
         stay_ca=float(switching[CA, CA]),
@@ -523,17 +440,13 @@ def model_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Model:
         ego_reach=0.5 * math.hypot(belief.ego.length, belief.ego.width),
         s_entry=float(path.s_entry),
         s_exit=float(path.s_exit),
-        s_goal=float(path.s_goal if planner.crossing_at == "goal" else path.s_exit),
+        s_goal=float(path.s_exit),  # the crossing reward is paid at the junction's exit (docs/planner.md)
         collision=float(reward.collision),
         crossing=float(reward.crossing),
         discount=float(planner.discount),
         ttc_threshold=float(config.ttc.threshold),
         sigma_p=float(config.sensor.sigma_p),
         sigma_v=float(config.sensor.sigma_v),
-        yielding=bool(planner.yielding),
-        yield_gap=float(planner.yield_min_gap),
-        yield_decel=float(planner.yield_max_decel),
-        no_reversing=bool(config.belief.no_reversing),
     )
 
 
@@ -565,48 +478,29 @@ TTC_RULE = -1  # simulate's `action` when every step follows the rollout policy
 
 @njit(cache=True)
 def simulate(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, steps: int,
-             action: int, scratch: np.ndarray, rng: RngState) -> tuple[EgoPose, float, float, bool, RngState]:
+             action: int, rng: RngState) -> tuple[EgoPose, float, float, bool, RngState]:
     """Advance the sampled world up to `steps` steps (cars and their models in place), the ego from
     `pose` (`ego_pose` at its s) at speed ego_v: the first step under `action`, or under the TTC
     rule (ttc_rollout_action) like every later step when action is TTC_RULE.
 
-    Each step: drivers that yield decide (from where the ego is at the step's start: a reaction
-    time of one step), the ego moves by Eq. (1), the cars by step_cars, then the rewards: the
+    Each step: the ego moves by Eq. (1), the cars by step_cars, then the rewards: the
     action's cost, plus the collision penalty if the ego's rectangle overlaps a car's (tested
     before crossing: a step that does both is a collision), else the crossing reward once its front
     reaches s_goal; either ends the episode.
 
-    scratch: work_space(cars); rng: the generator's state (intersect.planner.rng). Returns (the
+    rng: the generator's state (intersect.planner.rng). Returns (the
     ego's pose after the last step, its speed, the discounted return with the first step's reward
     undiscounted, terminal, the generator's state). The whole step is written out in this one loop,
     not handed to a helper per step: numba counted references to every array of the model at each
     such call, which cost more than the step's arithmetic (docs/planner.md, "Speed").
     """
-    path, actions, car_table = model.path, model.actions, model.car_table
+    path, actions = model.path, model.actions
     dt, length, discount = model.dt, model.ego_length, model.discount
     total, weight, terminal = 0.0, 1.0, False
     for step in range(steps):
         a = action if step == 0 and action != TTC_RULE else ttc_rollout_action(model, cars, pose, ego_v)
-        # scratch row i holds car i's state before the step (columns 0-5) and its braking (6).
-        if model.yielding or model.no_reversing:
-            for i in range(cars.shape[0]):  # element by element: a slice assignment would allocate
-                for r in range(STATE_SIZE):
-                    scratch[i, r] = cars[i, r]
-                scratch[i, STATE_SIZE] = 0.0
-        if model.yielding:
-            for i in range(cars.shape[0]):
-                scratch[i, STATE_SIZE] = yield_decel(model, cars, i, pose)
         s, ego_v = step_ego(pose.s, ego_v, actions[a, ACCEL], dt, model.v_max)
         rng = step_cars(model, cars, models, rng)
-        if model.no_reversing:
-            for i in range(cars.shape[0]):
-                stop_at_rest(cars[i], scratch[i], car_table[i, CAR_HEADING], dt)
-        if model.yielding:
-            for i in range(cars.shape[0]):
-                if scratch[i, STATE_SIZE] > 0.0:
-                    for r in range(STATE_SIZE):
-                        cars[i, r] = scratch[i, r]
-                    brake_along_heading(cars[i], car_table[i, CAR_HEADING], scratch[i, STATE_SIZE], dt)
         reward = actions[a, COST]
         if s != pose.s:
             pose = ego_pose(path, s, length)
@@ -625,20 +519,20 @@ def simulate(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, 
 
 @njit(cache=True)
 def step_world(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, action: int,
-               scratch: np.ndarray, rng: RngState) -> tuple[EgoPose, float, float, bool, RngState]:
+               rng: RngState) -> tuple[EgoPose, float, float, bool, RngState]:
     """One step of the world under `action`: simulate's (pose, speed, reward, terminal, rng)."""
-    return simulate(model, cars, models, pose, ego_v, 1, action, scratch, rng)
+    return simulate(model, cars, models, pose, ego_v, 1, action, rng)
 
 
 @njit(cache=True)
 def rollout(model: Model, cars: np.ndarray, models: np.ndarray, pose: EgoPose, ego_v: float, steps: int,
-            scratch: np.ndarray, rng: RngState) -> tuple[float, RngState]:
+            rng: RngState) -> tuple[float, RngState]:
     """Discounted return of `steps` steps of the TTC rule from this state (cars changed in place),
     and the generator's state after them.
 
     The first step's reward is undiscounted; the caller discounts the whole rollout once.
     """
-    _, _, total, _, rng = simulate(model, cars, models, pose, ego_v, steps, TTC_RULE, scratch, rng)
+    _, _, total, _, rng = simulate(model, cars, models, pose, ego_v, steps, TTC_RULE, rng)
     return total, rng
 
 
@@ -652,11 +546,10 @@ def bare_rollouts(model: Model, root: RootBelief, count: int, steps: int, seed: 
     n = root.track_mean.shape[0]
     cars = np.empty((n, STATE_SIZE))
     models = np.empty(n, dtype=np.int64)
-    scratch = work_space(n)
     start = ego_pose(model.path, root.ego_s, model.ego_length)
     total = 0.0
     for _ in range(count):
         rng = sample_initial_state(root, cars, models, rng)
-        value, rng = rollout(model, cars, models, start, root.ego_v, steps, scratch, rng)
+        value, rng = rollout(model, cars, models, start, root.ego_v, steps, rng)
         total += value
     return total / max(count, 1)

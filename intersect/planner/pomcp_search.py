@@ -56,7 +56,6 @@ from intersect.planner.model import (
     rollout,
     sample_initial_state,
     simulate,
-    work_space,
 )
 from intersect.planner.rng import RngState, seeded, uniform
 
@@ -203,7 +202,6 @@ def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
 
     cars = np.empty((n_cars, STATE_SIZE))
     models = np.empty(n_cars, dtype=np.int64)
-    scratch = work_space(n_cars)
     path_nodes = np.empty(depth + 1, dtype=np.int64)
     path_actions = np.empty(depth + 1, dtype=np.int64)
     path_rewards = np.empty(depth + 1)
@@ -225,13 +223,13 @@ def search(model: Model, root: RootBelief, budget: Budget) -> Tree:
             if tree.action_children[ha] <= budget.obs_k * tree.action_visits[ha] ** budget.obs_alpha:
                 # widen: a new observation child from this state
                 pose = ego_pose(model.path, s, model.ego_length) if d > 0 else start
-                pose, v, reward, terminal, rng = simulate(model, cars, models, pose, v, 1, a, scratch, rng)
+                pose, v, reward, terminal, rng = simulate(model, cars, models, pose, v, 1, a, rng)
                 child = add_child(tree, ha, d + 1, pose.s, v, reward, terminal, cars, models)
                 rng = observe(model, cars, tree.node_observation[child], rng)
                 path_rewards[steps] = reward
                 steps += 1
                 if not terminal:
-                    leaf_value, rng = rollout(model, cars, models, pose, v, depth - (d + 1), scratch, rng)
+                    leaf_value, rng = rollout(model, cars, models, pose, v, depth - (d + 1), rng)
                 break
             child, rng = pick_child(tree, ha, rng)
             path_rewards[steps] = tree.node_reward[child]
@@ -271,13 +269,9 @@ class SearchTree:
     def root_n(self) -> np.ndarray:
         return self.n[0]
 
-    def best_action(self, allowed: np.ndarray | None = None) -> int:
-        """argmax Q over the root's tried actions (ties: the first, i.e. the strongest brake),
-        among the `allowed` ones when given (a boolean mask over the actions)."""
-        tried = self.root_n > 0
-        if allowed is not None and (tried & allowed).any():
-            tried = tried & allowed
-        q = np.where(tried, self.root_q, -np.inf)
+    def best_action(self) -> int:
+        """argmax Q over the root's tried actions (ties: the first, i.e. the strongest brake)."""
+        q = np.where(self.root_n > 0, self.root_q, -np.inf)
         return int(np.argmax(q))
 
     def root_value(self) -> float:

@@ -265,7 +265,7 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         ego_length=float(ego.length), ego_width=float(ego.width),
         ego_radius=0.5 * math.hypot(ego.length, ego.width),
         s_entry=float(path.s_entry), s_exit=float(path.s_exit),
-        s_cross=float(path.s_goal if config.planner.crossing_at == "goal" else path.s_exit),
+        s_cross=float(path.s_exit),
         collision=float(config.reward.collision), crossing=float(config.reward.crossing),
         discount=float(config.planner.discount), politeness=float(p.politeness),
         braking_cost=float(p.braking_cost),

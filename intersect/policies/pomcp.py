@@ -40,8 +40,7 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
     start = time.perf_counter()
     tree = search_tree(belief, path, config, seed)
     plan_ms = (time.perf_counter() - start) * 1e3
-    allowed = allowed_actions(belief, path, config)
-    best = tree.best_action(allowed)
+    best = tree.best_action()
     return Decision(accel=float(config.actions[best]), info={
         "q": [float(q) for q in tree.root_q],
         "n": [int(n) for n in tree.root_n],
@@ -50,23 +49,7 @@ def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int) -> Dec
         "plan_ms": plan_ms,
         "planner_seed": int(seed),
         "action_index": best,
-        **({} if allowed is None else {"allowed": [bool(a) for a in allowed]}),
     })
-
-
-def in_junction(belief: Belief, path: EgoPath) -> bool:
-    """The ego's front is past the junction's entry and its rear not yet past its exit."""
-    ego = belief.ego
-    return path.s_entry < ego.s and ego.s - ego.length < path.s_exit
-
-
-def allowed_actions(belief: Belief, path: EgoPath, config: EpisodeConfig) -> np.ndarray | None:
-    """Which root actions may be chosen (None: all). With `planner.junction_commit`, a moving ego
-    inside the junction may not brake."""
-    if not config.planner.junction_commit or not in_junction(belief, path) or belief.ego.speed <= 0.0:
-        return None
-    allowed = np.asarray(config.actions, float) >= 0.0
-    return allowed if allowed.any() else None
 
 
 class TreeSearchPolicy:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from intersect.config import with_overrides
+from intersect.config import retired_variants, with_overrides
 from intersect.episode import StepRecord, software_versions
 from intersect.policies.registry import PolicyError, settle
 from intersect.seeds import EpisodeSeeds
@@ -59,6 +59,10 @@ def reproduce(path: str | Path, overrides: dict[str, Any] | None = None, out: Pa
     with `out`, the re-run is recorded there too (`<episode id>.mcap`, and `.rrd` with `rrd`)."""
     history = read_history(path, topics=TOPICS)
     header = history.recording.header
+    retired = retired_variants(history.config_dict)
+    if retired:
+        raise RecordingError(f"{path} cannot be re-run: it used {', '.join(retired)}, a variant that is retired "
+                             "(its code is gone; its recordings still read in metrics, failures and episodes)")
     try:
         config = settle(with_overrides(history.config, overrides or {}))
     except PolicyError as err:
