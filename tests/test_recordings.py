@@ -426,7 +426,9 @@ def test_a_recording_with_a_retired_config_key_still_reads_for_metrics_and_failu
     config["pomcpow"]["braking_threshold"] = 0.4
     config["pomcpow"]["drivers"]["surprise_prob"] = 0.1
     config["planner"]["rollout"] = "ttc"
-    assert {"pomcpow.braking_threshold", "pomcpow.drivers.surprise_prob", "planner.rollout"} <= RETIRED
+    config["planner"]["yielding"], config["belief"]["no_reversing"] = True, True
+    assert {"pomcpow.braking_threshold", "pomcpow.drivers.surprise_prob", "planner.rollout", "planner.yielding",
+            "belief.no_reversing"} <= RETIRED.keys()
     (old / "manifest.json").write_text(json.dumps(manifest))
     for episode in sorted((old / "episodes").glob("*.mcap")):
         rewrite_mcap(episode, tmp_path / "edited.mcap", header={"config": json.dumps(config)})
@@ -441,5 +443,5 @@ def test_a_recording_with_a_retired_config_key_still_reads_for_metrics_and_failu
         assert result.exit_code == 0, (args, result.output)
     before, after = (runner.invoke(app, ["metrics", str(run), "--format", "json"]).stdout for run in (ttc_run, old))
     assert after == before and json.loads(after.splitlines()[0])["episodes"] == 3
-    with pytest.raises(ConfigError, match="unknown config key 'planner.rollout'"):
+    with pytest.raises(ConfigError, match="unknown config key 'belief.no_reversing'"):
         from_dict(config)
