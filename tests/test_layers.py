@@ -258,3 +258,26 @@ def test_the_install_finds_every_sub_package() -> None:
                for p in (ROOT / package).rglob("__init__.py")}
     assert {"recordings.format", "recordings.rerun", "recordings.runner"} <= on_disk
     assert on_disk <= set(find_packages(str(ROOT), include=include))
+
+
+MAX_LINES = 500  # a package file longer than this holds more than one concern: split it
+# Files being split in parallel, allowed over the bound until that split lands (then remove them).
+KNOWN_LONG = {"analysis/failures.py", "recordings/format/codec.py"}
+
+
+def long_files(root: Path, packages: Iterable[str], limit: int) -> dict[str, int]:
+    """Each .py file of the packages longer than `limit` lines, with its length."""
+    lengths = {path.relative_to(root).as_posix(): len(path.read_text().splitlines())
+               for path in modules(root, packages).values()}
+    return {name: n for name, n in lengths.items() if n > limit}
+
+
+def test_no_package_file_is_over_five_hundred_lines() -> None:
+    found = long_files(ROOT, PACKAGES, MAX_LINES)
+    assert set(found) - KNOWN_LONG == set(), {name: found[name] for name in set(found) - KNOWN_LONG}
+
+
+def test_the_length_check_finds_a_planted_long_file(tmp_path: Path) -> None:
+    root = _tree(tmp_path, {**CLEAN, "low/long.py": "VALUE = 1\n" * (MAX_LINES + 1),
+                            "high/edge.py": "VALUE = 1\n" * MAX_LINES})
+    assert long_files(root, ("low", "high"), MAX_LINES) == {"low/long.py": MAX_LINES + 1}

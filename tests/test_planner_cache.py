@@ -1,4 +1,4 @@
-"""numba's on-disk cache never runs an old model: after an edit to model.py, the planner's compiled
+"""numba's on-disk cache never runs an old model: after an edit to model/step.py, the planner's compiled
 search (pomcp_search.py, which inlines the model) is recompiled, wherever numba keeps its cache."""
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def test_an_edit_to_the_model_takes_effect_with_numba_cache_dir_set(tmp_path: Pa
     assert Path(package).is_relative_to(src)  # the copy ran, not the installed package
     compiled = list(cache.glob("planner_*/pomcp_search.*.nbi"))
     assert compiled, "numba cached the search under NUMBA_CACHE_DIR"
-    model = src / "intersect" / "planner" / "model.py"
+    model = src / "intersect" / "planner" / "model" / "step.py"
     text = model.read_text()
     assert text.count(STEP_REWARD) == 1  # the model's reward of every simulated step
     model.write_text(text.replace(STEP_REWARD, "        reward = actions[a, COST] + 10000.0\n"))

@@ -1,6 +1,6 @@
-"""No function in intersect/planner, compiled or not, nested or a method, takes more than ten
-parameters: the kernels read their many parameters from structs (model.Model, traffic.Scene,
-budget.Budget, the trees), not from long positional lists."""
+"""No function in intersect/planner (its sub-packages model/ and traffic/ included), compiled or not,
+nested or a method, takes more than ten parameters: the kernels read their many parameters from
+structs (model.Model, traffic.Scene, budget.Budget, the trees), not from long positional lists."""
 
 from __future__ import annotations
 
@@ -48,11 +48,12 @@ def defined_in(obj: object, module: types.ModuleType) -> Iterator[types.CodeType
 
 def planner_code() -> dict[str, types.CodeType]:
     found = {}
-    for info in pkgutil.iter_modules(intersect.planner.__path__):
-        module = importlib.import_module(f"intersect.planner.{info.name}")
+    for info in pkgutil.walk_packages(intersect.planner.__path__, "intersect.planner."):
+        module = importlib.import_module(info.name)
+        name = info.name.removeprefix("intersect.planner.")
         for obj in vars(module).values():
             for code in defined_in(obj, module):
-                found[f"{info.name}.{code.co_qualname}"] = code
+                found[f"{name}.{code.co_qualname}"] = code
     for code in defined_in(intersect.planner.numba_cache_dir, intersect.planner):
         found[f"__init__.{code.co_qualname}"] = code
     return found
@@ -61,8 +62,8 @@ def planner_code() -> dict[str, types.CodeType]:
 def test_no_planner_function_takes_more_than_ten_parameters() -> None:
     found = planner_code()
     # the search and its kernels are found (numba dispatchers, nested helpers and methods too)
-    assert {"pomcp_search.search", "pomcpow_search.search", "tree.ucb_best", "tree.back_up", "model.step_world",
-            "model.rollout", "traffic.step", "model.root_belief_of.<locals>.stacked",
-            "pomcp_search.SearchTree.best_action"} <= set(found)
+    assert {"pomcp_search.search", "pomcpow_search.search", "tree.ucb_best", "tree.back_up", "model.step.step_world",
+            "model.step.rollout", "traffic.drivers.step", "model.setup.root_belief_of.<locals>.stacked",
+            "traffic.scene.scene_of", "pomcp_search.SearchTree.best_action"} <= set(found)
     too_long = {name: parameters(code) for name, code in found.items() if parameters(code) > MAX_PARAMETERS}
     assert not too_long, too_long

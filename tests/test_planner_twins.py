@@ -126,7 +126,7 @@ def test_body_table_agrees_with_the_path(left: EgoPath) -> None:
 
 def dense_noise_factors(config: EpisodeConfig, headings: np.ndarray) -> np.ndarray:
     """(n, 2, 6, 6) per car and model: kron(T, I3) L, L L^T = the belief's Q, T = R diag(1, 0) R^T
-    (how model.py drew the noise before its low-rank draw)."""
+    (how the model drew the noise before its low-rank draw)."""
     _, q_cv, _, q_ca = imm.transition_matrices(config.planner.period, config.belief)
     out = np.empty((headings.shape[0], 2, 6, 6))
     for i, h in enumerate(headings):

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from intersect import kinematics
 from intersect.config import DriverModelConfig, EpisodeConfig, with_overrides
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD
@@ -226,7 +227,7 @@ def test_a_cruising_follower_keeps_its_gap_when_its_desired_speed_comes_from_equ
 
 
 def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:
-    """traffic.equilibrium_desired against IDM itself (traffic.idm_accel) on random followers."""
+    """traffic.equilibrium_desired against IDM itself (kinematics.idm_accel) on random followers."""
     config = replace(EpisodeConfig(policy="pomcpow"), pomcpow=replace(EpisodeConfig().pomcpow, drivers=replace(
         EpisodeConfig().pomcpow.drivers, cruise_desired="equilibrium")))
     right = turn_path("right")
@@ -243,16 +244,16 @@ def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:
         v0 = traffic.equilibrium_desired(scene, cars, 1)
         d = config.pomcpow.drivers
         if v0 == np.inf:
-            assert traffic.idm_accel(v, 1e6, gap, lead_v, d.accel, d.decel, d.tau, d.min_gap, d.delta) < 1e-9
+            assert kinematics.idm_accel(v, 1e6, gap, lead_v, d.accel, d.decel, d.tau, d.min_gap, d.delta) < 1e-9
             continue
         solved += 1
         assert v0 >= v
-        assert abs(traffic.idm_accel(v, v0, gap, lead_v, d.accel, d.decel, d.tau, d.min_gap, d.delta)) < 1e-9
+        assert abs(kinematics.idm_accel(v, v0, gap, lead_v, d.accel, d.decel, d.tau, d.min_gap, d.delta)) < 1e-9
     assert solved > 100
 
 
 def idm_twin(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, lead_v: np.ndarray, d: DriverModelConfig) -> np.ndarray:
-    """IDM in numpy (the compiled traffic.idm_accel's twin)."""
+    """IDM in numpy (the compiled kinematics.idm_accel's twin)."""
     s_star = d.min_gap + np.maximum(0.0, v * d.tau + v * (v - lead_v) / (2.0 * np.sqrt(d.accel * d.decel)))
     return d.accel * (1.0 - (v / np.maximum(v0, 0.1)) ** d.delta - (s_star / np.maximum(gap, 0.1)) ** 2)
 

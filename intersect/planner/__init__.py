@@ -1,13 +1,13 @@
 """The planners, compiled by numba: POMCP-DPW (pomcp_search.py) over the paper's CV/CA model
-(model.py), and POMCPOW (pomcpow_search.py) over reactive IDM drivers (traffic.py); budget.py holds
-the settings both searches take.
+(model/), and POMCPOW (pomcpow_search.py) over reactive IDM drivers (traffic/), both on one search
+core (tree.py); budget.py holds the settings both searches take.
 
 `intersect.policies.pomcp` and `intersect.policies.pomcpow` wrap them as policies;
 `intersect.policies.bench` measures them.
 
 numba's on-disk cache (`cache=True`) is keyed on each function's OWN source file only: the
-compiled `search` in pomcp_search.py inlines model.py's functions, and would silently keep an old
-copy of them after model.py changes. So on import the package fingerprints the compiled sources
+compiled `search` in pomcp_search.py inlines model/'s functions, and would silently keep an old
+copy of them after model/ changes. So on import the package fingerprints the compiled sources
 and drops the cached machine code of all of them when the fingerprint changed, in the directory
 numba itself would use for them (asked of numba's own cache locators, so NUMBA_CACHE_DIR, a
 read-only tree and the user-wide fallback are all covered). budget.py compiles nothing but defines
@@ -22,8 +22,9 @@ import os
 import types
 from pathlib import Path
 
-_COMPILED_SOURCES = ("rng.py", "tree.py", "model.py", "pomcp_search.py", "traffic.py", "pomcpow_search.py",
-                     "budget.py")
+_COMPILED_SOURCES = ("rng.py", "tree.py", "model/state.py", "model/dynamics.py", "model/setup.py", "model/step.py",
+                     "pomcp_search.py", "traffic/scene.py", "traffic/drivers.py", "traffic/sampling.py",
+                     "traffic/rollout.py", "pomcpow_search.py", "budget.py")
 
 
 def _probe() -> None:

@@ -26,7 +26,7 @@ adds beside it (`Particles`, grown by `add_particle`): per node its observation 
 total weight, and `queries * depth` particles (each simulation adds at most one per step), the
 cars' lane states with the reward and terminal flag of the transition that made them. The ego's
 state is the same for every particle of a node (its dynamics are deterministic), so it is the
-tree's per node. Its random draws are numba's generator (np.random), as traffic.py's are, seeded
+tree's per node. Its random draws are numba's generator (np.random), as traffic/'s are, seeded
 once per search.
 """
 
