@@ -245,5 +245,9 @@ from cli import api_cmds  # noqa: E402
 
 api_cmds.register(app)
 
+from cli import plot_cmds  # noqa: E402
+
+plot_cmds.register(app)
+
 if __name__ == "__main__":
     app()
