@@ -9,7 +9,6 @@ from typing import Annotated
 import typer
 
 from cli.errors import fail, guarded
-from analysis.tables import COLUMNS
 
 
 def plot(
@@ -17,7 +16,9 @@ def plot(
                                                metavar="RUN...")],
     x: Annotated[str, typer.Option("--x", help="A numeric config field (dotted key, as `intersect config` "
                                                "lists them), e.g. world.density, ttc.threshold")],
-    y: Annotated[str, typer.Option("--y", help=f"A metric: {', '.join(COLUMNS)}")],
+    y: Annotated[str, typer.Option("--y", help="A metric, as `intersect metrics --columns` names them: collision, "
+                                               "success, timeout, time_to_cross, braking, waiting, ... (a wrong "
+                                               "name lists them all)")],
     by: Annotated[str | None, typer.Option(help="Comma-separated config fields (or `run`): one line per "
                                                 "value")] = None,
     out: Annotated[Path | None, typer.Option(help="The figure to write: .png, .svg or .pdf (default: "
