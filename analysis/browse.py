@@ -63,10 +63,11 @@ def _first_line(err: Exception) -> str:
 
 
 def dataset_names(runs: Sequence[Path]) -> list[str]:
-    """One catalog entry name per run: its directory's name, made unique and entry-safe."""
+    """One catalog entry name per run: its directory's name, made unique and entry-safe (no dot: the
+    viewer's source list would split a sweep point's name, `ttc.threshold=4.5`, into a tree)."""
     names: list[str] = []
     for run in runs:
-        base = re.sub(r"[^A-Za-z0-9_.:\- ]", "_", Path(run).resolve().name) or "run"
+        base = re.sub(r"[^A-Za-z0-9_:\- ]", "_", Path(run).resolve().name) or "run"
         name, k = base, 2
         while name in names:
             name, k = f"{base}-{k}", k + 1

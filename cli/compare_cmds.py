@@ -44,7 +44,8 @@ def browse(
                                                    "\"outcome = 'collision'\" or \"time_to_cross > 10\"")] = None,
     sort: Annotated[str | None, typer.Option(help="Order the episodes by this column (-column: descending)")] = None,
     screenshot: Annotated[Path | None, typer.Option(help="Render the first run's table headless to this PNG")] = None,
-    preview: Annotated[bool, typer.Option("--preview/--no-preview", help="A junction preview in each row")] = True,
+    preview: Annotated[bool, typer.Option("--preview/--no-preview", help="A thumbnail of the junction in each row "
+                                          "(rows grow to its height; without: one line per episode)")] = False,
 ) -> None:
     """A run's episodes in the Rerun viewer, through Rerun's catalog server on 127.0.0.1: a table of
     every episode's metrics and failure class, each row a link to the episode."""
@@ -81,12 +82,12 @@ def browse(
         with serve(runs, preview, {c: label(c) for c in COLUMNS}) as catalog:
             first = next(iter(catalog.datasets.values()))
             if screenshot is not None:
-                png, loaded = screenshot_url(first)
+                png, loaded = screenshot_url(first, previews=preview)
                 screenshot.parent.mkdir(parents=True, exist_ok=True)
                 screenshot.write_bytes(png)
                 shown = sum(len(e) for e in runs.values())
-                print(f"{screenshot}: {len(png)} bytes, {shown} episodes in {len(runs)} dataset(s), "
-                      f"{loaded} episode previews loaded")
+                previews = f"{loaded} episode previews loaded" if preview else "no previews"
+                print(f"{screenshot}: {len(png)} bytes, {shown} episodes in {len(runs)} dataset(s), {previews}")
                 return
             for name, url in catalog.datasets.items():
                 print(f"{name}: {len(runs[name])} episodes at {url}")

@@ -3,6 +3,7 @@ two egos in one view, on real runs in the real viewer (headless, software Vulkan
 
 from __future__ import annotations
 
+import inspect
 import io
 from pathlib import Path
 from urllib.parse import urlparse
@@ -10,18 +11,20 @@ from urllib.parse import urlparse
 import numpy as np
 import polars as pl
 import pytest
+from rerun.blueprint.table import PreviewCell
 from typer.testing import CliRunner
 
-from analysis.browse import BrowseError, episode_table, select
+from analysis.browse import BrowseError, dataset_names, episode_table, select
+from cli.compare_cmds import browse
 from cli.main import app
 from intersect.config import EpisodeConfig
 from recordings.format.mcap_reader import read_episode
 from recordings.format.run import RunDirectory
-from recordings.rerun.catalog import CatalogEpisode, metric_column, serve
+from recordings.rerun.catalog import CatalogEpisode, metric_column, preview_view, segment_table_blueprint, serve
 from recordings.rerun.entities import decision_markdown
 from recordings.rerun.properties import recording_id
 from recordings.rerun.rrd_reader import read_rrd
-from recordings.rerun.viewer import rrd_for, vulkan_missing
+from recordings.rerun.viewer import rrd_for, table_ready, vulkan_missing
 from recordings.runner.local import run_batch
 
 needs_viewer = pytest.mark.skipif(vulkan_missing() is not None, reason=f"headless viewer: {vulkan_missing()}")
@@ -87,7 +90,7 @@ def test_browse_screenshot_shows_the_table_and_the_episodes(ttc_run: Path, rando
 
     out = tmp_path / "browse.png"
     result = CliRunner().invoke(app, ["browse", str(ttc_run), str(random_run), "--sort", "-time_to_cross",
-                                      "--screenshot", str(out)])
+                                      "--preview", "--screenshot", str(out)])
     assert result.exit_code == 0, result.output
     assert "5 episodes in 2 dataset(s)" in result.stdout
     assert int(result.stdout.split(" dataset(s), ")[1].split()[0]) >= 1  # previews' episodes loaded
@@ -95,6 +98,52 @@ def test_browse_screenshot_shows_the_table_and_the_episodes(ttc_run: Path, rando
     assert image.shape[:2] == (900, 1600) and image.std() > 10
     toast = image[35:68, 1266:1591].mean()  # where notifications appear: the viewer's dark background
     assert toast < 40, toast
+
+
+def test_rows_are_one_line_unless_previews_are_asked_for() -> None:
+    columns = ["rank", "outcome", "time_to_cross"]
+    compact = segment_table_blueprint(columns, [], preview=False)
+    link = compact.table_layout.columns[0]
+    assert link.source == "recording link" and link.column_type is None  # no thumbnail: the row is one line
+    previewed = segment_table_blueprint(columns, [], preview=True).table_layout.columns[0]
+    assert isinstance(previewed.column_type, PreviewCell)
+    browse_preview = inspect.signature(browse).parameters["preview"].default
+    assert browse_preview is False  # `intersect browse` shows compact rows by default
+
+
+def test_previews_draw_the_junction_without_labels() -> None:
+    """At thumbnail size a label covers its car: the preview's view shows none by default."""
+    defaults = preview_view().defaults
+    hidden = {type(d).__name__ for d in defaults if d.show_labels is not None and not d.show_labels.as_arrow_array()[0]}
+    assert hidden == {"LineStrips2D", "Points2D", "Arrows2D"}  # every archetype the map draws
+
+
+def test_the_table_without_previews_is_ready_without_recordings() -> None:
+    from rerun.experimental._viewer_client import ViewerState
+
+    loaded = ViewerState(location="", active_recording=None, recordings=[], views=[], loading=[], catalog_url=None,
+                         viewer_version=None)
+    assert table_ready(loaded, previews=False) and not table_ready(loaded, previews=True)
+
+
+def test_sweep_points_are_one_dataset_each_not_a_tree() -> None:
+    points = [Path(f"sweep/ttc.threshold=4.5,world.density={d}") for d in (0.2, 0.5)]
+    names = dataset_names(points)
+    assert len(set(names)) == 2 and not any("." in n for n in names), names
+
+
+@needs_viewer
+def test_browse_without_previews_does_not_wait_for_them(ttc_run: Path, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """No preview, no recording loaded: the screenshot must not wait for one (it would until the
+    load timeout, here made an error well short of the default)."""
+    from recordings.rerun import viewer
+
+    monkeypatch.setattr(viewer, "LOAD_TIMEOUT", 30.0)
+    out = tmp_path / "compact.png"
+    result = CliRunner().invoke(app, ["browse", str(ttc_run), "--screenshot", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "3 episodes in 1 dataset(s), no previews" in result.stdout and out.read_bytes()[:4] == b"\x89PNG"
 
 
 @needs_viewer

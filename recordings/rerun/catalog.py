@@ -75,16 +75,24 @@ def metric_column(name: str) -> str:
     return f"property:{METRICS_LAYER}:{name}"
 
 
+def preview_view() -> Any:
+    """The junction as a thumbnail: framed on the conflict zone, without the labels that at this
+    size only cover the cars (every archetype of the map shows no label by default in this view)."""
+    import rerun.blueprint as rrb
+
+    unlabelled = [kind.from_fields(show_labels=False) for kind in (rr.LineStrips2D, rr.Points2D, rr.Arrows2D)]
+    return rrb.Spatial2DView(name="junction", origin="/", contents=[f"{WORLD}/**"], defaults=unlabelled,
+                             visual_bounds=rrb.VisualBounds2D(x_range=list(PREVIEW_X), y_range=list(PREVIEW_Y)))
+
+
 def segment_table_blueprint(columns: Sequence[str], all_columns: Sequence[str], preview: bool,
                             labels: dict[str, str] | None = None) -> Any:
-    """The episode's link (with a preview of the junction above it), the metrics `columns` in order;
-    every other column hidden; rows in RANK order."""
-    import rerun.blueprint as rrb
+    """The episode's link (with a preview of the junction above it when `preview`: the row then
+    grows to the preview's height, one line without), the metrics `columns` in order; every other
+    column hidden; rows in RANK order."""
     from rerun.blueprint.table import Column, PreviewCell, SortBy, TableBlueprint, TableLayout
 
-    view = rrb.Spatial2DView(name="junction", origin="/", contents=[f"{WORLD}/**"],
-                             visual_bounds=rrb.VisualBounds2D(x_range=list(PREVIEW_X), y_range=list(PREVIEW_Y)))
-    link = Column("recording link", name="episode", column_type=PreviewCell(view) if preview else None)
+    link = Column("recording link", name="episode", column_type=PreviewCell(preview_view()) if preview else None)
     names = {c: (labels or {}).get(c, c.replace("_", " ")) for c in columns if c != RANK}
     shown = [link, *(Column(metric_column(c), name=name) for c, name in names.items())]
     listed = {"recording link", *(metric_column(c) for c in columns if c != RANK)}

@@ -148,18 +148,27 @@ def screenshot(episode: str | Path, at: float, size: str = "1600x900", ghost: st
         return Screenshot(png, view_reports(client), at)
 
 
-def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0) -> tuple[bytes, int]:
-    """Render a catalog location (a dataset's segment table, its previews loaded) headless; the PNG
-    and how many recordings the viewer had loaded from the server (the previews' episodes)."""
+def screenshot_url(url: str, size: str = "1600x900", settle_seconds: float = 6.0,
+                   previews: bool = True) -> tuple[bytes, int]:
+    """Render a catalog location (a dataset's segment table, with its `previews` loaded) headless;
+    the PNG and how many recordings the viewer had loaded from the server (the previews' episodes).
+    Without previews the table loads no recording: waiting for one would only run out the timeout."""
     with headless_viewer(size) as client:
         started = time.monotonic()
         client.open(url)
         deadline = started + LOAD_TIMEOUT
-        while (client.get_state().loading or not client.get_state().recordings) and time.monotonic() < deadline:
+        while not table_ready(client.get_state(), previews):
+            if time.monotonic() > deadline:
+                raise ViewerError(f"the viewer did not finish loading {url} in {LOAD_TIMEOUT:g} s")
             time.sleep(0.2)
         settle(client, started, settle_seconds)
         png = client.take_screenshot()
         return png, len(client.get_state().recordings)
+
+
+def table_ready(state: Any, previews: bool) -> bool:
+    """The segment table has arrived: nothing left loading, and with previews their first episodes."""
+    return not state.loading and (bool(state.recordings) or not previews)
 
 
 def viewable_rrd(episode: str | Path, ghost: str | Path | None = None) -> Path:
