@@ -214,6 +214,12 @@ def check_out(out: Path) -> str:
     return fmt
 
 
+def current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def save(fig: Figure, out: Path) -> Path:
     """The figure to `out`, whole or not at all (a temporary file beside it, then a rename)."""
     fmt = check_out(out)
@@ -221,6 +227,7 @@ def save(fig: Figure, out: Path) -> Path:
     try:
         with os.fdopen(fd, "wb") as f:
             fig.savefig(f, format=fmt, dpi=110)
+        os.chmod(tmp, 0o666 & ~current_umask())  # a temporary file is private; the figure is not
         os.replace(tmp, out)
     except BaseException:
         with contextlib.suppress(OSError):

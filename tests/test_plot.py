@@ -12,7 +12,7 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from analysis.plot import draw, plot_table, plotted
+from analysis.plot import current_umask, draw, plot_table, plotted
 from analysis.statistics import wilson
 from cli.main import app
 from recordings.runner.sweep import SWEEP_FILE, expand_run_dirs
@@ -107,6 +107,7 @@ def test_cli_writes_a_png_and_prints_the_points(sweep_dir: Path, tmp_path: Path)
     height, width, _ = matplotlib.image.imread(out).shape
     assert width > 400 and height > 300
     assert sorted(p.name for p in tmp_path.iterdir()) == ["collision.png"]  # no temporary file left
+    assert out.stat().st_mode & 0o777 == 0o666 & ~current_umask()  # as any file the user writes
     assert result.stdout.count("N=2") == 4 and "4 points on 2 lines" in result.stdout
 
 
