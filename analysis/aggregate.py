@@ -55,6 +55,46 @@ def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
     return episodes.with_columns(fills) if fills else episodes
 
 
+# occlusion holds creep's settings but also the world's occluders and pomcpow's hidden cars: every
+# policy's episodes depend on it.
+SHARED_SECTIONS = ("occlusion",)
+
+
+def own_sections(policy: str) -> set[str]:
+    """The config sections that configure a built-in policy: its settings' and its decision period's."""
+    from intersect.config import BUILT_IN
+
+    built_in = BUILT_IN.get(policy)
+    if built_in is None:
+        return set()
+    return {s for s in (built_in.section, built_in.period.split(".")[0]) if s is not None}
+
+
+def policy_sections() -> set[str]:
+    """The config sections that configure one policy or another (and nothing else)."""
+    from intersect.config import BUILT_IN
+
+    return {s for p in BUILT_IN for s in own_sections(p)} - set(SHARED_SECTIONS)
+
+
+def without_foreign(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
+    """Config columns `keys` null where they configure a policy other than the episode's own (a TTC
+    episode's `pomcpow.kind_belief`): such a value did not shape the episode, so it neither names nor
+    splits its group."""
+    if "policy" not in episodes.columns:
+        return episodes
+    policies = episodes["policy"].unique().to_list()
+    foreign = []
+    for key in keys:
+        section = key.removeprefix("config.").split(".")[0]
+        if not key.startswith("config.") or key not in episodes.columns or section not in policy_sections():
+            continue
+        owners = [p for p in policies if section in own_sections(p)]
+        if len(owners) < len(policies):
+            foreign.append(pl.when(pl.col("policy").is_in(owners)).then(pl.col(key)).otherwise(None).alias(key))
+    return episodes.with_columns(foreign) if foreign else episodes
+
+
 def with_run(episodes: pl.DataFrame) -> pl.DataFrame:
     """The frame with a `run` column: each episode's run directory (its file's grandparent)."""
     if "run" in episodes.columns or "file" not in episodes.columns:
@@ -110,7 +150,8 @@ def split_keys(episodes: pl.DataFrame, by: Sequence[str]) -> tuple[list[str], li
     within a group (so that no row mixes configurations); the second list names the latter."""
     episodes = with_run(episodes)
     keys = group_columns(episodes, by)
-    episodes = with_defaults(episodes, list(dict.fromkeys(config_columns(episodes) + keys)))
+    columns = list(dict.fromkeys(config_columns(episodes) + keys))
+    episodes = without_foreign(with_defaults(episodes, columns), columns)
     added = differing_fields(episodes, keys)
     return keys + added, added
 
@@ -125,7 +166,8 @@ def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS,
     where a conflict existed (their `_n` says how many)."""
     episodes = with_run(episodes)
     keys = split_keys(episodes, by)[0] if split else group_columns(episodes, by)
-    episodes = with_defaults(episodes, list(dict.fromkeys(config_columns(episodes) + keys)) if split else keys)
+    columns = list(dict.fromkeys(config_columns(episodes) + keys)) if split else keys
+    episodes = without_foreign(with_defaults(episodes, columns), columns)
     out = []
     for group_key, group in episodes.sort(keys).group_by(keys, maintain_order=True):
         n = group.height

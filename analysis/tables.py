@@ -50,6 +50,11 @@ def _fmt(value: Any, ci: Any = None, percent: bool = False) -> str:
     return text
 
 
+def key_cell(value: Any) -> str:
+    """A group key's cell: "-" where the field does not apply (a policy's setting on another policy's row)."""
+    return "-" if value is None else str(value)
+
+
 def group_keys(row: dict[str, Any]) -> list[str]:
     """The grouping fields of a row: those before "episodes"."""
     keys = list(row)
@@ -62,7 +67,7 @@ def _display_rows(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]
                      "braking (s)", "waiting (s)", "duration (s)", "at-fault %"] + [h for h, _ in EXTRA_COLUMNS]
     body = []
     for r in rows:
-        body.append([str(r[k]) for k in keys] + [str(r["episodes"])]
+        body.append([key_cell(r[k]) for k in keys] + [str(r["episodes"])]
                     + [_fmt(r[c], r[f"{c}_ci"], percent=True) for c in RATE_COLUMNS]
                     + [_fmt(r[c], r[f"{c}_ci"]) for c in MEAN_COLUMNS]
                     + [_fmt(r["ego_at_fault_rate"], percent=True)]
@@ -125,15 +130,25 @@ def shared_keys(rows: list[dict[str, Any]]) -> list[str]:
     keys = group_keys(rows[0])
     if len(keys) <= PLAIN_GROUPS:
         return []
-    return [k for k in keys if len({str(r[k]) for r in rows}) == 1]
+    return [k for k in keys if len({key_cell(r[k]) for r in rows}) == 1]
 
 
 def terminal_rows(rows: list[dict[str, Any]], columns: Sequence[str],
                   intervals: bool) -> tuple[list[str], list[list[str]]]:
     keys = [k for k in group_keys(rows[0]) if k not in shared_keys(rows)]
     header = keys + ["N"] + [COLUMNS[c][0] for c in columns]
-    body = [[str(r[k]) for k in keys] + [str(r["episodes"])]
+    body = [[key_cell(r[k]) for k in keys] + [str(r["episodes"])]
             + [_cell(r, COLUMNS[c][1], COLUMNS[c][2], intervals) for c in columns] for r in rows]
+    return header, body
+
+
+def markdown_rows(rows: list[dict[str, Any]], columns: Sequence[str]) -> tuple[list[str], list[list[str]]]:
+    """The chosen columns with their intervals, every group key named (a Markdown table has no title)."""
+    keys = group_keys(rows[0])
+    header = keys + ["N"] + [" ".join(COLUMNS[c][0].split()) for c in columns]
+    body = [[key_cell(r[k]) for k in keys] + [str(r["episodes"])]
+            + [_fmt(r.get(COLUMNS[c][1]), r.get(f"{COLUMNS[c][1]}_ci"), percent=COLUMNS[c][2]) for c in columns]
+            for r in rows]
     return header, body
 
 
@@ -146,9 +161,10 @@ def terminal_width() -> int:
 
 def render(rows: list[dict[str, Any]], fmt: str, columns: Sequence[str] | None = None, wide: bool = False,
            width: int | None = None) -> str:
-    """`fmt` json, csv and markdown carry every field whatever `columns` and `wide`; the table shows
-    `columns` (the paper's by default) within `width` (the terminal's), or with `wide` every column
-    with its interval as before (260 characters)."""
+    """`fmt` json and csv carry every field whatever `columns` and `wide`; markdown every column with
+    its interval, or only `columns` when given; the table shows `columns` (the paper's by default)
+    within `width` (the terminal's), or with `wide` every column with its interval as before (260
+    characters)."""
     if fmt == "json":
         return "".join(json.dumps(r) + "\n" for r in rows)
     if fmt == "csv":
@@ -159,7 +175,7 @@ def render(rows: list[dict[str, Any]], fmt: str, columns: Sequence[str] | None =
         writer.writerows(flat)
         return buf.getvalue()
     if fmt == "markdown":
-        header, body = _display_rows(rows)
+        header, body = _display_rows(rows) if columns is None else markdown_rows(rows, columns)
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(row) + " |" for row in body]
         return "\n".join(lines) + "\n"
@@ -169,7 +185,7 @@ def render(rows: list[dict[str, Any]], fmt: str, columns: Sequence[str] | None =
     else:
         header, body = terminal_rows(rows, columns or PAPER_COLUMNS, intervals=wide)
         title = "Metrics (95% intervals)" if wide else "Metrics (means; --wide for 95% intervals)"
-        shared = ", ".join(f"{k} {rows[0][k]}" for k in shared_keys(rows))
+        shared = ", ".join(f"{k} {key_cell(rows[0][k])}" for k in shared_keys(rows))
         title += f"\n{shared}" if shared else ""
     old = wide and columns is None
     table = Table(title=title) if old else Table(title=title, box=box.HEAVY_HEAD, show_edge=False, pad_edge=False)

@@ -24,8 +24,8 @@ DT = 0.05
 
 
 def _write(path: Path, accels: list[float], speeds: list[float], outcome: str = "success",
-           policy: str = "ttc", far_accel: float | None = None) -> None:
-    config = EpisodeConfig(policy=policy)  # type: ignore[arg-type]
+           policy: str = "ttc", far_accel: float | None = None, config: EpisodeConfig | None = None) -> None:
+    config = config or EpisodeConfig(policy=policy)  # type: ignore[arg-type]
     recorder = McapRecorder(path)
     line = np.linspace(-10, 30, 81)
     ego_path = EgoPath(line, np.full(81, 1.6), line, np.full(81, math.pi / 2), 0.0, 10.0, 20.0)
@@ -128,3 +128,37 @@ def test_metrics_of_an_episode_in_memory_equal_those_of_its_file(tmp_path: Path)
     on_disk = episode_metrics(read_history(tmp_path / "ep.mcap"))
     assert in_memory.pop("file") == "<memory:ep>" and on_disk.pop("file") == str(tmp_path / "ep.mcap")
     assert in_memory == on_disk and in_memory["duration"] > 0
+
+
+def test_a_policy_setting_names_only_its_own_policy_rows(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    base = EpisodeConfig(policy="pomcpow")
+    configs = [replace(base, pomcpow=replace(base.pomcpow, kind_belief=kinds)) for kinds in (True, False)]
+    configs += [replace(c, policy="ttc") for c in configs]  # TTC episodes recorded with either value
+    paths = []
+    for k, config in enumerate(configs):
+        paths.append(tmp_path / f"ep-{k:05d}.mcap")
+        _write(paths[-1], [0.0] * 5, [10.0] * 5, config=config)
+    rows = group_metrics(episodes_frame(paths), ("policy", "pomcpow.kind_belief"), split=True)
+    named = sorted((r["policy"], r["pomcpow.kind_belief"], r["episodes"]) for r in rows if r["policy"] == "pomcpow")
+    assert named == [("pomcpow", False, 1), ("pomcpow", True, 1)]
+    ttc = [r for r in rows if r["policy"] == "ttc"]  # the setting did not shape them: one row, the field empty
+    assert [(r["pomcpow.kind_belief"], r["episodes"]) for r in ttc] == [(None, 2)]
+
+
+def test_markdown_shows_the_columns_asked_for(ttc_run: Path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    runner = CliRunner()
+    chosen = runner.invoke(app, ["metrics", str(ttc_run), "--format", "markdown", "--columns", "success,min_ttc"])
+    assert chosen.exit_code == 0, chosen.output
+    header = chosen.stdout.splitlines()[0]
+    assert header == "| policy | scenario | density | N | success % | min TTC (s) |"
+    every = runner.invoke(app, ["metrics", str(ttc_run), "--format", "markdown"]).stdout.splitlines()[0]
+    assert "collision %" in every and "braking (s)" in every  # without --columns: every column, as before
+    by_kind = runner.invoke(app, ["metrics", str(ttc_run), "--format", "markdown", "--by",
+                                  "policy,pomcpow.kind_belief", "--columns", "success"])
+XX
