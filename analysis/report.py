@@ -20,6 +20,7 @@ from analysis.aggregate import group_metrics
 from analysis.cache import episodes
 from intersect.paper import DENSITY as PAPER_DENSITY
 from intersect.paper import TTC_THRESHOLD as PAPER_THRESHOLD
+from recordings.format.provenance import source_text
 from recordings.format.run import RunDirectory
 
 TABLE_III = {"accelerate": -4.98, "maintain": -4.99, "moderate_brake": -5.0, "strong_brake": -5.02,
@@ -260,15 +261,17 @@ def relative(path: Path | str) -> str:
 
 
 def runs_section(dirs: Sequence[Path], frame: pl.DataFrame) -> list[str]:
-    lines = ["## Runs", "", "| run directory | policy | scenario | density | episodes finished / planned |",
-             "|---|---|---|---|---|"]
+    lines = ["## Runs", "", "| run directory | policy | scenario | density | episodes finished / planned | code |",
+             "|---|---|---|---|---|---|"]
     for d in dirs:
-        planned = len(RunDirectory(Path(d)).planned())
+        run = RunDirectory(Path(d))
+        planned = len(run.planned())
         part = frame.filter(pl.col("_run") == str(d))
         done = part.height
         first = part.row(0, named=True) if part.height else {}
+        code = source_text(run.manifest().get("source"))  # the checkout that ran it
         lines.append(f"| {relative(d)} | {first.get('policy', '-')} | {first.get('scenario', '-')} | "
-                     f"{first.get('density', '-')} | {done} / {planned} |")
+                     f"{first.get('density', '-')} | {done} / {planned} | {code} |")
     return lines + [""]
 
 

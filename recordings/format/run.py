@@ -140,8 +140,10 @@ class RunDirectory:
     def write_manifest(self, config: EpisodeConfig, run_seed: int, planned: Iterable[PlannedEpisode], rrd: bool,
                        versions: dict[str, str], created_at: float) -> None:
         """The manifest, whole or not at all (a run whose episodes arrive one by one rewrites it)."""
+        from recordings.format.provenance import source_checkout
+
         manifest = {"format": RUN_FORMAT, "run_seed": run_seed, "config": to_dict(config),
-                    "versions": versions, "created_at": created_at, "rrd": rrd}
+                    "versions": versions, "source": source_checkout(), "created_at": created_at, "rrd": rrd}
         atomic_write_text(self.manifest_path, manifest_text(manifest, planned))
 
     def check_no_orphans(self) -> None:
