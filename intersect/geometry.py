@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from intersect.kinematics import box_corners, path_pose
+from intersect.kinematics import box_corners, path_poses
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ class EgoPath:
         s = np.asarray(s, float)
         fx, fy = np.interp(s, self.s, self.x), np.interp(s, self.s, self.y)
         bx, by = np.interp(s - length, self.s, self.x), np.interp(s - length, self.s, self.y)
-        x, y, c, sn = path_pose.py_func(fx, fy, bx, by, length)
+        x, y, c, sn = path_poses(fx, fy, bx, by, length)
         return x, y, np.arctan2(sn, c)
 
     def to_dict(self) -> dict[str, object]:

@@ -74,6 +74,19 @@ def path_pose(front_x: float, front_y: float, back_x: float, back_y: float,
     return x, y, c, s
 
 
+def path_poses(front_x: np.ndarray, front_y: np.ndarray, back_x: np.ndarray, back_y: np.ndarray,
+               length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`path_pose` of arrays of bumper points. Where front and back are one point (a front at the
+    path's first point, whose back is clamped there too) there is no chord to head along: that pose
+    is nan, without a division by zero."""
+    dx, dy = front_x - back_x, front_y - back_y
+    chord = np.sqrt(dx * dx + dy * dy)
+    c = np.divide(dx, chord, out=np.full_like(chord, np.nan), where=chord > 0.0)
+    s = np.divide(dy, chord, out=np.full_like(chord, np.nan), where=chord > 0.0)
+    x, y = centre_behind(front_x, front_y, c, s, length)  # compiled, as path_pose's own call
+    return x, y, c, s
+
+
 @njit(cache=True)
 def closing_speed(d: float, lateral_speed: float) -> float:
     """Speed towards a line of a point at signed distance d (positive: left of it) moving across it

@@ -18,7 +18,8 @@ from intersect.planner.synthetic import turn_path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("intersect", "recordings", "analysis", "cli", "scripts")
-SHARED = ("box_corners", "boxes_overlap", "path_pose", "centre_behind", "closing_speed", "time_to_line", "idm_accel")
+SHARED = ("box_corners", "boxes_overlap", "path_pose", "path_poses", "centre_behind", "closing_speed", "time_to_line",
+          "idm_accel")
 # the names the concepts had where they were written a second or third time
 RETIRED = ("quads_overlap", "rectangles_overlap", "rectangle_overlap", "_separated_along_edges", "chord_pose")
 PAPER_NAMES = ("PAPER_ERROR_M", "PAPER_HORIZON", "PAPER_HORIZON_S", "PAPER_DENSITY", "PAPER_THRESHOLD", "HORIZON",
@@ -92,6 +93,24 @@ def test_the_pose_is_half_a_length_behind_the_front_along_the_chord() -> None:
     (fx, fy, _), (bx, by, _) = path.pose(s), path.pose(s - length)
     x, y, _, _ = kinematics.path_pose(fx, fy, bx, by, length)
     assert math.hypot(x - 0.5 * (fx + bx), y - 0.5 * (fy + by)) > 0.005
+
+
+def test_a_front_at_the_paths_first_point_has_no_pose_and_divides_by_nothing() -> None:
+    import warnings
+
+    path = turn_path("right")
+    length = 4.5
+    fx, fy = path.x, path.y  # every front on the path; the first one's back is clamped onto it
+    bx, by = np.interp(path.s - length, path.s, path.x), np.interp(path.s - length, path.s, path.y)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "invalid value encountered in divide" would raise here
+        poses = kinematics.path_poses(fx, fy, bx, by, length)
+        bodies = path.body(path.s, length)
+    assert all(math.isnan(v[0]) for v in poses) and math.isnan(bodies[2][0])  # no chord: no heading
+    with np.errstate(invalid="ignore"):
+        divided = kinematics.path_pose.py_func(fx, fy, bx, by, length)  # the division, as it was
+    for new, old in zip(poses, divided, strict=True):
+        assert np.array_equal(new[1:], old[1:])  # elsewhere bit for bit the pose it was
 
 
 def test_idm_free_road_and_a_standing_leader() -> None:

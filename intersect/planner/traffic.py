@@ -35,7 +35,7 @@ from numba import njit
 
 from intersect.config import DriverModelConfig, EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.kinematics import boxes_overlap, closing_speed, idm_accel, path_pose, time_to_line
+from intersect.kinematics import boxes_overlap, closing_speed, idm_accel, path_poses, time_to_line
 from intersect.measures import BRAKING_THRESHOLD, CLOSING_EPS
 from intersect.planner.model import action_costs, rollout_action_indices, step_ego
 from intersect.state import Belief
@@ -135,7 +135,7 @@ def ego_poses(path: EgoPath, s: np.ndarray, length: float) -> np.ndarray:
     heading = np.unwrap(path.heading)
     fx, fy = np.interp(s, path.s, path.x), np.interp(s, path.s, path.y)
     bx, by = np.interp(s - length, path.s, path.x), np.interp(s - length, path.s, path.y)
-    x, y, c, sn = path_pose.py_func(fx, fy, bx, by, length)
+    x, y, c, sn = path_poses(fx, fy, bx, by, length)
     front = np.interp(s, path.s, heading)
     return np.ascontiguousarray(np.column_stack([x, y, c, sn, fx, fy, np.cos(front), np.sin(front)]))
 
