@@ -25,6 +25,20 @@ def ttc_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def random_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The shared TTC run's traffic (seed 7, 2 of its 3 episodes) under the random policy, recorded
+    without .rrd (the viewer commands rebuild them)."""
+    from intersect.config import EpisodeConfig
+    from recordings.format.run import RunDirectory
+    from recordings.runner.local import run_batch
+
+    root = tmp_path_factory.mktemp("random-run")
+    config = EpisodeConfig(scenario="right", policy="random").validate()
+    run_batch(config, root, RunDirectory(root).create(config, run_seed=7, episodes=2, rrd=False), rrd=False)
+    return root
+
+
 def _mount(target: Path, options: str) -> bool:
     target.mkdir(parents=True, exist_ok=True)
     try:

@@ -14,26 +14,14 @@ from typer.testing import CliRunner
 
 from analysis.browse import BrowseError, episode_table, select
 from cli.main import app
-from intersect.config import EpisodeConfig
 from recordings.format.mcap_reader import read_episode
-from recordings.format.run import RunDirectory
 from recordings.rerun.catalog import CatalogEpisode, metric_column, serve
 from recordings.rerun.entities import decision_markdown
 from recordings.rerun.properties import recording_id
 from recordings.rerun.rrd_reader import read_rrd
 from recordings.rerun.viewer import rrd_for, vulkan_missing
-from recordings.runner.local import run_batch
 
 needs_viewer = pytest.mark.skipif(vulkan_missing() is not None, reason=f"headless viewer: {vulkan_missing()}")
-
-
-@pytest.fixture(scope="module")
-def random_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The shared TTC run's traffic (seed 7, 2 of its 3 episodes) under the random policy, without .rrd."""
-    root = tmp_path_factory.mktemp("random-run")
-    config = EpisodeConfig(scenario="right", policy="random").validate()
-    run_batch(config, root, RunDirectory(root).create(config, run_seed=7, episodes=2, rrd=False), rrd=False)
-    return root
 
 
 @pytest.fixture(autouse=True)

@@ -161,4 +161,4 @@ def test_markdown_shows_the_columns_asked_for(ttc_run: Path) -> None:
     assert "collision %" in every and "braking (s)" in every  # without --columns: every column, as before
     by_kind = runner.invoke(app, ["metrics", str(ttc_run), "--format", "markdown", "--by",
                                   "policy,pomcpow.kind_belief", "--columns", "success"])
-XX
+    assert by_kind.stdout.splitlines()[2].startswith("| ttc | - | right | 0.2 | 3 |"), by_kind.stdout  # not pomcpow's

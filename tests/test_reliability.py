@@ -14,8 +14,6 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from intersect.config import EpisodeConfig
-from recordings.format.run import RunDirectory
 from recordings.rerun.viewer import vulkan_missing
 
 needs_viewer = pytest.mark.skipif(vulkan_missing() is not None, reason=f"headless viewer: {vulkan_missing()}")
@@ -29,17 +27,6 @@ def invoke(args: list[str]) -> tuple[int, list[str], str]:
 def one_error(lines: list[str]) -> str:
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in lines[0], lines
     return lines[0]
-
-
-@pytest.fixture(scope="module")
-def no_rrd_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The shared TTC run's traffic (seed 7, 2 episodes) under the random policy, recorded without .rrd."""
-    from recordings.runner.local import run_batch
-
-    root = tmp_path_factory.mktemp("no-rrd")
-    config = EpisodeConfig(scenario="right", policy="random").validate()
-    run_batch(config, root, RunDirectory(root).create(config, run_seed=7, episodes=2, rrd=False), rrd=False)
-    return root
 
 
 @pytest.fixture
@@ -119,22 +106,22 @@ def test_a_screenshot_under_a_regular_file_is_refused_before_rendering(ttc_run: 
     assert sorted(os.listdir(tmp_path)) == ["file"]
 
 
-def test_the_ghost_of_a_no_rrd_episode_finds_its_mcap(ttc_run: Path, no_rrd_run: Path, own_cache: None) -> None:
+def test_the_ghost_of_a_no_rrd_episode_finds_its_mcap(ttc_run: Path, random_run: Path, own_cache: None) -> None:
     from recordings.rerun.rrd_reader import read_rrd
     from recordings.rerun.viewer import ghost_rrd_for
 
-    a, b = no_rrd_run / "episodes" / "ep-00001.mcap", ttc_run / "episodes" / "ep-00001.mcap"
+    a, b = random_run / "episodes" / "ep-00001.mcap", ttc_run / "episodes" / "ep-00001.mcap"
     ghost = read_rrd(ghost_rrd_for(a, b))
     assert ghost.entity("/world/ghost/ego").height > 0 and ghost.entity("/world/ego").height > 0
 
 
 @needs_viewer
-def test_view_a_b_where_a_is_a_no_rrd_episode(ttc_run: Path, no_rrd_run: Path, tmp_path: Path,
+def test_view_a_b_where_a_is_a_no_rrd_episode(ttc_run: Path, random_run: Path, tmp_path: Path,
                                                own_cache: None) -> None:
     from PIL import Image
 
     out = tmp_path / "two.png"
-    code, lines, stdout = invoke(["view", str(no_rrd_run / "episodes" / "ep-00001.mcap"),
+    code, lines, stdout = invoke(["view", str(random_run / "episodes" / "ep-00001.mcap"),
                                   str(ttc_run / "episodes" / "ep-00001.mcap"), "--at", "3", "--screenshot", str(out)])
     assert code == 0, lines
     assert "0 with reports" in stdout
