@@ -46,6 +46,7 @@ def failures(
 ) -> None:
     """Every failed episode with its run, time, car, ego state and failure class (docs/metrics.md);
     or --explain one, decision by decision."""
+    from analysis import explain as account
     from analysis import failures as forensics
     from analysis.tables import recording_paths
 
@@ -56,7 +57,7 @@ def failures(
     paths = recording_paths(dirs)
     if explain is not None:
         try:
-            print(forensics.explain(forensics.find_episode(paths, explain), seconds))
+            print(account.explain(account.find_episode(paths, explain), seconds))
         except ValueError as err:
             fail(str(err))
         return

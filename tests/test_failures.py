@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.failures import KINDS, STOP_LINE_TOL, classify, explain_text, timeout_class
+from analysis.explain import explain_text
+from analysis.failures import KINDS, STOP_LINE_TOL, classify, timeout_class
 from analysis.replan import ReplanError, replan
 from intersect.config import EpisodeConfig, with_overrides
 from intersect.episode import run_episode
