@@ -76,7 +76,7 @@ def user_errors() -> Iterator[None]:
     except OSError as err:
         fail(environment_message(err), ENVIRONMENT_EXIT)
     except KeyboardInterrupt:
-        fail("interrupted", INTERRUPTED_EXIT)
+        fail(f"interrupted{startup.resume_hint()}", INTERRUPTED_EXIT)
     except (typer.Exit, typer.Abort, ClickException, SystemExit):
         raise
     except Exception as err:  # noqa: BLE001 - a bug: one line unless asked for the traceback
@@ -130,9 +130,9 @@ class OneLineGroup(TyperGroup):
             command = f"{err.ctx.command_path}: " if getattr(err, "ctx", None) is not None else ""
             say(f"{command}{err.format_message()}")
             code = err.exit_code
-        except typer.Abort:
-            say("interrupted")
+        except typer.Abort:  # Click's answer to a KeyboardInterrupt before any command ran
+            say(startup.interrupted_line())
             code = INTERRUPTED_EXIT
         if not standalone_mode:
             return code
-        sys.exit(code if isinstance(code, int) else 0)
+        startup.leave(code if isinstance(code, int) else 0)

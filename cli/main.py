@@ -1,18 +1,17 @@
-"""The `intersect` command: run episodes, aggregate recordings, inspect and benchmark."""
+"""The `intersect` command: run episodes, aggregate recordings, inspect and benchmark.
+
+The package's first lines (cli/__init__.py) guard the program: Ctrl-C or SIGTERM while these modules
+load is one line and exit 130 (cli/startup.py)."""
 
 from __future__ import annotations
 
-from cli.startup import guard_startup
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Annotated, Any
 
-guard_startup(__name__)  # before the heavy imports: a signal while they load is one line, exit 130
-
-import json  # noqa: E402
-import sys  # noqa: E402
-import warnings  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Annotated, Any  # noqa: E402
-
-import typer  # noqa: E402
+import typer
 
 warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
@@ -84,9 +83,17 @@ def run(
     """Run episodes, record each to DIR/episodes/, then print the run's metrics table. One process
     at a time writes a run directory (a second is refused, naming the first); Ctrl-C or SIGTERM
     stops the workers and leaves a run that --resume finishes."""
+    try:
+        _run(scenario, policy, episodes, seed, density, out, set_ or [], config, workers, resume, quiet, rrd)
+    except KeyboardInterrupt:  # before the directory was taken, or after it was let go (the metrics)
+        _interrupted(RunDirectory(out), episodes, locked=False)
+
+
+def _run(scenario: str | None, policy: str | None, episodes: int, seed: int, density: float | None, out: Path,
+         sets: list[str], config: Path | None, workers: int, resume: bool, quiet: bool, rrd: bool) -> None:
     from recordings.format.lock import exclusive, missing_parents
 
-    cfg = build_config(scenario, policy, density, config, set_ or [])
+    cfg = build_config(scenario, policy, density, config, sets)
     if cfg.policy == "agent":
         from intersect.policies.agent import NOT_RUNNABLE
 
@@ -109,9 +116,11 @@ def run(
     _print_metrics([out], "table", ["policy", "scenario", "density"])
 
 
-def _interrupted(run_dir: RunDirectory, episodes: int) -> None:
-    """Ctrl-C or SIGTERM during a run: its partial files go, and the one line says how to finish it."""
-    run_dir.remove_partials()
+def _interrupted(run_dir: RunDirectory, episodes: int, locked: bool = True) -> None:
+    """Ctrl-C or SIGTERM during a run: its partial files go (while this process holds the directory),
+    and the one line says how to finish it."""
+    if locked:
+        run_dir.remove_partials()
     if not run_dir.exists():
         fail("interrupted before the run began: nothing was written; run the command again", INTERRUPTED_EXIT)
     left = len(run_dir.missing())
@@ -169,7 +178,7 @@ def metrics(
     wide: Annotated[bool, typer.Option(help="Table with 95% intervals (every column unless --columns)")] = False,
 ) -> None:
     """Aggregate recordings into the paper's metrics, per group, with 95% intervals (csv, json and
-    markdown carry every field; the table fits the terminal)."""
+    markdown carry every field, markdown only the --columns when given; the table fits the terminal)."""
     if format not in ("table", "csv", "json", "markdown"):
         fail(f"--format {format}: use table, csv, json or markdown")
     _print_metrics(dirs, format, [b.strip() for b in by.split(",") if b.strip()], columns, wide)

@@ -22,7 +22,8 @@ from intersect import interrupts
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONWARNINGS": "ignore", "PYTHONFAULTHANDLER": "1"}
-RUN = ["run", "--policy", "pomcpow", "--episodes", "3", "--seed", "5", "--quiet", "--set", "world.timeout=20"]
+EPISODES = 3
+RUN = ["run", "--policy", "pomcpow", "--episodes", str(EPISODES), "--seed", "5", "--quiet", "--set", "world.timeout=20"]
 
 
 def test_a_signal_inside_a_compiled_decision_waits_for_it_to_return() -> None:
@@ -64,57 +65,80 @@ def parts(out: Path, kind: str) -> Callable[[], bool]:
     return lambda: any((out / "episodes").glob(f"*.{kind}.*.part"))
 
 
-def catches_sigterm(process: subprocess.Popen[str]) -> Callable[[], bool]:
-    """Whether the process has installed its SIGTERM handler (the interpreter's own start-up, before
-    any of the program runs, is not the program's to guard)."""
-    def caught() -> bool:
+def guarded(process: subprocess.Popen[str]) -> Callable[[], bool]:
+    """Whether the program's first line has run: it holds SIGTERM back (blocked) or has its handler
+    (the interpreter's own start-up, before the program's first line, is not the program's to guard)."""
+    def holds() -> bool:
         try:
             status = Path(f"/proc/{process.pid}/status").read_text()
         except OSError:
             return False
-        mask = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)
-        return bool(mask & (1 << (signal.SIGTERM - 1)))
+        masks = {line.split(":")[0]: int(line.split()[1], 16) for line in status.splitlines()
+                 if line.startswith(("SigBlk:", "SigCgt:"))}
+        return any(mask & (1 << (signal.SIGTERM - 1)) for mask in masks.values())
 
-    return caught
+    return holds
 
 
-def after(process: subprocess.Popen[str], condition: Callable[[], bool], delay: float, limit: float = 120) -> None:
-    """Wait until the condition holds (or the process ends), then `delay` seconds more."""
+def finished(out: Path) -> Callable[[], bool]:
+    return lambda: len(list((out / "episodes").glob("*.mcap"))) == EPISODES
+
+
+def after(process: subprocess.Popen[str], condition: Callable[[], bool], delay: float, limit: float = 120,
+          since: float | None = None) -> None:
+    """Wait until the condition holds (or the process ends), then `delay` seconds more (counted from
+    `since` when given, but never before the condition)."""
     deadline = time.monotonic() + limit
     while not condition() and process.poll() is None:
         assert time.monotonic() < deadline, "the run never reached the instant"
-        time.sleep(0.005)
-    time.sleep(delay)
+        time.sleep(0.002)
+    time.sleep(max(0.0, delay - (time.monotonic() - since)) if since is not None else delay)
 
 
-# (what to wait for, then how long): while the modules load (from the moment the program guards
-# itself), during an episode's decisions (its .mcap is being written), and while an episode's .rrd
-# is written out. The test takes the last two: in the first 1-1.5 s of start-up a signal can still
-# end the process with exit 130 and no line, or with exit -2 after the line (docs/reliability.md),
-# and near the end of a run the line can be the bare "error: interrupted" without naming --resume.
-DECISIONS = [("mcap", d) for d in (0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0, 1.2, 1.4, 1.7, 2.0, 2.5)]
-WRITING = [("rrd", d) for d in (0.0, 0.0, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1)]
+# (what to wait for, then how long): from spawn, once the program's first line has run (while the
+# modules load); the moment the lock is taken (the manifest is written next); during an episode's
+# decisions (its .mcap is being written); while an episode's .rrd is written out; and once the
+# last episode's .mcap is in place (the run's end: its metrics, the program's exit). Before each
+# of the last, the last episode is taken away again so that --resume runs it anew.
+STARTUP = [("spawn", d) for d in (0.0, 0.2, 0.5, 1.0, 1.5)]
+BEGIN = [("lock", d) for d in (0.0, 0.01)]
+DECISIONS = [("mcap", d) for d in (0.0, 0.1, 0.3, 0.6, 1.0, 1.5, 2.5)]
+WRITING = [("rrd", d) for d in (0.0, 0.002, 0.01, 0.05, 0.1)]
+END = [("end", d) for d in (0.0, 0.0, 0.01, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0, 1.5)]
 
 
-@pytest.mark.parametrize("instants", [DECISIONS + WRITING])
-def test_a_pomcpow_run_interrupted_at_22_instants_stops_cleanly_and_resumes(
+@pytest.mark.parametrize("instants", [STARTUP + BEGIN + DECISIONS + WRITING + END])
+def test_a_pomcpow_run_interrupted_at_29_instants_stops_cleanly_and_resumes(
         tmp_path: Path, instants: list[tuple[str, float]]) -> None:
     out = tmp_path / "run"
+    interrupted = 0
     for k, (event, delay) in enumerate(instants):
+        if event == "end" and finished(out)():
+            for last in (out / "episodes").glob(f"ep-{EPISODES - 1:05d}.*"):
+                last.unlink()
+        spawned = time.monotonic()
         process = start(out, resume=(out / "manifest.json").exists())
-        wait = {"start": catches_sigterm(process), "mcap": parts(out, "mcap"), "rrd": parts(out, "rrd")}[event]
-        after(process, wait, delay)
+        wait = {"spawn": guarded(process), "lock": locked_by(out, process),
+                "mcap": parts(out, "mcap"), "rrd": parts(out, "rrd"), "end": finished(out)}[event]
+        after(process, wait, delay, limit=900 if event == "end" else 120, since=spawned if event == "spawn" else None)
         process.send_signal(signal.SIGINT if k % 2 else signal.SIGTERM)
         stdout, stderr = process.communicate(timeout=120)
         where = f"instant {k} ({event} + {delay} s)"
-        if process.returncode == 0:  # the run finished before the signal: a later instant starts over
+        if process.returncode == 0:  # the run finished before the signal
             continue
+        interrupted += 1
         lines = [line for line in stderr.splitlines() if line.strip()]
         assert process.returncode == 130, f"{where}: exit {process.returncode}: {stderr[-2000:]}"
         assert len(lines) == 1 and lines[0].startswith("error: interrupted") and "Traceback" not in stderr, \
             f"{where}: {stderr}"
-        assert not stdout.strip(), f"{where}: {stdout}"
+        line, had_finished = lines[0], "the command had finished" in lines[0]
+        assert had_finished or not stdout.strip(), f"{where}: {stdout}"  # a finished run printed its metrics
         assert not list(out.glob("episodes/*.part")), f"{where}: partial files left"
+        resumable = (out / "manifest.json").exists() and not had_finished
+        assert ("--resume" in line) == resumable, f"{where}: {line}"
+        assert ("nothing was written" in line) == (not (out / "manifest.json").exists() or "starting" in line), \
+            f"{where}: {line}"
+    assert interrupted >= len(instants) - 4, f"only {interrupted} of {len(instants)} instants came before the exit"
     assert not list(ROOT.glob("core*")) and not list(tmp_path.glob("**/core*"))
     resumed = subprocess.run([sys.executable, "-m", "cli.main", *RUN, "--out", str(out), "--resume"], cwd=ROOT,
                              env=ENV, capture_output=True, text=True, timeout=600)
@@ -123,6 +147,17 @@ def test_a_pomcpow_run_interrupted_at_22_instants_stops_cleanly_and_resumes(
     subprocess.run([sys.executable, "-m", "cli.main", *RUN, "--out", str(whole)], cwd=ROOT, env=ENV, check=True,
                    capture_output=True, timeout=600)
     assert outcomes(out) == outcomes(whole)  # the interrupted run, finished, is the run never interrupted
+
+
+def locked_by(out: Path, process: subprocess.Popen[str]) -> Callable[[], bool]:
+    """Whether the process has taken the run directory (its lock file names it)."""
+    def holds() -> bool:
+        try:
+            return json.loads((out / ".intersect.lock").read_text() or "{}").get("pid") == process.pid
+        except (OSError, ValueError):
+            return False
+
+    return holds
 
 
 def outcomes(run: Path) -> list[dict[str, object]]:
@@ -150,3 +185,33 @@ def test_sigterm_while_a_huge_manifest_is_written_leaves_nothing_half_written(tm
         assert "--resume" in lines[0]
     else:
         assert left == [] and "nothing was written" in lines[0], left
+
+
+def cpu_seconds(process: subprocess.Popen[str]) -> float:
+    """The CPU time the process has used (a clock that the machine's load does not stretch)."""
+    try:
+        fields = Path(f"/proc/{process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+def used(process: subprocess.Popen[str], cpu: float) -> Callable[[], bool]:
+    return lambda: cpu_seconds(process) >= cpu
+
+
+@pytest.mark.parametrize("policy", ["pomcp", "pomcpow"])
+def test_bench_planner_interrupted_in_its_search_loop_stops_in_one_line(policy: str) -> None:
+    """`bench planner` calls the compiled search itself, decision after decision: a signal waits for
+    the call to return, as in a policy's decision."""
+    command = [sys.executable, "-m", "cli.main", "bench", "planner", "--policy", policy, "--repeats", "10000",
+               "--no-cold", "--format", "json"]
+    for k, cpu in enumerate((4.0, 6.0, 8.0)):  # from loading the compiled search into the timed loop
+        process = subprocess.Popen(command, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True, start_new_session=True)
+        after(process, used(process, cpu), 0.0, limit=600)
+        process.send_signal(signal.SIGINT if k % 2 else signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=120)
+        lines = [line for line in stderr.splitlines() if line.strip()]
+        assert process.returncode == 130, f"{cpu} s: exit {process.returncode}: {stderr[-2000:]}"
+        assert len(lines) == 1 and lines[0].startswith("error: interrupted") and not stdout.strip(), stderr

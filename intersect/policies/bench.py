@@ -13,11 +13,18 @@ from typing import Any
 
 import numpy as np
 
+from intersect import interrupts
 from intersect.config import EpisodeConfig
+from intersect.planner import model as pomcp_model
+from intersect.planner import pomcp_search
 from intersect.planner.budget import Budget
-from intersect.planner.model import bare_rollouts, model_of, root_belief_of
-from intersect.planner.pomcp_search import run_search
+from intersect.planner.model import model_of, root_belief_of
 from intersect.planner.synthetic import six_track_belief, turn_path
+
+# The bench calls the compiled searches and rollouts itself: as in a policy's decision, Ctrl-C or
+# SIGTERM waits until each call returns (intersect.interrupts).
+run_search = interrupts.compiled_decision(pomcp_search.run_search)
+bare_rollouts = interrupts.compiled_decision(pomcp_model.bare_rollouts)
 
 _COLD_SNIPPET = """
 import time
@@ -105,9 +112,13 @@ def bench_pomcpow(queries: int = 2000, repeats: int = 30, scenario: str = "right
     rollouts (the reactive driver model, `queries` rollouts of the full depth, no tree). `blind` > 0:
     every track carries the kind posterior (1 - blind, blind, 0), so each particle draws its drivers'
     kinds (docs/drivers.md)."""
-    from intersect.planner.pomcpow_search import rest_and_cruise, search
-    from intersect.planner.traffic import bare_rollouts, belief_lane_states, scene_of
+    from intersect.planner import pomcpow_search, traffic
+    from intersect.planner.pomcpow_search import rest_and_cruise
+    from intersect.planner.traffic import belief_lane_states, scene_of
     from intersect.policies.pomcpow import root_of
+
+    search = interrupts.compiled_decision(pomcpow_search.search)
+    bare_rollouts = interrupts.compiled_decision(traffic.bare_rollouts)
 
     config = EpisodeConfig(policy="pomcpow")
     config = replace(config, pomcpow=replace(config.pomcpow, queries=queries))
