@@ -5,7 +5,9 @@ A Python signal handler runs whenever the interpreter next executes bytecode, an
 there unwinds through code that does not expect one and can crash the process. So while a planner
 decides (`compiled_decision`), a signal only sets a flag; the KeyboardInterrupt is raised the
 moment the decision returns, between decisions, where every caller is ready for it. Outside a
-decision the handler raises at once, as Python's own does.
+decision the handler raises at once, as Python's own does; and so it does while numba compiles
+the decision's code (the first decision after an edit: minutes on a loaded machine), which is
+Python throughout and unwinds from a KeyboardInterrupt as from any exception.
 """
 
 from __future__ import annotations
@@ -25,14 +27,16 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 class _State:
     depth = 0  # nested compiled decisions now running
+    compiling = 0  # numba compilations now running in the main thread
+    listening = False  # the compilations are counted
     pending: int | None = None  # the signal that arrived during one
     received: int | None = None  # the last signal this handler answered
 
 
 def on_signal(signum: int, frame: FrameType | None) -> None:
-    """The handler: defer inside a compiled decision, raise outside one."""
+    """The handler: defer inside a compiled decision (unless numba is compiling it), raise outside one."""
     _State.received = signum
-    if _State.depth:
+    if _State.depth and not _State.compiling:
         _State.pending = signum
         return
     _State.pending = None
@@ -56,10 +60,31 @@ def _in_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+def _count_compilations() -> None:
+    """Count numba's compilations in the main thread (its "numba:compile" event: a compilation,
+    not a load from the cache), once per process."""
+    if _State.listening:
+        return
+    from numba.core import event
+
+    class Compilations(event.Listener):
+        def on_start(self, ev: event.Event) -> None:
+            if _in_main_thread():
+                _State.compiling += 1
+
+        def on_end(self, ev: event.Event) -> None:
+            if _in_main_thread():
+                _State.compiling -= 1
+
+    event.register("numba:compile", Compilations())
+    _State.listening = True
+
+
 @contextmanager
 def deferred() -> Iterator[None]:
     """The body runs deaf to Ctrl-C and SIGTERM; one that arrived is raised when it returns. Where
     nobody installed the handler, Ctrl-C's (Python's default) is replaced for the body's life."""
+    _count_compilations()
     swapped = _in_main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
     if swapped:
         signal.signal(signal.SIGINT, on_signal)

@@ -42,6 +42,40 @@ def test_a_signal_inside_a_compiled_decision_waits_for_it_to_return() -> None:
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's handler given back
 
 
+def test_a_signal_while_numba_compiles_a_decision_stops_the_compilation() -> None:
+    """Compiling is Python throughout: a signal then is not held for the minutes it can take."""
+    from numba import njit
+    from numba.core import event
+
+    class SignalOnCompile(event.Listener):
+        def on_start(self, ev: event.Event) -> None:
+            os.kill(os.getpid(), signal.SIGINT)
+
+        def on_end(self, ev: event.Event) -> None:
+            pass
+
+    @njit  # not cached: compiled in this test
+    def doubled(x: float) -> float:
+        return 2.0 * x
+
+    after_compiled = []
+
+    @interrupts.compiled_decision
+    def decision() -> None:
+        doubled(1.0)
+        after_compiled.append(True)
+
+    previous = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    interrupts.install()
+    try:
+        with event.install_listener("numba:compile", SignalOnCompile()), pytest.raises(KeyboardInterrupt):
+            decision()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    assert after_compiled == []  # the compilation was stopped, not waited for
+
+
 def test_outside_a_decision_the_handler_raises_at_once() -> None:
     previous = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
     interrupts.install()
