@@ -11,7 +11,7 @@ from numba import njit
 
 from intersect.config import DriverModelConfig, EpisodeConfig
 from intersect.geometry import EgoPath
-from intersect.kinematics import path_pose
+from intersect.kinematics import path_poses
 from intersect.planner.model.setup import action_costs, rollout_action_indices
 from intersect.state import Belief
 
@@ -118,7 +118,7 @@ def ego_poses(path: EgoPath, s: np.ndarray, length: float) -> np.ndarray:
     heading = np.unwrap(path.heading)
     fx, fy = np.interp(s, path.s, path.x), np.interp(s, path.s, path.y)
     bx, by = np.interp(s - length, path.s, path.x), np.interp(s - length, path.s, path.y)
-    x, y, c, sn = path_pose.py_func(fx, fy, bx, by, length)
+    x, y, c, sn = path_poses(fx, fy, bx, by, length)
     front = np.interp(s, path.s, heading)
     return np.ascontiguousarray(np.column_stack([x, y, c, sn, fx, fy, np.cos(front), np.sin(front)]))
 
