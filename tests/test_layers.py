@@ -261,8 +261,6 @@ def test_the_install_finds_every_sub_package() -> None:
 
 
 MAX_LINES = 500  # a package file longer than this holds more than one concern: split it
-# Files being split in parallel, allowed over the bound until that split lands (then remove them).
-KNOWN_LONG = {"analysis/failures.py", "recordings/format/codec.py"}
 
 
 def long_files(root: Path, packages: Iterable[str], limit: int) -> dict[str, int]:
@@ -273,8 +271,7 @@ def long_files(root: Path, packages: Iterable[str], limit: int) -> dict[str, int
 
 
 def test_no_package_file_is_over_five_hundred_lines() -> None:
-    found = long_files(ROOT, PACKAGES, MAX_LINES)
-    assert set(found) - KNOWN_LONG == set(), {name: found[name] for name in set(found) - KNOWN_LONG}
+    assert long_files(ROOT, PACKAGES, MAX_LINES) == {}
 
 
 def test_the_length_check_finds_a_planted_long_file(tmp_path: Path) -> None:
