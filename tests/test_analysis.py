@@ -125,7 +125,8 @@ def test_grouping_by_config_fields_with_intervals(tmp_path: Path) -> None:
     frame = cache.episodes([tmp_path / "a", tmp_path / "b"])
     rows = {r["policy"]: r for r in group_metrics(frame, ["policy", "planner.queries"])}
     ttc = rows["ttc"]
-    assert ttc["episodes"] == 4 and ttc["planner.queries"] == 2000
+    assert ttc["episodes"] == 4 and ttc["planner.queries"] is None  # POMCP's setting: not the TTC rule's
+    assert rows["pomcp"]["planner.queries"] == 2000
     assert ttc["collision_rate"] == 0.25 and ttc["collision_rate_ci"] == pytest.approx(list(wilson(1, 4)))
     assert ttc["time_to_cross_mean"] == pytest.approx(0.5) and ttc["duration_mean"] == pytest.approx(0.5)
     assert rows["pomcp"]["success_rate"] == 1.0

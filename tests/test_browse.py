@@ -6,6 +6,7 @@ from __future__ import annotations
 import inspect
 import io
 from pathlib import Path
+from types import SimpleNamespace
 from urllib.parse import urlparse
 
 import numpy as np
@@ -107,11 +108,10 @@ def test_previews_draw_the_junction_without_labels() -> None:
 
 
 def test_the_table_without_previews_is_ready_without_recordings() -> None:
-    from rerun.experimental._viewer_client import ViewerState
-
-    loaded = ViewerState(location="", active_recording=None, recordings=[], views=[], loading=[], catalog_url=None,
-                         viewer_version=None)
+    # the two fields of the viewer's state that table_ready reads (the state type itself is private)
+    loaded = SimpleNamespace(recordings=[], loading=[])
     assert table_ready(loaded, previews=False) and not table_ready(loaded, previews=True)
+    assert not table_ready(SimpleNamespace(recordings=[], loading=["ep-00000"]), previews=False)
 
 
 def test_sweep_points_are_one_dataset_each_not_a_tree() -> None:

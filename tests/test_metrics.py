@@ -103,7 +103,7 @@ def test_grouping_by_a_field_older_recordings_lack_counts_them_as_its_default() 
     from analysis.aggregate import with_defaults
 
     frame = pl.DataFrame({
-        "policy": ["pomcp"] * 4, "scenario": ["left"] * 4, "density": [0.2] * 4,
+        "policy": ["pomcpow"] * 4, "scenario": ["left"] * 4, "density": [0.2] * 4,
         "collision": [False] * 4, "success": [True] * 4, "timeout": [False] * 4, "ego_at_fault": [False] * 4,
         "config.pomcpow.kind_belief": [None, None, False, True],  # two made before the field existed
     })
