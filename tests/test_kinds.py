@@ -20,8 +20,9 @@ from intersect.geometry import EgoPath
 from intersect.network import routes_xml
 from intersect.planner.kinds import KindTracker, bayes_step, kind_likelihoods
 from intersect.planner.synthetic import car_track, ego_at, turn_path
-from intersect.policies.pomcpow import plan
-from intersect.state import Belief, Measurement, Observation
+from intersect.planner.traffic import BLIND, CAR_SIZE, KIND, V0, belief_lane_states, scene_of, step
+from intersect.policies.pomcpow import plan, root_of
+from intersect.state import Belief, Measurement, Observation, Track
 from intersect.world import SumoWorld
 from recordings.format.history import read_history
 from recordings.format.mcap_writer import McapRecorder
@@ -209,6 +210,85 @@ def test_planner_waits_for_a_driver_its_belief_says_is_blind() -> None:
     assert _goes(np.array([1.0, 0.0, 0.0]), config) >= 7
     assert _goes(blind, config) <= 1
     assert _goes(blind, with_overrides(config, {"pomcpow.kind_belief": False})) >= 7
+
+
+def _decisions(track: Track, config: EpisodeConfig, ego_s: float = 0.0, ego_v: float = 0.0,
+               seeds: int = 8) -> list[dict]:
+    """The decisions' info of `seeds` plans of the left turn, the ego's front at ego_s, one car."""
+    path = turn_path("left")
+    belief = Belief(0.0, ego_at(path, ego_s, ego_v), (track,))
+    return [plan(belief, path, config, seed).info for seed in range(seeds)]
+
+
+def _eastbound(kinds: np.ndarray | None) -> Track:
+    """An eastbound (near-lane) car 50 m before the ego's path at 13 m/s, 3.8 s out."""
+    return replace(car_track("e", -50.0, "east", 13.0, mu_cv=0.9), kinds=kinds)
+
+
+def test_crossing_in_one_enters_only_where_the_whole_crossing_is_clear_of_drivers_who_may_not_yield() -> None:
+    """At the stop line, a car 3.8 s out that the posterior says is 99% yielding: the search
+    alone bets on its yielding and goes in most seeds; with crossing in one the ego waits, since
+    a blind driver there would reach the near lane before the ego has crossed it."""
+    config = with_overrides(EpisodeConfig(policy="pomcpow", scenario="left"), {"world.kinds.blind": 0.1})
+    held = _decisions(_eastbound(np.array([0.99, 0.01, 0.0])), config)
+    assert all(d["crossing_clear"] is False and d["action_index"] != ACCELERATE for d in held)
+    path = turn_path("left")
+    belief = Belief(0.0, ego_at(path, 0.0, 0.0), (_eastbound(np.array([0.99, 0.01, 0.0])),))
+    accelerations = np.asarray(config.actions, float)
+    alone = [root_of(belief, path, config, seed).best_action(accelerations, config.pomcpow.tie_margin,
+                                                              config.pomcpow.tie_tolerance, True)
+             for seed in range(8)]
+    assert sum(best == ACCELERATE for best in alone) >= 3
+
+
+def test_crossing_in_one_goes_on_once_in_the_near_lane_while_the_crossing_is_clear() -> None:
+    """The ego crawling inside the near lane (front 1.2 m into it, 1.6 m/s), a driver as likely
+    blind as not 50 m away: the model sees the crossing through, so the ego never stops there."""
+    config = with_overrides(EpisodeConfig(policy="pomcpow", scenario="left"), {"world.kinds.blind": 0.5})
+    inside = _decisions(_eastbound(np.array([0.5, 0.5, 0.0])), config, 5.0, 1.6)
+    assert all(d["crossing_clear"] is True and d["action_index"] == ACCELERATE for d in inside)
+
+
+def test_crossing_in_one_holds_at_the_line_for_a_far_lane_driver_who_would_hit_the_merged_ego() -> None:
+    """A westbound (far-lane) car 60 m out at 13 m/s, as likely blind as not. Accelerating at its
+    hardest the ego is through the junction before the car gets there (a blind driver in the model
+    follows the merged ego and brakes), but leaves the junction 10 m ahead of a driver closing at
+    7 m/s, short of that driver's stopping gap: one who does not see the ego until it is its leader
+    runs into it past the exit (as SUMO's blind drivers do). The ego waits; a driver known to yield
+    lets it go, and so does the same doubted driver 80 m out, who is far enough behind."""
+    config = with_overrides(EpisodeConfig(policy="pomcpow", scenario="left"), {"world.kinds.blind": 0.5})
+    doubted = replace(car_track("w", 60.0, "west", 13.0, mu_cv=0.9), kinds=np.array([0.5, 0.5, 0.0]))
+    assert _through_the_junction_with_a_following_blind_driver(doubted, config)
+    held = _decisions(doubted, config)
+    assert all(d["crossing_clear"] is False and d["action_index"] != ACCELERATE for d in held)
+    yielding = _decisions(replace(doubted, kinds=np.array([1.0, 0.0, 0.0])), config)
+    assert sum(d["action_index"] == ACCELERATE for d in yielding) >= 7
+    far = _decisions(replace(car_track("w", 80.0, "west", 13.0, mu_cv=0.9), kinds=doubted.kinds), config)
+    assert all(d["crossing_clear"] is True and d["action_index"] == ACCELERATE for d in far)
+
+
+def _through_the_junction_with_a_following_blind_driver(track: Track, config: EpisodeConfig) -> bool:
+    """Does the ego, accelerating at its hardest from the stop line, reach the junction's exit
+    untouched in the planner's model with the car's driver blind at its mean (no noise)?"""
+    path = turn_path("left")
+    belief = Belief(0.0, ego_at(path, 0.0, 0.0), (track,))
+    scene = scene_of(belief, path, config)._replace(accel_noise=0.0)
+    means, _ = belief_lane_states(belief)
+    cars = np.zeros((1, CAR_SIZE))
+    cars[0, :3] = means[0]
+    cars[0, V0] = max(means[0, 1], config.pomcpow.drivers.desired_speed)
+    cars[0, KIND] = BLIND
+    s, v = 0.0, 0.0
+    while True:
+        s, v, reward, terminal = step(scene, cars, s, v, scene.rollout_accelerate)
+        if terminal:
+            return s >= scene.s_cross and reward > 0.5 * scene.collision
+
+
+def test_crossing_in_one_does_nothing_where_every_driver_yields() -> None:
+    """Without a kind posterior (an all-yielding world) the rule never applies: nothing recorded."""
+    config = EpisodeConfig(policy="pomcpow", scenario="left")
+    assert all("crossing_clear" not in d for d in _decisions(_eastbound(None), config, seeds=2))
 
 
 # ----------------------------------------------------------------------------------------------
