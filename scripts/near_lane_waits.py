@@ -5,6 +5,8 @@
 Per run: of its episodes (the first N by name, if given), how many had the ego slower than
 CRAWL with its body across the near lane for more than WAIT seconds in all, and how many collided.
 That wait is where a driver who does not yield finds the ego (docs/drivers.md, crossing in one).
+Also the seconds the ego stood at the stop line while pomcpow's crossing in one held it
+(`crossing_clear` false) and while the rule left the choice to the search (true).
 """
 
 from __future__ import annotations
@@ -18,6 +20,21 @@ from recordings.format.history import read_history
 CRAWL = 2.7  # m/s: the fastest of the crawls inside the near lane before a collision, rounded up
 WAIT = 0.5  # s: one decision period
 NEAR_LANE = (-3.2, 0.0)  # y of the eastbound lane's edges (lane width 3.2 m)
+
+
+def stood_at_the_line(path: Path) -> tuple[float, float]:
+    """Seconds the ego stood at the stop line held by crossing in one, and with the choice the search's."""
+    history = read_history(path)
+    truth = history.truth_by_step
+    held = searched = 0.0
+    period = history.config.planner.period  # pomcpow decides every planner period
+    for d in history.decisions:
+        ego = truth[d.step].ego
+        clear = d.decision.info.get("crossing_clear")
+        if ego.s <= 0.0 and ego.speed < 0.1 and clear is not None:
+            held += period if clear is False else 0.0
+            searched += period if clear is True else 0.0
+    return held, searched
 
 
 def near_lane_wait(path: Path) -> tuple[float, str]:
@@ -45,7 +62,9 @@ def main() -> None:
         found = [near_lane_wait(p) for p in episodes]
         waits = sum(w > WAIT for w, _ in found)
         collisions = sum(outcome == "collision" for _, outcome in found)
-        print(f"{run}: {len(found)} episodes, {waits} waited inside the near lane, {collisions} collided")
+        held, searched = (sum(x) for x in zip(*(stood_at_the_line(p) for p in episodes), strict=True))
+        print(f"{run}: {len(found)} episodes, {waits} waited inside the near lane, {collisions} collided; "
+              f"stood at the line {held:.2f} s held by crossing in one, {searched:.2f} s the search's choice")
 
 
 if __name__ == "__main__":

@@ -180,7 +180,6 @@ def ahead_of_their_stopping(scene: Scene, cars: np.ndarray, merging: np.ndarray,
     return True
 
 
-
 def plan(belief: Belief, path: EgoPath, config: EpisodeConfig, seed: int,
          hidden: HiddenCars | None = None) -> Decision:
     """One decision: argmax-Q root action (before the junction, no acceleration while a seen car
