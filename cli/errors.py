@@ -37,6 +37,7 @@ USER_EXIT, ENVIRONMENT_EXIT, INTERRUPTED_EXIT = 2, 1, 130
 def say(message: str) -> None:
     """One line on stderr, whatever the message held (newlines would break the one-line promise)."""
     print(f"error: {' '.join(str(message).split())}", file=sys.stderr)
+    startup.said()
 
 
 def fail(message: str, code: int = USER_EXIT) -> None:
@@ -95,7 +96,7 @@ def interruptible() -> Iterator[None]:
         yield
         return
     previous = {signum: signal.getsignal(signum) for signum in interrupts.SIGNALS}
-    interrupts.install()
+    interrupts.install(repeat=startup.repeat_handler())
     try:
         yield
     finally:

@@ -4,7 +4,9 @@ The package's first statement (cli/__init__.py) holds both signals back; `guard_
 installs a handler that ends the process at once with one line (while the modules load nothing has
 been written) and lets them through: a signal that came in between is answered by it. While a
 command runs, `intersect.interrupts` turns a signal into a KeyboardInterrupt, deferred out of
-compiled planner code, that the command answers. Once it has finished, `leave` ends the program:
+compiled planner code, that the command answers; a second signal while it answers the first ends
+the program at once (`repeated`), and no signal adds a line to one the command has written. Once it
+has finished, `leave` ends the program:
 the interpreter's exit hooks run, then the process exits without the interpreter's own teardown,
 which first resets both handlers to the system's defaults (a signal in the seconds it then takes,
 freeing every module, would end the process silently) and which ends a process whose
@@ -18,6 +20,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+from collections.abc import Callable
 from types import FrameType
 
 INTERRUPTED_EXIT = 130
@@ -27,6 +30,7 @@ RUN_DIR_DEFAULT = "runs/latest"  # `intersect run --out`'s default
 
 class _Program:
     active = False  # this process is the `intersect` program
+    said = False  # the command has written its error line: a later signal ends the program without another
 
 
 def is_program() -> bool:
@@ -52,25 +56,55 @@ def _write_line(message: str) -> None:
         pass
 
 
-def resumable_run(argv: list[str]) -> str | None:
-    """The run directory of an `intersect run` command line when it holds a run (a manifest) that
-    `--resume` finishes; None for any other command."""
-    if argv[:1] != ["run"]:
-        return None
-    out = RUN_DIR_DEFAULT
+def _option(argv: list[str], name: str) -> str | None:
+    """The value of `--name VALUE` or `--name=VALUE` on a command line (the last one given)."""
+    value = None
     for k, arg in enumerate(argv):
-        if arg == "--out" and k + 1 < len(argv):
-            out = argv[k + 1]
-        elif arg.startswith("--out="):
-            out = arg.removeprefix("--out=")
-    return out if os.path.exists(os.path.join(out, "manifest.json")) else None
+        if arg == name and k + 1 < len(argv):
+            value = argv[k + 1]
+        elif arg.startswith(f"{name}="):
+            value = arg.removeprefix(f"{name}=")
+    return value
+
+
+def _sweep_dir(argv: list[str]) -> str | None:
+    """An `intersect sweep FILE` command line's sweep directory: --out, else runs/<the file's name>."""
+    out = _option(argv, "--out")
+    if out is not None:
+        return out
+    files = [a for a in argv[1:] if a.endswith(".toml")]
+    try:
+        import tomllib
+
+        with open(files[0], "rb") as f:
+            name = tomllib.load(f).get("name")
+    except (IndexError, OSError, ValueError):
+        return None
+    return os.path.join("runs", name) if isinstance(name, str) and name else None
+
+
+def resumable_run(argv: list[str]) -> str | None:
+    """The directory of an `intersect run` or `intersect sweep` command line when it holds a run (a
+    manifest), or a sweep (a point's manifest), that `--resume` finishes; None for any other command."""
+    if argv[:1] == ["run"]:
+        out = _option(argv, "--out") or RUN_DIR_DEFAULT
+        return out if os.path.exists(os.path.join(out, "manifest.json")) else None
+    if argv[:1] == ["sweep"]:
+        out = _sweep_dir(argv)
+        if out is None or not os.path.isdir(out):
+            return None
+        with os.scandir(out) as points:
+            held = any(p.is_dir() and os.path.exists(os.path.join(p.path, "manifest.json")) for p in points)
+        return out if held else None
+    return None
 
 
 def resume_hint() -> str:
-    """The end of an interrupted line that names --resume when this command line's run directory
-    holds a run to finish; empty otherwise."""
+    """The end of an interrupted line that names --resume when this command line's run or sweep
+    directory holds one to finish; empty otherwise."""
     run = resumable_run(sys.argv[1:])
-    return "" if run is None else f"; {run} holds a run: finish it with the same command and --resume"
+    what = "a sweep" if sys.argv[1:2] == ["sweep"] else "a run"
+    return "" if run is None else f"; {run} holds {what}: finish it with the same command and --resume"
 
 
 def interrupted_line() -> str:
@@ -78,9 +112,28 @@ def interrupted_line() -> str:
     return f"interrupted while starting: nothing was written{resume_hint() or '; run the command again'}"
 
 
+def said() -> None:
+    """The command has written its `error:` line (cli.errors.say): whatever signal comes later ends
+    the program without a second one."""
+    _Program.said = True
+
+
 def _exit_now(message: str) -> None:
-    _write_line(message)
+    if not _Program.said:
+        _write_line(message)
     os._exit(INTERRUPTED_EXIT)
+
+
+def repeated() -> None:
+    """A second signal while the command still answers the first: the program ends now (the partial
+    files the command was removing are ones --resume removes too), with its one line."""
+    _exit_now(f"interrupted{resume_hint()}")
+
+
+def repeat_handler() -> Callable[[], None] | None:
+    """What a second signal does during a command: in the program, end it (`repeated`); elsewhere
+    (the app inside another process) the same as the first."""
+    return repeated if _Program.active else None
 
 
 def _while_starting(signum: int, frame: FrameType | None) -> None:

@@ -8,21 +8,29 @@ moment the decision returns, between decisions, where every caller is ready for 
 decision the handler raises at once, as Python's own does; and so it does while numba compiles
 the decision's code (the first decision after an edit: minutes on a loaded machine), which is
 Python throughout and unwinds from a KeyboardInterrupt as from any exception.
+
+A handler that raises can also land inside a finalizer (an object's `__del__` run by the garbage
+collector: llvmlite's run often), where Python prints the exception as "ignored" and goes on: the
+signal would be lost and the run would not stop. `_unraisable` catches exactly that exception and
+has the signal delivered again, answered at the main thread's next bytecode outside the finalizer.
 """
 
 from __future__ import annotations
 
+import _thread
 import functools
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import FrameType
-from typing import ParamSpec, TypeVar
+from typing import Any, ParamSpec, TypeVar
 
 P = ParamSpec("P")
 T = TypeVar("T")
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+AGAIN_AFTER = 0.001  # s: a swallowed signal is delivered again this long after its finalizer ended
 
 
 class _State:
@@ -31,16 +39,51 @@ class _State:
     listening = False  # the compilations are counted
     pending: int | None = None  # the signal that arrived during one
     received: int | None = None  # the last signal this handler answered
+    repeat: Callable[[], None] | None = None  # what a second signal does (None: as the first)
+    raised: BaseException | None = None  # the KeyboardInterrupt this handler raised last
+    again = False  # the signal now handled is one a finalizer swallowed, delivered again
+    in_hook = False  # `_unraisable` is running
+    previous_hook: Callable[[Any], None] | None = None  # sys.unraisablehook before `_unraisable`
 
 
 def on_signal(signum: int, frame: FrameType | None) -> None:
-    """The handler: defer inside a compiled decision (unless numba is compiling it), raise outside one."""
+    """The handler: defer inside a compiled decision (unless numba is compiling it), raise outside one.
+    A second signal, while the command still answers the first, goes to `repeat` when one is given."""
+    again, _State.again = _State.again, False
+    if _State.in_hook:
+        _deliver_again(signum)
+        return
+    if _State.received is not None and _State.repeat is not None and not again:
+        _State.repeat()
     _State.received = signum
     if _State.depth and not _State.compiling:
         _State.pending = signum
         return
     _State.pending = None
-    raise KeyboardInterrupt
+    _State.raised = KeyboardInterrupt()
+    raise _State.raised
+
+
+def _deliver_again(signum: int) -> None:
+    """The signal once more, from another thread a moment later: delivered from here, it would be
+    answered inside the hook, where an exception is lost too."""
+    _State.again = True
+    timer = threading.Timer(AGAIN_AFTER, _thread.interrupt_main, args=(signum,))
+    timer.daemon = True
+    timer.start()
+
+
+def _unraisable(unraisable: Any) -> None:
+    """sys.unraisablehook: this handler's KeyboardInterrupt, swallowed by a finalizer, is the signal
+    delivered again (silently); anything else goes to the previous hook."""
+    if unraisable.exc_value is not None and unraisable.exc_value is _State.raised and _State.received is not None:
+        _State.raised, _State.in_hook = None, True
+        try:
+            _deliver_again(_State.received)
+        finally:
+            _State.in_hook = False
+        return
+    (_State.previous_hook or sys.__unraisablehook__)(unraisable)
 
 
 def signalled() -> bool:
@@ -49,9 +92,13 @@ def signalled() -> bool:
     return _State.received is not None
 
 
-def install() -> None:
-    """Handle Ctrl-C and SIGTERM alike from now on (main thread only)."""
-    _State.received = _State.pending = None
+def install(repeat: Callable[[], None] | None = None) -> None:
+    """Handle Ctrl-C and SIGTERM alike from now on (main thread only); `repeat` answers a second
+    signal (the program ends at once: the command is already stopping)."""
+    _State.received = _State.pending = _State.raised = None
+    _State.repeat = repeat
+    if sys.unraisablehook is not _unraisable:
+        _State.previous_hook, sys.unraisablehook = sys.unraisablehook, _unraisable
     for signum in SIGNALS:
         signal.signal(signum, on_signal)
 

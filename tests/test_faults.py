@@ -14,10 +14,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import psutil
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK = ["--policy", "random", "--set", "world.warmup=2", "--set", "world.timeout=3", "--quiet", "--no-rrd"]
-ENV = {**os.environ, "PYTHONWARNINGS": "ignore"}
+ENV = {**os.environ, "PYTHONWARNINGS": "ignore", "PYTHONFAULTHANDLER": "1"}  # SIGABRT dumps every stack
 
 
 def intersect(*args: str) -> list[str]:
@@ -31,6 +32,17 @@ def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
 def start(*args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(intersect(*args), cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
+
+
+def ended(process: subprocess.Popen[str], seconds: float = 60) -> str:
+    """The process's stderr once it has exited; one still running after `seconds` is aborted and
+    the test fails with the stack of each of its threads (the fault handler's dump)."""
+    try:
+        return process.communicate(timeout=seconds)[1]
+    except subprocess.TimeoutExpired:
+        process.send_signal(signal.SIGABRT)
+        stderr = process.communicate(timeout=30)[1]
+        raise AssertionError(f"still running {seconds} s after the signal:\n{stderr[-6000:]}") from None
 
 
 def wait_for(condition: Callable[[], bool], seconds: float = 120) -> None:
@@ -71,9 +83,29 @@ def test_a_second_writer_is_refused_naming_the_first_and_a_dead_ones_lock_is_sta
     resumed = start(*args, "--resume")  # the dead process's lock does not hold it back
     wait_for(lambda: len(finished(out)) > before + 1)
     resumed.send_signal(signal.SIGTERM)
-    _, stderr = resumed.communicate(timeout=60)
-    assert resumed.returncode == 130 and "interrupted" in one_error_line(stderr)
+    stderr = ended(resumed)
+    assert resumed.returncode == 130, stderr
+    assert "interrupted" in one_error_line(stderr)
     assert not list((out / "episodes").glob("*.part"))
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.002, 0.01, 0.05, 0.2])
+def test_two_signals_in_a_row_end_the_run_with_one_line(tmp_path: Path, gap: float) -> None:
+    """A second Ctrl-C or SIGTERM while the run answers the first ends it at once: still one line,
+    exit 130, and the episodes it finished are whole."""
+    out = tmp_path / "run"
+    args = ["run", "--out", str(out), "--episodes", "5000", *QUICK]
+    process = start(*args)
+    wait_for(lambda: len(finished(out)) >= 1)
+    process.send_signal(signal.SIGTERM)
+    time.sleep(gap)
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    stderr = ended(process)
+    assert process.returncode == 130, stderr
+    line = one_error_line(stderr)
+    assert line.startswith("error: interrupted") and "--resume" in line, line
+    assert cli("metrics", str(out)).returncode == 0  # every finished episode is whole
 
 
 def test_a_second_sweep_on_the_same_directory_is_refused(tmp_path: Path) -> None:
@@ -116,8 +148,8 @@ def test_sigterm_stops_the_workers_and_leaves_a_resumable_run(tmp_path: Path) ->
     workers = workers_of(process)
     assert len(workers) >= 2
     process.send_signal(signal.SIGTERM)  # to the parent only, as `kill PID` does
-    _, stderr = process.communicate(timeout=60)
-    assert process.returncode == 130
+    stderr = ended(process)
+    assert process.returncode == 130, stderr
     assert "interrupted" in one_error_line(stderr) and "--resume" in stderr
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, f"workers still running after SIGTERM: {alive}"
@@ -134,8 +166,8 @@ def test_a_killed_worker_is_one_line_and_the_run_resumes(tmp_path: Path) -> None
     process = start(*args)
     wait_for(lambda: len(finished(out)) >= 1)
     workers_of(process)[0].kill()  # as the kernel's out-of-memory killer would
-    _, stderr = process.communicate(timeout=60)
-    assert process.returncode == 1
+    stderr = ended(process)
+    assert process.returncode == 1, stderr
     assert "a worker process died" in one_error_line(stderr)
     assert not [p for p in psutil.process_iter(["ppid"]) if p.info["ppid"] == process.pid]
     resumed = cli(*args, "--resume")
@@ -187,3 +219,21 @@ def test_stopping_a_pool_leaves_no_thread_for_the_exit_hook_to_wake() -> None:
     stop_pool(pool)
     assert not manager.is_alive() and wakeup._closed
     assert all(f.done() for f in futures)
+
+
+def test_the_start_up_line_names_the_run_or_sweep_to_resume(tmp_path: Path) -> None:
+    from cli.startup import resumable_run
+
+    run, sweep = tmp_path / "run", tmp_path / "sweep"
+    (run).mkdir()
+    (sweep / "policy=ttc").mkdir(parents=True)
+    experiment = tmp_path / "exp.toml"
+    experiment.write_text('name = "named"\nseed = 1\nepisodes = 2\n[base]\npolicy = "ttc"\n')
+    assert resumable_run(["run", "--out", str(run)]) is None  # no manifest yet
+    assert resumable_run(["sweep", str(experiment), "--out", str(sweep)]) is None
+    (run / "manifest.json").write_text("{}")
+    (sweep / "policy=ttc" / "manifest.json").write_text("{}")
+    assert resumable_run(["run", f"--out={run}"]) == str(run)
+    assert resumable_run(["sweep", str(experiment), "--out", str(sweep)]) == str(sweep)
+    assert resumable_run(["sweep", str(experiment)]) is None  # runs/named does not exist here
+    assert resumable_run(["metrics", str(run)]) is None

@@ -31,7 +31,7 @@ def test_a_signal_inside_a_compiled_decision_waits_for_it_to_return() -> None:
 
     @interrupts.compiled_decision
     def decision() -> None:
-        os.kill(os.getpid(), signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)  # to this thread: handled before the next bytecode
         for _ in range(1000):  # bytecode runs: an undeferred handler would raise here
             pass
         finished.append(True)
@@ -49,7 +49,7 @@ def test_a_signal_while_numba_compiles_a_decision_stops_the_compilation() -> Non
 
     class SignalOnCompile(event.Listener):
         def on_start(self, ev: event.Event) -> None:
-            os.kill(os.getpid(), signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)  # to this thread: handled before the next bytecode
 
         def on_end(self, ev: event.Event) -> None:
             pass
@@ -81,7 +81,7 @@ def test_outside_a_decision_the_handler_raises_at_once() -> None:
     interrupts.install()
     try:
         with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGTERM)
+            signal.raise_signal(signal.SIGTERM)
             for _ in range(1000):
                 pass
     finally:
@@ -253,3 +253,38 @@ def test_bench_planner_interrupted_in_its_search_loop_stops_in_one_line(policy: 
         lines = [line for line in stderr.splitlines() if line.strip()]
         assert process.returncode == 130, f"{cpu} s: exit {process.returncode}: {stderr[-2000:]}"
         assert len(lines) == 1 and lines[0].startswith("error: interrupted") and not stdout.strip(), stderr
+
+
+class Finalized:
+    """An object whose finalizer is where the signal lands (as llvmlite's do, run by the collector)."""
+
+    def __init__(self, ran: list[bool]) -> None:
+        self.ran = ran
+
+    def __del__(self) -> None:
+        signal.raise_signal(signal.SIGTERM)
+        for _ in range(1000):  # bytecode inside the finalizer: the handler raises here
+            pass
+        self.ran.append(True)
+
+
+def test_a_signal_that_lands_in_a_finalizer_is_answered_after_it(capsys: pytest.CaptureFixture[str]) -> None:
+    """Python swallows an exception raised in a finalizer ("Exception ignored"): the signal is then
+    delivered again and raised outside it, and nothing is printed."""
+    previous = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    interrupts.install()
+    ran: list[bool] = []
+    deleted = stopped = 0.0
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            obj = Finalized(ran)
+            del obj
+            deleted = time.monotonic()
+            while time.monotonic() < deleted + 30:  # the code after it runs until the signal comes again
+                stopped = time.monotonic()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    assert ran == [] and deleted > 0.0  # the finalizer stopped; the code after it ran, then stopped
+    assert stopped < deleted + 10  # within moments (a millisecond, unloaded), not the loop's 30 s
+    assert "Exception ignored" not in capsys.readouterr().err
