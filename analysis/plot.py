@@ -9,10 +9,7 @@ into a figure, one line per value of the fields other than x.
 
 from __future__ import annotations
 
-import contextlib
 import difflib
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +27,7 @@ from analysis.cache import episodes  # noqa: E402
 from analysis.tables import COLUMNS  # noqa: E402
 from intersect.config import EpisodeConfig  # noqa: E402
 from intersect.schema import Key, is_number, keys  # noqa: E402
+from recordings.format.run import atomic_write  # noqa: E402
 
 FORMATS = ("png", "svg", "pdf")
 RUN = "run"  # group by run directory, as `intersect metrics --by run`
@@ -214,25 +212,11 @@ def check_out(out: Path) -> str:
     return fmt
 
 
-def current_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def save(fig: Figure, out: Path) -> Path:
     """The figure to `out`, whole or not at all (a temporary file beside it, then a rename)."""
     fmt = check_out(out)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=f".{fmt}")
     try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format=fmt, dpi=110)
-        os.chmod(tmp, 0o666 & ~current_umask())  # a temporary file is private; the figure is not
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            Path(tmp).unlink()
-        raise
+        atomic_write(out, lambda f: fig.savefig(f, format=fmt, dpi=110), suffix=f".{fmt}")
     finally:
         plt.close(fig)
     return out

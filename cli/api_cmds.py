@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import io
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Annotated
 
@@ -35,15 +32,9 @@ def write_frame(frame: object, fmt: str, out: Path | None) -> None:
         sys.stdout.buffer.write(buf.getvalue())
         sys.stdout.flush()
         return
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.getvalue())
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            Path(tmp).unlink()
-        raise
+    from recordings.format.run import atomic_write
+
+    atomic_write(out, lambda f: f.write(buf.getvalue()))
 
 
 def episodes(

@@ -15,7 +15,7 @@ from analysis import api
 from cli.main import app
 from intersect.config import EpisodeConfig
 from recordings.format.history import read_history
-from recordings.format.run import RunDirectory
+from recordings.format.run import RunDirectory, current_umask
 from recordings.format.side import side_path
 from recordings.runner.local import run_batch
 
@@ -64,6 +64,7 @@ def test_episodes_command_formats_agree(ttc_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "e.parquet"
     result = runner.invoke(app, ["episodes", str(ttc_run), "--format", "parquet", "--out", str(out)])
     assert result.exit_code == 0, result.output
+    assert out.stat().st_mode & 0o777 == 0o666 & ~current_umask()  # as any file the user writes, not 0600
     parquet = pl.read_parquet(out)
     csv = runner.invoke(app, ["episodes", str(ttc_run), "--format", "csv"])
     lines = runner.invoke(app, ["episodes", str(ttc_run), "--format", "json"]).stdout.splitlines()

@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -24,6 +24,18 @@ ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONWARNINGS": "ignore", "PYTHONFAULTHANDLER": "1"}
 EPISODES = 3
 RUN = ["run", "--policy", "pomcpow", "--episodes", str(EPISODES), "--seed", "5", "--quiet", "--set", "world.timeout=20"]
+
+
+@pytest.fixture(autouse=True)
+def pythons_own_handlers() -> Iterator[None]:
+    """Each test starts from Python's own handlers, whatever an earlier test in this process left
+    (a Ray driver, started in-process by the sweep tests, installs its own)."""
+    previous = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for s, h in previous.items():
+        signal.signal(s, h)
 
 
 def test_a_signal_inside_a_compiled_decision_waits_for_it_to_return() -> None:
@@ -59,6 +71,8 @@ def test_a_signal_while_numba_compiles_a_decision_stops_the_compilation() -> Non
         return 2.0 * x
 
     after_compiled = []
+    with interrupts.deferred():  # its count of compilations listens first: the test's signal comes after it
+        pass
 
     @interrupts.compiled_decision
     def decision() -> None:

@@ -12,9 +12,10 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from analysis.plot import current_umask, draw, plot_table, plotted
+from analysis.plot import draw, plot_table, plotted
 from analysis.statistics import wilson
 from cli.main import app
+from recordings.format.run import current_umask
 from recordings.runner.sweep import SWEEP_FILE, expand_run_dirs
 
 runner = CliRunner()

@@ -7,10 +7,10 @@ import json
 import os
 import tempfile
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, overload
+from typing import Any, BinaryIO, overload
 
 from intersect.config import EpisodeConfig, to_dict
 from intersect.seeds import MAX_SEED, episode_seed  # noqa: F401 - MAX_SEED: the runner's bound too
@@ -39,21 +39,30 @@ def current_umask() -> int:
     return mask
 
 
-def atomic_write_text(path: Path, text: str | Iterable[str]) -> None:
-    """Write via a temporary file and a rename: the file is whole or absent (on a full disk the
-    temporary file is removed, and the error raised)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+def atomic_write(path: Path, write: Callable[[BinaryIO], object], suffix: str = "") -> None:
+    """Write through `write(file)` into a temporary file beside `path`, then rename it: the file is
+    whole or absent (on a full disk or a signal the temporary file is removed, and the error raised).
+    The file gets the mode any other file would (the umask's), not mkstemp's private 0600."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     try:
-        os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp's 0600 is for secrets: this file is shared as any other
-        with os.fdopen(fd, "w") as f:
-            for piece in [text] if isinstance(text, str) else text:
-                f.write(piece)
+        os.fchmod(fd, 0o666 & ~current_umask())
+        with os.fdopen(fd, "wb") as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(path: Path, text: str | Iterable[str]) -> None:
+    """`atomic_write` of text (UTF-8), given whole or in pieces."""
+    def write(f: BinaryIO) -> None:
+        for piece in [text] if isinstance(text, str) else text:
+            f.write(piece.encode())
+
+    atomic_write(path, write)
 
 
 @dataclass(frozen=True)
