@@ -12,6 +12,7 @@ from urllib.parse import urlparse
 import numpy as np
 import polars as pl
 import pytest
+import rerun as rr
 from rerun.blueprint.table import PreviewCell
 from typer.testing import CliRunner
 
@@ -134,6 +135,13 @@ def test_browse_without_previews_does_not_wait_for_them(ttc_run: Path, tmp_path:
     assert "3 episodes in 1 dataset(s), no previews" in result.stdout and out.read_bytes()[:4] == b"\x89PNG"
 
 
+def blueprint_text(rrd: Path) -> str:
+    """The .rrd's default blueprint as text: its views' names among the rest."""
+    reader = rr.chunk.RrdReader(rrd)
+    (store,) = reader.blueprints()
+    return " ".join(str(chunk) for chunk in reader.stream(store=store).to_chunks())
+
+
 @needs_viewer
 def test_two_egos_in_one_view(ttc_run: Path, random_run: Path, tmp_path: Path) -> None:
     a, b = ttc_run / "episodes" / "ep-00001.mcap", random_run / "episodes" / "ep-00001.mcap"
@@ -151,6 +159,7 @@ def test_two_egos_in_one_view(ttc_run: Path, random_run: Path, tmp_path: Path) -
     ego_b = next(m["ego"] for m in truth_b if m["step"] == 40)
     assert centre == pytest.approx([ego_b["x"], ego_b["y"]], abs=1e-3)
     assert ghost.entity("/world/ego").height == read_rrd(rrd_for(a)).entity("/world/ego").height  # A's, whole
+    assert "Root Q per action" not in blueprint_text(ghost_rrd(rrd_for(a), b))  # neither TTC nor random has Q
     other = CliRunner().invoke(app, ["view", str(a), str(ttc_run / "episodes" / "ep-00002.mcap"),
                                      "--screenshot", str(tmp_path / "x.png")])
     assert other.exit_code == 2 and "different seeds" in other.stderr

@@ -53,7 +53,7 @@ def ghost_rrd(rrd_a: Path, episode_b: str | Path, mcap_a: Path | None = None) ->
     target = cache_dir() / "ghost" / f"{_key(mcap_a)}+{_key(mcap_b)}-{_key(Path(rrd_a))}.rrd"
     if target.is_file():
         return target
-    a = read_history(mcap_a, topics=("/episode",))
+    a = read_history(mcap_a, topics=("/decision", "/episode"))
     b = read_history(mcap_b, topics=("/truth", "/decision", "/episode"))
     seed_a, seed_b = a.seeds.episode, b.seeds.episode
     if seed_a != seed_b:
@@ -61,7 +61,8 @@ def ghost_rrd(rrd_a: Path, episode_b: str | Path, mcap_a: Path | None = None) ->
                              "two egos share a scene only in the same traffic")
     target.parent.mkdir(parents=True, exist_ok=True)
     part = target.with_name(target.name + ".part")
-    write_ghost(Path(rrd_a), b.truth, b.decisions, label_of(b), part)
+    has_q = any("q" in d.info for d in (*a.decisions, *b.decisions))  # the Q plot only where a policy has one
+    write_ghost(Path(rrd_a), b.truth, b.decisions, label_of(b), part, has_q, bool(a.obstacles))
     os.replace(part, target)
     return target
 
@@ -71,13 +72,13 @@ def label_of(b: EpisodeHistory) -> str:
 
 
 def write_ghost(rrd_a: Path, truth_b: Sequence[WorldState], decisions_b: Sequence[RecordedDecision], label: str,
-                path: Path) -> None:
+                path: Path, has_q: bool = True, occluded: bool = False) -> None:
     verify_rrd(rrd_a)  # in a child process: rerun's decoder aborts on some damaged files (rrd_reader.read_rrd)
     reader = rr.chunk.RrdReader(rrd_a)
     (entry,) = reader.recordings()
     rec = rr.RecordingStream(APP_ID, recording_id=f"{entry.recording_id}+ghost", send_properties=False)
     try:
-        save_with_blueprint(rec, path)
+        save_with_blueprint(rec, path, has_q, occluded)
         rec.send_chunks(list(reader.stream(store=entry).to_chunks()))
         send_ghost(rec, truth_b, decisions_b, label)
         send_property(rec, "ghost", {"label": label})
