@@ -62,7 +62,8 @@ def main() -> None:
         found = [near_lane_wait(p) for p in episodes]
         waits = sum(w > WAIT for w, _ in found)
         collisions = sum(outcome == "collision" for _, outcome in found)
-        held, searched = (sum(x) for x in zip(*(stood_at_the_line(p) for p in episodes), strict=True))
+        stood = [stood_at_the_line(p) for p in episodes]
+        held, searched = sum(h for h, _ in stood), sum(s for _, s in stood)
         print(f"{run}: {len(found)} episodes, {waits} waited inside the near lane, {collisions} collided; "
               f"stood at the line {held:.2f} s held by crossing in one, {searched:.2f} s the search's choice")
 
