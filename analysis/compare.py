@@ -19,7 +19,7 @@ from typing import Any
 import polars as pl
 
 from analysis.statistics import t95
-from intersect.config import dotted
+from intersect.config import dotted, from_recorded, retired_variants, to_dict
 from recordings.format.run import RunDirectory
 
 DIFF_METRICS = ("time_to_cross", "braking_time", "waiting_time", "duration", "braking_near", "traffic_max_decel")
@@ -161,12 +161,21 @@ def _discordant(pairs: pl.DataFrame, flag: str) -> dict[str, int]:
     return {"a": int(a.sum()), "b": int(b.sum()), "a_only": int((a & ~b).sum()), "b_only": int((~a & b).sum())}
 
 
+def recorded_world(run: Path) -> dict[str, Any]:
+    """A run's `world` fields as this code reads its config (a field recorded before it existed at
+    the default that keeps the old behaviour, a retired key at the behaviour kept), and every
+    retired variant it set (which no field of today's can say)."""
+    data = RunDirectory(run).manifest()["config"]
+    world = dotted(to_dict(from_recorded(data))["world"])
+    return {**world, **{f"retired {v}": True for v in retired_variants(data) if v.startswith("world.")}}
+
+
 def same_traffic(run_a: Path, run_b: Path) -> None:
     """CompareError unless A and B are two runs of one world (pairs by seed are then the same
     traffic): not one directory twice, and no `world` field different (its density, say)."""
     if Path(run_a).resolve() == Path(run_b).resolve():
         raise CompareError(f"{run_a} and {run_b} are the same run: compare two different runs")
-    world_a, world_b = (dotted(RunDirectory(Path(r)).manifest()["config"].get("world", {})) for r in (run_a, run_b))
+    world_a, world_b = (recorded_world(Path(r)) for r in (run_a, run_b))
     for key in sorted(set(world_a) | set(world_b)):
         if world_a.get(key) != world_b.get(key):
             raise CompareError(f"{run_a} and {run_b} were not run on the same traffic: world.{key} is "

@@ -144,3 +144,22 @@ def test_a_moved_run_names_its_files_where_they_are_now(ttc_run: Path, tmp_path:
 
     (change,) = compare_frames(with_current_files(a, moved), b).outcome_changes
     assert change.file_a == str(moved / "episodes" / "ep-00000.mcap")
+
+
+@pytest.mark.parametrize(("sigma", "pairs"), [(0.0, True), (0.5, False)])
+def test_a_run_recorded_with_a_since_retired_world_key_pairs_when_it_kept_todays_world(
+        ttc_run: Path, tmp_path: Path, sigma: float, pairs: bool) -> None:
+    """world.idm.sigma is retired at 0.0: a run that recorded it at 0.0 is of today's world (pairs),
+    one that set another value is not (refused, naming the retired variant)."""
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(ttc_run, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    manifest["config"]["world"]["idm"]["sigma"] = sigma
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    result = CliRunner().invoke(app, ["compare", str(old), str(ttc_run)])
+    if pairs:
+        assert result.exit_code == 0, result.stderr
+    else:
+        assert result.exit_code == 2 and "world.idm.sigma=0.5" in result.stderr
