@@ -171,3 +171,18 @@ def test_browse_without_a_screen_is_one_line(ttc_run: Path, monkeypatch: pytest.
     result = CliRunner().invoke(app, ["browse", str(ttc_run), "--where", "outcome = 'success'"])
     assert result.exit_code == 2 and result.stderr.count("\n") == 1, result.output
     assert "viewer exited" in result.stderr and "127.0.0.1" in result.stdout
+
+
+def test_string_cell_candidates_reach_the_table_as_typed(ttc_run: Path) -> None:
+    """scripts/string_cells.py's evidence (no type of text cell shows without quotes) holds only if
+    each candidate column arrives in the segment table with the arrow type it was logged as, and
+    the table blueprint shows it as the component it names."""
+    from scripts.string_cells import blueprint, candidates, serve
+
+    with serve(ttc_run) as (url, types):
+        assert urlparse(url).hostname == "127.0.0.1"
+    assert types["plain"] == types["Text"] == types["EntityPath"] == "list<item: string>"
+    assert (types["large"], types["view"]) == ("list<item: large_string>", "list<item: string_view>")
+    assert types["dict"].startswith("list<item: dictionary<values=string")
+    shown_as = {c.name: c.column_type for c in blueprint([]).table_layout.columns}
+    assert shown_as == {"episode": None, **{name: c.column_type for name, c in candidates("").items()}}
