@@ -2,9 +2,11 @@
 a catalog dataset (as `intersect browse` serves them), each episode's outcome logged once per
 candidate (a plain property, each text component as the column's type, other arrow string types, an
 entity path, a link), one column each, rendered headless to a PNG; then each column's arrow type as
-the segment table holds it and the component the table blueprint shows it as.
+the segment table holds it and the component the table blueprint shows it as. With `--editable
+PNG`, also a table entry (not a dataset) of the same outcomes, once plain and once as an editable
+column, the one other way the table draws a text cell.
 
-    .venv/bin/python scripts/string_cells.py runs/a OUT.png
+    .venv/bin/python scripts/string_cells.py runs/a OUT.png [--editable OUT2.png]
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from recordings.rerun.viewer import rrd_for, screenshot_url  # noqa: E402
 
 DATASET = "cells"
 SETTLE_SECONDS = 15.0  # the viewer's start-up notifications cover the table's right side until then
-SIZE = "1600x520"  # the header and the first rows
+SIZE = "1760x520"  # the header and the first rows
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ def candidates(word: str) -> dict[str, Candidate]:
         "Name": Candidate(text, rr.components.Name),
         "TextDoc": Candidate(text, rr.TextDocument.descriptor_text()),
         "LogLevel": Candidate(text, rr.components.TextLogLevel),
+        "FrameId": Candidate(text, rr.components.TransformFrameId),
         "large": Candidate(pa.array([word], pa.large_string())),
         "view": Candidate(pa.array([word], pa.string_view())),
         "dict": Candidate(text.dictionary_encode()),
@@ -114,10 +117,30 @@ def serve(run: Path) -> Iterator[tuple[str, dict[str, str]]]:
         yield f"{server.url()}/dataset/{dataset.id}", types
 
 
+def editable_table_png(run: Path) -> bytes:
+    """The run's outcomes in a table entry, a plain column beside an editable one, rendered headless."""
+    rows = list(episode_table(run).iter_rows(named=True))
+    schema = pa.schema([pa.field("episode", pa.string(), metadata={"rerun:is_table_index": "true"}),
+                        pa.field("outcome", pa.string()), pa.field("outcome (editable)", pa.string())])
+    outcomes = pa.array([r["outcome"] for r in rows])
+    with tempfile.TemporaryDirectory(prefix="string-cells-") as tmp, rr.server.Server(host="127.0.0.1") as server:
+        table = server.client().create_table("outcomes", schema, Path(tmp).as_uri())
+        table.append(pa.record_batch([pa.array([r["episode_id"] for r in rows]), outcomes, outcomes], schema=schema))
+        layout = TableLayout(columns=[Column("episode"), Column("outcome"),
+                                      Column("outcome (editable)", editable=True)])
+        path = Path(tmp) / "table.rbl"
+        TableBlueprint(table_layout=layout).save(APP_ID, path)
+        table.register_blueprint(path.as_uri())
+        png, _ = screenshot_url(f"{server.url()}/entry/{table.id}", size="1200x400", previews=False,
+                                settle_seconds=SETTLE_SECONDS)
+        return png
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
     parser.add_argument("out", type=Path)
+    parser.add_argument("--editable", type=Path, help="Also render a table entry with an editable text column here")
     args = parser.parse_args()
     with serve(args.run) as (url, types):
         png, _ = screenshot_url(url, size=SIZE, previews=False, settle_seconds=SETTLE_SECONDS)
@@ -125,6 +148,10 @@ def main() -> None:
     for name, candidate in candidates("").items():
         print(f"{name:10} {types[name]:22} shown as {shown_as(candidate.column_type)}")
     print(f"{args.out}: {len(png)} bytes")
+    if args.editable:
+        table_png = editable_table_png(args.run)
+        args.editable.write_bytes(table_png)
+        print(f"{args.editable}: {len(table_png)} bytes")
 
 
 if __name__ == "__main__":
