@@ -66,6 +66,28 @@ def test_catalog_serves_the_episodes_with_their_metrics_on_localhost(ttc_run: Pa
         assert all("metrics" in layers for layers in ttc["rerun_layer_names"].to_list())
 
 
+def test_cells_without_a_value_are_left_to_the_table_to_draw(ttc_run: Path) -> None:
+    """The table draws every value quoted, "-" too, but a cell the segment has no value for as a
+    plain -: a metric without a value is left out of its episode's layer, unless no episode has one
+    (the column would then be missing)."""
+    table = episode_table(ttc_run)
+    classes, times = ["-", "belief_wrong", "-"], [None, 5.25, float("nan")]
+    runs = {"ttc": [CatalogEpisode(rrd_for(r["file"]), recording_id(r["episode_id"], r["seed"]),
+                                   {"rank": i, "failure_class": classes[i], "time_to_cross": times[i],
+                                    "collision_with": "-", "min_pet": None})
+                    for i, r in enumerate(table.iter_rows(named=True))]}
+    with serve(runs, preview=False) as catalog:
+        import rerun as rr
+
+        client = rr.catalog.CatalogClient(catalog.url)
+        segments = pl.from_arrow(client.get_dataset("ttc").segment_table().to_arrow_table())
+    by_rank = segments.sort(segments[metric_column("rank")].list.first())
+    assert by_rank[metric_column("failure_class")].to_list() == [None, ["belief_wrong"], None]
+    assert by_rank[metric_column("time_to_cross")].to_list() == [None, [5.25], None]
+    assert by_rank[metric_column("collision_with")].to_list() == [["-"]] * 3  # no episode has one: kept
+    assert by_rank[metric_column("min_pet")].list.first().is_nan().all()
+
+
 def test_browse_refuses_bad_input_in_one_line(ttc_run: Path) -> None:
     for args, message in ((["--where", "outcome = 'collision'"], "no episode of"),
                           (["--where", "bogus >"], "--where"), (["--sort", "nope"], "--sort nope")):

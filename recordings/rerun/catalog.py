@@ -49,20 +49,41 @@ class Catalog:
     datasets: dict[str, str]  # dataset name -> its URL (the segment table in the viewer)
 
 
+NO_VALUE = "-"  # a text metric without a value (a success's failure class)
+
+
 def property_value(value: Any) -> Any:
-    """A metric as a recording property: None becomes NaN (numbers) or "" (text)."""
+    """A metric as a recording property: None becomes NaN."""
     if value is None:
         return math.nan
     return value
 
 
-def write_metrics_layer(episode: CatalogEpisode, folder: Path) -> Path:
-    """A .rrd holding only the episode's `metrics` property group, under its recording id."""
+def has_value(value: Any) -> bool:
+    return value is not None and value != NO_VALUE and not (isinstance(value, float) and math.isnan(value))
+
+
+def valued_metrics(episodes: Sequence[CatalogEpisode]) -> set[str]:
+    """The metrics some of the episodes have a value for."""
+    return {name for e in episodes for name, value in e.metrics.items() if has_value(value)}
+
+
+def layer_values(metrics: dict[str, Any], valued: set[str]) -> dict[str, Any]:
+    """The properties of an episode's metrics layer: its metrics with a value. The table draws the
+    cell of a metric left out as a plain "-" (every value, text and "-" ones too, it draws quoted). A
+    metric without a value in any episode of the dataset (not in `valued`) keeps its placeholder
+    (NO_VALUE, or NaN), since the segment table holds a column only if some segment has it."""
+    return {k: property_value(v) for k, v in metrics.items() if has_value(v) or k not in valued}
+
+
+def write_metrics_layer(episode: CatalogEpisode, folder: Path, valued: set[str]) -> Path:
+    """A .rrd holding only the episode's `metrics` property group (`layer_values`), under its
+    recording id."""
     path = folder / f"{episode.recording_id}.metrics.rrd"
     rec = rr.RecordingStream(APP_ID, recording_id=episode.recording_id, send_properties=False)
     try:
         rec.save(path)
-        rec.send_property(METRICS_LAYER, rr.AnyValues(**{k: property_value(v) for k, v in episode.metrics.items()}))
+        rec.send_property(METRICS_LAYER, rr.AnyValues(**layer_values(episode.metrics, valued)))
         rec.flush()
         rec.disconnect()
     finally:
@@ -114,7 +135,8 @@ def serve(runs: dict[str, list[CatalogEpisode]], preview: bool = True,
             folder = Path(tmp) / name
             folder.mkdir()
             dataset = client.get_dataset(name)
-            layers = [write_metrics_layer(e, folder).as_uri() for e in episodes]
+            valued = valued_metrics(episodes)
+            layers = [write_metrics_layer(e, folder, valued).as_uri() for e in episodes]
             dataset.register(layers, layer_name=METRICS_LAYER).wait()
             columns = dataset.segment_table().schema().names
             blueprint = folder / "segments.rbl"
