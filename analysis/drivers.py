@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from intersect.belief import predict_tracks
-from intersect.config import DriverModelConfig, EpisodeConfig
+from intersect.config import DriverModel, DriverModelConfig, EpisodeConfig
 from intersect.paper import PREDICTION_HORIZON as HORIZON  # planner steps: 2.5 s at 0.25 s
 from intersect.planner.traffic import (
     LEADER,
@@ -64,7 +64,7 @@ KINDS = ("ego", "following", "free")
 # vType's maxSpeed, a follower's desired speed above its own and a standing one's a driver's, the
 # junction leader rule of MSVehicle::adaptToJunctionLeader, braking up to the emergency 9 m/s^2 for
 # it) at the shipped IDM values; the grid may take any of it back.
-FIT_START = DriverModelConfig(desired_cap=13.88, cruise_desired="equilibrium", standing_desired="drawn",
+FIT_START = DriverModel(desired_cap=13.88, cruise_desired="equilibrium", standing_desired="drawn",
                               yield_rule="follow",
                               conflict_offset=-2.0, clear_offset=3.0, merge_offset=4.0, max_decel=9.0,
                               yield_decel_limit=9.0)
@@ -183,7 +183,7 @@ def load_cases(paths: Iterable[Path]) -> list[Case]:
     return cases
 
 
-def with_drivers(scene: Scene, drivers: DriverModelConfig) -> Scene:
+def with_drivers(scene: Scene, drivers: DriverModel) -> Scene:
     return scene._replace(**driver_fields(drivers, scene.s_entry))
 
 
@@ -193,7 +193,7 @@ def lane_xy(scene: Scene, index: int, u: np.ndarray) -> np.ndarray:
     return np.stack([u * c - w * s, u * s + w * c], axis=-1)
 
 
-def sampled_u(cases: Sequence[Case], drivers: DriverModelConfig, samples: int, seed: int) -> list[np.ndarray]:
+def sampled_u(cases: Sequence[Case], drivers: DriverModel, samples: int, seed: int) -> list[np.ndarray]:
     """Per case the (samples, HORIZON) along-lane positions the model predicts for its car. The
     cases of one decision share its samples (all its cars are imagined together), drawn with seed +
     the decision's number, so two models are compared on the same draws."""
@@ -221,13 +221,13 @@ def errors(cases: Sequence[Case], predicted: Sequence[np.ndarray]) -> np.ndarray
                      for case, u in zip(cases, predicted, strict=True)])
 
 
-def mean_error(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = FIT_SAMPLES,
+def mean_error(cases: Sequence[Case], drivers: DriverModel, samples: int = FIT_SAMPLES,
                seed: int = 0) -> float:
     """Mean position error at the horizon of the mean of the sampled predictions (the fit's objective)."""
     return float(errors(cases, sampled_u(cases, drivers, samples, seed))[:, -1].mean())
 
 
-def case_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
+def case_scores(cases: Sequence[Case], drivers: DriverModel, samples: int = SCORE_SAMPLES,
                 seed: int = 0) -> dict[str, np.ndarray]:
     """Per case, at the horizon: the error of the sampled prediction's mean, its miss along the lane
     (truth less mean) and spread (sd), its NEES, and whether the true position lies outside the
@@ -243,7 +243,7 @@ def case_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int 
             "nees": miss ** 2 / np.maximum(variance, 1e-6), "outside": (truth < low) | (truth > high)}
 
 
-def sampled_scores(cases: Sequence[Case], drivers: DriverModelConfig, samples: int = SCORE_SAMPLES,
+def sampled_scores(cases: Sequence[Case], drivers: DriverModel, samples: int = SCORE_SAMPLES,
                    seed: int = 0) -> dict[str, Any]:
     """Mean error of the sampled prediction's mean at the horizon; its NEES along the lane (mean
     and median); the share of true positions outside the samples' central COVERED (`outside_90`,
@@ -283,7 +283,7 @@ def imm_error(cases: Sequence[Case]) -> float:
     return float(imm_errors(cases)[:, -1].mean())
 
 
-def breakdown(cases: Sequence[Case], models: dict[str, DriverModelConfig], seed: int = 1) -> list[dict[str, Any]]:
+def breakdown(cases: Sequence[Case], models: dict[str, DriverModel], seed: int = 1) -> list[dict[str, Any]]:
     """Mean error per kind of case and step ahead: the IMM's and each model's (rows for a table)."""
     kinds = np.array([case.kind for case in cases])
     table = {"IMM": imm_errors(cases)}
@@ -316,7 +316,7 @@ def by_run(cases: Sequence[Case]) -> dict[str, list[Case]]:
     return runs
 
 
-def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[DriverModelConfig, list[dict[str, Any]]]:
+def calibrated(cases: Sequence[Case], drivers: DriverModel) -> tuple[DriverModel, list[dict[str, Any]]]:
     """The model with the spread (SPREAD_FIELDS: accel_noise and, under the "follow" rule,
     yield_prob and yield_spread) of the grid that is best calibrated in its worst-calibrated
     training run, on CALIBRATION_CASES of each run's cases, among the points whose mean error in
@@ -348,7 +348,7 @@ def calibrated(cases: Sequence[Case], drivers: DriverModelConfig) -> tuple[Drive
     return replace(drivers, **{k: best[k] for k in SPREAD_FIELDS}), tried
 
 
-def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> tuple[DriverModelConfig,
+def descend(cases: Sequence[Case], drivers: DriverModel, rounds: int) -> tuple[DriverModel,
                                                                                     list[dict[str, Any]]]:
     """Coordinate descent over GRID (ties keep the earlier value), and the trace of its choices."""
     trace: list[dict[str, Any]] = [{"drivers": asdict(drivers), "mean_error_m": mean_error(cases, drivers)}]
@@ -361,7 +361,7 @@ def descend(cases: Sequence[Case], drivers: DriverModelConfig, rounds: int) -> t
     return drivers, trace
 
 
-def per_run_scores(cases: Sequence[Case], drivers: DriverModelConfig) -> list[dict[str, Any]]:
+def per_run_scores(cases: Sequence[Case], drivers: DriverModel) -> list[dict[str, Any]]:
     """The model's scores in each run directory on its own, beside the IMM's, with the NEES mean's
     95% interval over the run's episodes (rows for a table)."""
     rows = []
@@ -377,26 +377,28 @@ def per_run_scores(cases: Sequence[Case], drivers: DriverModelConfig) -> list[di
 
 
 def fit(train: Sequence[Path], holdout: Sequence[Path] = (), rounds: int = 2,
-        base: DriverModelConfig = FIT_START) -> dict[str, Any]:
+        base: DriverModel = FIT_START) -> dict[str, Any]:
     """Fit the driver model on `train` and score it on `holdout` (see the module docstring)."""
     cases = load_cases(train)
     drivers, trace = descend(cases, base, rounds)
     drivers, spread = calibrated(cases, drivers)
     out: dict[str, Any] = {"drivers": asdict(drivers), "train_episodes": len(train), "train": {
         **sampled_scores(cases, drivers), "imm_mean_error_m": imm_error(cases),
-        "paper_drivers_mean_error_m": sampled_scores(cases, DriverModelConfig())["mean_error_m"]},
+        "paper_drivers_mean_error_m": sampled_scores(cases, DriverModel())["mean_error_m"]},
         "trace": trace, "calibration": spread, "horizon_s": HORIZON * EpisodeConfig().planner.period}
     if holdout:
         held = load_cases(holdout)
         out["holdout_episodes"] = len(holdout)
         out["holdout"] = {**sampled_scores(held, drivers, seed=1), "imm_mean_error_m": imm_error(held),
-                          "defaults": sampled_scores(held, DriverModelConfig(), seed=1)}
-        out["holdout_breakdown"] = breakdown(held, {"defaults": DriverModelConfig(), "fitted": drivers})
+                          "defaults": sampled_scores(held, DriverModel(), seed=1)}
+        out["holdout_breakdown"] = breakdown(held, {"defaults": DriverModel(), "fitted": drivers})
         out["holdout_runs"] = per_run_scores(held, drivers)
     return out
 
 
 def overrides(result: dict[str, Any]) -> dict[str, Any]:
-    """The fitted model as dotted config overrides (what `--config MODEL.json` applies)."""
+    """The fitted model's keys the config has, as dotted config overrides (what `--config
+    MODEL.json` applies): its IDM values and structure are the predictor's alone (the planner
+    takes the world's IDM, `DriverModel.of`), and the file's "drivers" holds the whole model."""
     names = {f.name for f in fields(DriverModelConfig)}
     return {f"pomcpow.drivers.{k}": v for k, v in result["drivers"].items() if k in names}

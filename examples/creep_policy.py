@@ -46,7 +46,6 @@ class CreepPolicy:
         self.period = self.settings.period
         self.brake, self.accel = min(config.actions), max(config.actions)
         self.v0 = config.world.ego_max_speed
-        self.idm = config.ttc  # the TTC policy's IDM parameters for the ego, crossing
         self.path: EgoPath | None = None
         self.going = False
         self.gaps = 0
@@ -64,7 +63,7 @@ class CreepPolicy:
         self.going = self.going or self.gaps >= self.settings.consecutive
         if self.going:
             leader_gap, leader_speed = leader_on_path(self.path, ego, observation.measurements)
-            accel = idm_accel(ego.speed, leader_gap, leader_speed, self.v0, self.idm)
+            accel = idm_accel(ego.speed, leader_gap, leader_speed, self.v0)  # the TTC rule's IDM
         else:
             accel = self.creep(ego.s, ego.speed)
         info = {"phase": "go" if self.going else "creep", "gap": gap if math.isfinite(gap) else None}

@@ -37,6 +37,12 @@ MODELS = ("cv", "ca")
 POSITION = (0, 3)  # indices of x, y in the state
 VELOCITY = (1, 4)  # indices of vx, vy
 ACCELERATION = (2, 5)  # indices of ax, ay
+# A new track's prior, which the fit does not touch: mu_CV (the models equally likely), the std of
+# its unmeasured acceleration per axis (m/s^2); and the velocity noise floor across the (exact)
+# heading (m/s) that keeps R positive definite.
+MU0_CV = 0.5
+PRIOR_SIGMA_A = 2.0
+SIGMA_V_CROSS = 0.05
 
 # z = H s picks [x, y, vx, vy] out of [x, vx, ax, y, vy, ay].
 H = np.zeros((4, 6))
@@ -150,7 +156,7 @@ def measurement_noise(heading: float, sensor: SensorConfig, config: BeliefConfig
     r = np.zeros((4, 4))
     sigma_p, sigma_v = sensor.sigma_p * config.noise_scale, sensor.sigma_v * config.noise_scale
     r[0, 0] = r[1, 1] = sigma_p**2
-    r[2:, 2:] = sigma_v**2 * np.outer(u, u) + config.sigma_v_cross**2 * np.outer(n, n)
+    r[2:, 2:] = sigma_v**2 * np.outer(u, u) + SIGMA_V_CROSS**2 * np.outer(n, n)
     return r
 
 
@@ -163,7 +169,7 @@ def prior(m: Measurement, sensor: SensorConfig, config: BeliefConfig) -> tuple[n
     """A new track's mean (6, 1) and covariance (6, 6) from its first measurement.
 
     Position and velocity are the measurement, with the measurement's covariance; the acceleration
-    is unmeasured: zero mean, std prior_sigma_a per axis, uncorrelated with the rest.
+    is unmeasured: zero mean, std PRIOR_SIGMA_A per axis, uncorrelated with the rest.
     """
     z = measurement_vector(m).ravel()
     r = measurement_noise(m.heading, sensor, config)
@@ -173,7 +179,7 @@ def prior(m: Measurement, sensor: SensorConfig, config: BeliefConfig) -> tuple[n
     observed = [POSITION[0], POSITION[1], VELOCITY[0], VELOCITY[1]]
     cov = np.zeros((6, 6))
     cov[np.ix_(observed, observed)] = r
-    cov[list(ACCELERATION), list(ACCELERATION)] = config.prior_sigma_a**2
+    cov[list(ACCELERATION), list(ACCELERATION)] = PRIOR_SIGMA_A**2
     return mean, cov
 
 
@@ -225,9 +231,9 @@ class _TrackFilter:
 
 
 def _start(m: Measurement, sensor: SensorConfig, config: BeliefConfig) -> _TrackFilter:
-    """A new IMM: both filters at the prior, mu = (mu0_cv, 1 - mu0_cv). M is set per dt in _predict."""
+    """A new IMM: both filters at the prior, mu = (MU0_CV, 1 - MU0_CV). M is set per dt in _predict."""
     mean, cov = prior(m, sensor, config)
-    mu = np.array([config.mu0_cv, 1.0 - config.mu0_cv])
+    mu = np.array([MU0_CV, 1.0 - MU0_CV])
     imm = IMMEstimator([_kalman_filter(mean, cov), _kalman_filter(mean, cov)], mu,
                        switching_matrix(config.prediction_dt, config))
     return _TrackFilter(imm=imm, heading=m.heading, length=m.length, width=m.width)

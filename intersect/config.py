@@ -22,6 +22,7 @@ from intersect.schema import Range, setting
 from intersect.sections import KINDS as KINDS  # the sections, importable from here as before
 from intersect.sections import BeliefConfig as BeliefConfig
 from intersect.sections import DriverKindsConfig as DriverKindsConfig
+from intersect.sections import DriverModel as DriverModel
 from intersect.sections import DriverModelConfig as DriverModelConfig
 from intersect.sections import IDMConfig as IDMConfig
 from intersect.sections import OcclusionConfig as OcclusionConfig
@@ -199,6 +200,29 @@ RETIRED: dict[str, Any] = {
     "planner.lateral_noise": 0.0, "planner.yielding": False, "planner.yield_min_gap": ANY,
     "planner.yield_max_decel": ANY, "planner.junction_commit": False, "belief.no_reversing": False,
     "planner.crossing_at": "exit", "world.idm.sigma": 0.0,
+    # folded into constants, into the world's IDM, or into the whole driver model (`DriverModel`)
+    "ttc.idm_accel": 2.0, "ttc.idm_decel": 4.0, "ttc.idm_tau": 1.0, "ttc.idm_min_gap": 2.0,
+    "belief.mu0_cv": 0.5, "belief.prior_sigma_a": 2.0, "belief.sigma_v_cross": 0.05,
+    "pomcpow.drivers.accel": 2.6, "pomcpow.drivers.decel": 4.5, "pomcpow.drivers.tau": 1.0,
+    "pomcpow.drivers.min_gap": 2.5, "pomcpow.drivers.delta": 4.0,
+    "pomcpow.drivers.conflict_offset": 0.0, "pomcpow.drivers.desired_cap": 0.0,
+    "pomcpow.drivers.cruise_desired": "own", "pomcpow.drivers.standing_desired": "equilibrium",
+    "pomcpow.drivers.yield_rule": "margin", "pomcpow.drivers.clear_offset": ANY, "pomcpow.drivers.merge_offset": ANY,
+    "pomcpow.drivers.yield_prob": 1.0, "pomcpow.drivers.yield_spread": 0.0, "pomcpow.drivers.yield_decel_limit": ANY,
+}
+_STRUCTURE = ("the whole driver model's structure, which `intersect fit-model` searches over and writes in its "
+              "file's \"drivers\" (the planner keeps its default: docs/pomcpow.md)")
+# What took the place of each removed key, for the one line that refuses it (`removed_key`).
+REPLACED: dict[str, str] = {
+    **{f"ttc.idm_{name}": "the TTC rule's IDM is a constant (intersect.policies.ttc.EGO_IDM)"
+       for name in ("accel", "decel", "tau", "min_gap")},
+    **{f"belief.{name}": f"a constant of the IMM's new tracks (intersect.belief.{name.upper()})"
+       for name in ("mu0_cv", "prior_sigma_a", "sigma_v_cross")},
+    **{f"pomcpow.drivers.{name}": f"the planner's drivers follow the world's IDM: world.idm.{name}"
+       for name in ("accel", "decel", "tau", "min_gap", "delta")},
+    **{f"pomcpow.drivers.{name}": _STRUCTURE
+       for name in ("conflict_offset", "desired_cap", "cruise_desired", "standing_desired", "yield_rule",
+                    "clear_offset", "merge_offset", "yield_prob", "yield_spread", "yield_decel_limit")},
 }
 
 
@@ -210,6 +234,19 @@ JOINED: dict[str, tuple[str, str]] = {
     "occlusion.setback_minor": ("setback_minor_min", "setback_minor_max"),
     "occlusion.parked_bays": ("parked_from", "parked_to"),
 }
+
+
+def removed_key(key: str) -> str | None:
+    """Why a key the config once had is refused, naming what replaced it; None for any other key."""
+    if key in REPLACED:
+        return f"config key {key!r} was removed: {REPLACED[key]}"
+    if key in RETIRED:
+        return f"config key {key!r} was removed: a variant measured and not kept (docs/pomcpow.md, docs/planner.md)"
+    for joined, pair in JOINED.items():
+        section = joined.split(".")[0]
+        if key in {f"{section}.{name}" for name in pair}:
+            return f"config key {key!r} was removed: give {joined}=[low, high]"
+    return None
 
 
 def from_recorded(data: dict[str, Any]) -> EpisodeConfig:
@@ -267,6 +304,8 @@ def with_overrides(config: EpisodeConfig, overrides: dict[str, Any]) -> EpisodeC
         if key.startswith("policy_config."):
             _policy_config_table(data["policy_config"], key)[key.split(".")[-1]] = value
             continue
+        if (removed := removed_key(key)) is not None:
+            raise ConfigError(removed)
         node = data
         parts = key.split(".")
         for part in parts[:-1]:

@@ -3,6 +3,7 @@ each field's default with its unit and range beside it (intersect.schema.setting
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -151,9 +152,6 @@ class BeliefConfig:
     sigma_ca: float = setting(0.5, positive(100.0, "m/s^3/sqrt(Hz)"))  # spectral density of the CA white-noise jerk
     # probability a model persists over one 0.25 s step (p_ii)
     p_stay: float = setting(0.95, Range(0.0, 1.0, low_open=True, unit=DIMENSIONLESS))
-    mu0_cv: float = setting(0.5, PROBABILITY)  # prior probability of the CV model for a new track
-    prior_sigma_a: float = setting(2.0, positive(100.0, "m/s^2"))  # prior std of a new track's acceleration
-    sigma_v_cross: float = setting(0.05, positive(100.0, "m/s"))  # velocity noise floor across the (exact) heading
     # The measurement noise the IMM assumes, as a multiple of the sensor's (sensor.sigma_p, sigma_v):
     # 1 = the noise the sensor truly has; below 1 the belief trusts its measurements more than they
     # deserve and its stated uncertainty is too small (a belief wrong by construction, docs/metrics.md).
@@ -179,10 +177,6 @@ class TTCConfig:
     threshold: float = setting(paper.TTC_THRESHOLD, positive(100.0, "s"))
     consecutive: int = setting(2, at_least(1, 1000, "decisions"))  # in a row above threshold before crossing
     period: float = setting(0.1, positive(10.0, "s"))  # between decisions
-    idm_accel: float = setting(2.0, positive(20.0, "m/s^2"))  # ego IDM maximum acceleration while crossing
-    idm_decel: float = setting(4.0, positive(20.0, "m/s^2"))  # ego IDM comfortable deceleration
-    idm_tau: float = setting(1.0, positive(10.0, "s"))
-    idm_min_gap: float = setting(2.0, at_least(0.0, 50.0, "m"))
 
 
 @dataclass(frozen=True)
@@ -214,29 +208,44 @@ class PlannerConfig:
 class DriverModelConfig:
     """Beyond the paper: how the `pomcpow` planner imagines SUMO's drivers (intersect.planner.traffic).
 
-    Each car follows IDM along its lane (Treiber et al. 2000) behind the nearest car ahead, behind
-    the ego's body where it lies in the car's lane, and, once the ego's front is past the
-    junction's entry, short of where the ego's remaining path crosses the lane (the
-    junction foe SUMO's drivers yield to) unless they would reach it `yield_margin` seconds after
-    the ego left their lane, `conflict_offset` metres nearer; plus white noise on the
-    acceleration. Fitted on recorded reactive traffic by `intersect fit-model` (docs/pomcpow.md).
+    Each car follows the world's IDM (`world.idm`: the planner knows SUMO's car-following values)
+    along its lane behind the nearest car ahead, behind the ego's body where it lies in the car's
+    lane, and, once the ego's front is past the junction's entry, short of where the ego's
+    remaining path crosses the lane (the junction foe SUMO's drivers yield to) unless they would
+    reach it `yield_margin` seconds after the ego left their lane; plus white noise on the
+    acceleration. The keys are what the planner assumes beyond the world's IDM; the whole model,
+    with the structure `intersect fit-model` searches over, is `DriverModel` (docs/pomcpow.md).
     """
+
+    # the hardest braking the planner counts on (SUMO's drivers can brake at 9)
+    max_decel: float = setting(4.5, positive(50.0, "m/s^2"))
+    desired_speed: float = setting(13.88, positive(100.0, "m/s"))  # mean desired speed of a car whose own is not seen
+    desired_speed_dev: float = setting(1.39, at_least(0.0, 50.0, "m/s"))  # its spread across drivers
+    accel_noise: float = setting(0.3, at_least(0.0, 20.0, "m/s^2"))  # per step, white noise on each car's acceleration
+    # no yielding if the driver reaches the conflict this long after the ego left
+    yield_margin: float = setting(1.0, Range(-10.0, 100.0, unit="s"))
+
+
+@dataclass(frozen=True)
+class DriverModel:
+    """The whole driver model the planner's traffic is imagined with (not a config section): the
+    IDM, the keys of `DriverModelConfig`, and a structure closer to SUMO's drivers that `intersect
+    fit-model` searches over (analysis/drivers.py) and the planner leaves at its defaults, each of
+    which keeps the model of `DriverModelConfig` (docs/pomcpow.md: it predicts better and plans
+    worse). `of` is the planner's model for a config."""
 
     accel: float = setting(2.6, positive(20.0, "m/s^2"))  # IDM maximum acceleration
     decel: float = setting(4.5, positive(20.0, "m/s^2"))  # IDM comfortable deceleration
     tau: float = setting(1.0, positive(10.0, "s"))  # desired time headway
     min_gap: float = setting(2.5, at_least(0.0, 50.0, "m"))  # standstill gap
     delta: float = setting(4.0, positive(20.0, DIMENSIONLESS))  # free-road exponent
-    # the hardest braking the planner counts on (SUMO's drivers can brake at 9)
     max_decel: float = setting(4.5, positive(50.0, "m/s^2"))
-    desired_speed: float = setting(13.88, positive(100.0, "m/s"))  # mean desired speed of a car whose own is not seen
-    desired_speed_dev: float = setting(1.39, at_least(0.0, 50.0, "m/s"))  # its spread across drivers
-    accel_noise: float = setting(0.3, at_least(0.0, 20.0, "m/s^2"))  # per step, white noise on each car's acceleration
+    desired_speed: float = setting(13.88, positive(100.0, "m/s"))
+    desired_speed_dev: float = setting(1.39, at_least(0.0, 50.0, "m/s"))
+    accel_noise: float = setting(0.3, at_least(0.0, 20.0, "m/s^2"))
     # drivers stop this much nearer than IDM's min_gap short of the conflict
     conflict_offset: float = setting(0.0, Range(-50.0, 50.0, unit="m"))
-    # no yielding if the driver reaches the conflict this long after the ego left
     yield_margin: float = setting(1.0, Range(-10.0, 100.0, unit="s"))
-    # Closer to SUMO's drivers (`intersect fit-model`, docs/pomcpow.md); each default keeps the model above.
     # no driver wants to go faster (SUMO: its vType's maxSpeed); 0: no cap
     desired_cap: float = setting(0.0, at_least(0.0, 100.0, "m/s"))
     # A cruising car's desired speed: its own ("own"), or, behind a leader, the one at which IDM
@@ -246,9 +255,9 @@ class DriverModelConfig:
     # IDM's equilibrium ("equilibrium": at a standstill, none, so it stays), or a driver's, drawn
     # ("drawn": it waits for something else, the ego, and goes once that has gone)
     standing_desired: Literal["equilibrium", "drawn"] = "equilibrium"
-    # How a driver yields to the ego on the junction: "margin", as above; "follow", SUMO's junction
-    # leader (traffic.junction_yield): behind the ego seen as a leader on the driver's lane, as far
-    # back as the ego has yet to go to clear it (`clear_offset` less) or to merge into it
+    # How a driver yields to the ego on the junction: "margin", as DriverModelConfig; "follow", SUMO's
+    # junction leader (traffic.junction_yield): behind the ego seen as a leader on the driver's lane,
+    # as far back as the ego has yet to go to clear it (`clear_offset` less) or to merge into it
     # (`merge_offset` more); where it crosses, stopping short of it instead if that is gentler.
     yield_rule: Literal["margin", "follow"] = "margin"
     clear_offset: float = setting(0.0, Range(-50.0, 50.0, unit="m"))  # ("follow")
@@ -261,6 +270,12 @@ class DriverModelConfig:
     # ("follow") a driver that could only stop where it yields by braking harder than this goes on
     # (SUMO: a driver past the point where it can still stop, or already on the junction); 0: none
     yield_decel_limit: float = setting(0.0, at_least(0.0, 100.0, "m/s^2"))
+
+    @staticmethod
+    def of(drivers: DriverModelConfig, idm: IDMConfig) -> DriverModel:
+        """The planner's model: the world's IDM, the config's driver keys, the structure at its defaults."""
+        return DriverModel(accel=idm.accel, decel=idm.decel, tau=idm.tau, min_gap=idm.min_gap, delta=idm.delta,
+                           **dataclasses.asdict(drivers))
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
-"""pomcpow's decision time with a fitted driver model against the shipped defaults, alternated in one
-run on bench planner's six-track belief (a ratio, not an absolute figure: the machine is shared).
+"""pomcpow's decision time with a fitted driver model's config keys (`--config MODEL.json`: the
+planner keeps the world's IDM and the default structure) against the shipped defaults, alternated in
+one run on bench planner's six-track belief (a ratio, not an absolute figure: the machine is shared).
 
 Usage: python scripts/bench_driver_model.py MODEL.json [--repeats N]
 """

@@ -8,12 +8,13 @@ Usage: python scripts/nees_tail.py MODEL.json DIR [--limit N] [--top K]   (N epi
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 
 from analysis.drivers import case_scores, load_cases
-from intersect.config import EpisodeConfig, load_toml, with_overrides
+from intersect.config import DriverModel
 
 
 def main() -> None:
@@ -23,7 +24,7 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=100)
     parser.add_argument("--top", type=int, default=12)
     args = parser.parse_args()
-    drivers = with_overrides(EpisodeConfig(), load_toml(args.model)).pomcpow.drivers
+    drivers = DriverModel(**json.loads(args.model.read_text())["drivers"])  # the whole fitted model
     cases = load_cases(sorted((args.dir / "episodes").glob("*.mcap"))[:args.limit])
     scores = case_scores(cases, drivers, seed=1)
     nees = scores["nees"]

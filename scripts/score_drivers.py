@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from analysis.drivers import SCORE_SAMPLES, Case, imm_error, load_cases, per_run_scores, sampled_scores
-from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, with_overrides
+from intersect.config import DriverModel
 
 
-def scores(cases: list[Case], fitted: DriverModelConfig, samples: int = SCORE_SAMPLES) -> dict[str, Any]:
+def scores(cases: list[Case], fitted: DriverModel, samples: int = SCORE_SAMPLES) -> dict[str, Any]:
     return {"cases": len(cases), "imm_mean_error_m": imm_error(cases),
-            "defaults": sampled_scores(cases, DriverModelConfig(), samples, seed=1),
+            "defaults": sampled_scores(cases, DriverModel(), samples, seed=1),
             "fitted": sampled_scores(cases, fitted, samples, seed=1)}
 
 
@@ -32,7 +32,7 @@ def main() -> None:
     parser.add_argument("--per-dir", action="store_true", help="Also score each directory on its own")
     parser.add_argument("--samples", type=int, default=SCORE_SAMPLES, help="Draws per prediction")
     args = parser.parse_args()
-    fitted = with_overrides(EpisodeConfig(), load_toml(args.model)).pomcpow.drivers
+    fitted = DriverModel(**json.loads(args.model.read_text())["drivers"])  # the whole fitted model
     per_dir = {d: load_cases(sorted((d / "episodes").glob("*.mcap"))[:args.limit]) for d in args.dirs}
     cases = [case for d in args.dirs for case in per_dir[d]]
     report: dict[str, Any] = {"episodes": sum(min(len(list((d / "episodes").glob("*.mcap"))), args.limit)

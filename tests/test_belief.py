@@ -11,6 +11,9 @@ import pytest
 from scipy.stats import chi2, multivariate_normal
 
 from intersect.belief import (
+    MU0_CV,
+    PRIOR_SIGMA_A,
+    SIGMA_V_CROSS,
     BeliefTracker,
     GaussianKalmanFilter,
     H,
@@ -26,8 +29,7 @@ from intersect.prediction_error import PredictionLedger, prediction_rmse
 from intersect.state import Belief, EgoState, Measurement, Observation, Track
 
 # Explicit parameters, so that refitting the defaults does not silently change what is tested.
-CONFIG = BeliefConfig(sigma_cv=0.2, sigma_ca=4.0, p_stay=0.95, mu0_cv=0.5, prior_sigma_a=2.0,
-                      sigma_v_cross=0.05, horizons=15, prediction_dt=0.25)
+CONFIG = BeliefConfig(sigma_cv=0.2, sigma_ca=4.0, p_stay=0.95, horizons=15, prediction_dt=0.25)
 SENSOR = SensorConfig(sigma_p=0.1, sigma_v=0.1)
 EGO = EgoState(s=0.0, x=0.0, y=-20.0, heading=math.pi / 2, speed=0.0, accel=0.0, length=4.5, width=1.8)
 HEADING = 0.3  # rad: a road not aligned with the axes, so the velocity noise is rotated
@@ -99,7 +101,7 @@ def test_measurement_noise_is_speed_noise_along_heading() -> None:
     along = np.array([math.cos(HEADING), math.sin(HEADING)])
     across = np.array([-along[1], along[0]])
     assert along @ r[2:, 2:] @ along == pytest.approx(SENSOR.sigma_v**2)
-    assert across @ r[2:, 2:] @ across == pytest.approx(CONFIG.sigma_v_cross**2)
+    assert across @ r[2:, 2:] @ across == pytest.approx(SIGMA_V_CROSS**2)
     np.testing.assert_allclose(np.diag(r)[:2], SENSOR.sigma_p**2)
 
 
@@ -226,8 +228,8 @@ def test_new_track_prior_is_the_measurement() -> None:
     (track,) = belief.tracks
     v = 10.0 * np.array([math.cos(HEADING), math.sin(HEADING)])
     np.testing.assert_allclose(track.mean, [3.0, v[0], 0.0, 4.0, v[1], 0.0])
-    np.testing.assert_allclose(track.mu, [CONFIG.mu0_cv, 1 - CONFIG.mu0_cv])
-    assert track.cov[2, 2] == pytest.approx(CONFIG.prior_sigma_a**2) and track.age == 0
+    np.testing.assert_allclose(track.mu, [MU0_CV, 1 - MU0_CV])
+    assert track.cov[2, 2] == pytest.approx(PRIOR_SIGMA_A**2) and track.age == 0
 
 
 # --- prediction --------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from analysis.aggregate import group_columns, with_defaults
 from analysis.drivers import FIT_START, descend, episode_interval, imm_error, load_cases, mean_error, sampled_scores
 from cli.main import app
-from intersect.config import DriverModelConfig, EpisodeConfig, load_toml, to_dict, with_overrides
+from intersect.config import DriverModel, DriverModelConfig, EpisodeConfig, load_toml, to_dict, with_overrides
 from recordings.format.run import RunDirectory
 from recordings.runner.local import run_batch
 
@@ -47,7 +47,7 @@ def test_the_fitted_driver_model_beats_cv_ca_on_held_out_reactive_traffic(
     assert len(held) >= 40 and {case.kind for case in held} == {"ego", "following", "free"}
     fitted, _ = descend(train, FIT_START, rounds=1)
     assert mean_error(held, fitted) < 0.75 * imm_error(held)
-    assert mean_error(held, fitted) < mean_error(held, DriverModelConfig())
+    assert mean_error(held, fitted) < mean_error(held, DriverModel())
     ego = [case for case in held if case.kind == "ego"]
     assert sampled_scores(ego, fitted)["mean_error_m"] < imm_error(ego)
 
@@ -66,17 +66,17 @@ def test_the_nees_interval_resamples_episodes_not_cases(runs: tuple[list[Path], 
 
 
 def test_every_driver_field_is_recorded_and_an_older_recording_reads_as_the_default() -> None:
-    """The fields added for the fit are recorded whole, at their defaults too; a run recorded before
-    a field existed groups by it as its default (the one that keeps the behaviour from before)."""
+    """The driver keys are recorded whole, at their defaults too; a run recorded before a key existed
+    groups by it as its default (the one that keeps the behaviour from before)."""
     drivers = to_dict(EpisodeConfig())["pomcpow"]["drivers"]
     assert {f.name for f in fields(DriverModelConfig)} == set(drivers)
-    assert drivers["yield_rule"] == "margin"
-    fitted = with_overrides(EpisodeConfig(), {"pomcpow.drivers.yield_rule": "follow"})
-    assert to_dict(fitted)["pomcpow"]["drivers"]["yield_rule"] == "follow"
-    # a run recorded before yield_rule existed
-    frame = pl.DataFrame({"config.policy": ["pomcpow", "pomcpow"], "config.pomcpow.drivers.accel": [2.6, 3.2]})
-    keys = group_columns(frame, ["policy", "pomcpow.drivers.yield_rule"])
-    assert with_defaults(frame, keys)["config.pomcpow.drivers.yield_rule"].to_list() == ["margin", "margin"]
+    assert drivers["yield_margin"] == 1.0
+    changed = with_overrides(EpisodeConfig(), {"pomcpow.drivers.yield_margin": 4.0})
+    assert to_dict(changed)["pomcpow"]["drivers"]["yield_margin"] == 4.0
+    # a run recorded before yield_margin existed
+    frame = pl.DataFrame({"config.policy": ["pomcpow", "pomcpow"], "config.pomcpow.drivers.max_decel": [4.5, 6.0]})
+    keys = group_columns(frame, ["policy", "pomcpow.drivers.yield_margin"])
+    assert with_defaults(frame, keys)["config.pomcpow.drivers.yield_margin"].to_list() == [1.0, 1.0]
     with pytest.raises(KeyError):
         group_columns(frame, ["pomcpow.drivers.no_such_field"])
 
@@ -96,14 +96,17 @@ def test_fit_model_writes_a_model_that_run_accepts(runs: tuple[list[Path], list[
     assert all(set(point["runs"]) == {str(d) for d in runs[0]} for point in model["calibration"])
     assert [row["run"] for row in model["holdout_runs"]] == [str(d) for d in runs[1]]
     # the chosen spread covers the held-out truths better than none at all
-    drivers = DriverModelConfig(**model["drivers"])
+    drivers = DriverModel(**model["drivers"])
     held = load_cases(episodes_of(runs[1]))
     spreadless = replace(drivers, accel_noise=0.0, yield_prob=1.0, yield_spread=0.0)
     assert model["holdout"]["outside_90"] < sampled_scores(held, spreadless, seed=1)["outside_90"]
     overrides = load_toml(out)
     assert overrides and all(key.startswith("pomcpow.drivers.") for key in overrides)
     fitted = with_overrides(EpisodeConfig(policy="pomcpow"), overrides).validate()
-    assert replace(fitted.pomcpow.drivers, accel_noise=0.0) != replace(DriverModelConfig(), accel_noise=0.0)
+    # the planner takes the fitted model's config keys; its IDM values and structure stay in "drivers"
+    assert fitted.pomcpow.drivers == DriverModelConfig(**{f.name: model["drivers"][f.name]
+                                                          for f in fields(DriverModelConfig)})
+    assert set(model["drivers"]) == {f.name for f in fields(DriverModel)}
     bad = CliRunner().invoke(app, ["fit-model", str(runs[0][0]), "--out", str(tmp_path / "model.txt")])
     assert bad.exit_code == 2 and not (tmp_path / "model.txt").exists()
 

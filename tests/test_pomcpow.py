@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from intersect import kinematics
-from intersect.config import DriverModelConfig, EpisodeConfig, with_overrides
+from intersect.config import DriverModel, EpisodeConfig, with_overrides
 from intersect.geometry import EgoPath
 from intersect.measures import BRAKING_THRESHOLD
 from intersect.planner import traffic
@@ -182,20 +182,27 @@ def test_replanning_with_the_recorded_seed_reproduces_the_decision(config: Episo
     assert a.accel == b.accel and a.info["q"] == b.info["q"] and a.info["n"] == b.info["n"]
 
 
-def sumo_like(config: EpisodeConfig, **fields: object) -> EpisodeConfig:
+def sumo_like(**fields: object) -> DriverModel:
     """The driver model with SUMO's structure (analysis.drivers.FIT_START), noise off unless given."""
     from analysis.drivers import FIT_START
 
-    drivers = replace(FIT_START, **{"accel_noise": 0.0, **fields})
-    return replace(config, pomcpow=replace(config.pomcpow, drivers=drivers))
+    return replace(FIT_START, **{"accel_noise": 0.0, **fields})
+
+
+def modelled(belief: Belief, path: EgoPath, config: EpisodeConfig, model: DriverModel) -> traffic.Scene:
+    """The decision's scene with the whole driver model `model` (as `intersect fit-model` scores it)."""
+    from analysis.drivers import with_drivers
+
+    return with_drivers(traffic.scene_of(belief, path, config), model)
 
 
 def imagined(belief: Belief, path: EgoPath, config: EpisodeConfig, ego_s: np.ndarray, ego_v: np.ndarray,
-             samples: int = 1, seed: int = 0) -> np.ndarray:
-    """(samples, steps, cars) along-lane positions, sampled from the belief as the planner does."""
-    scene = traffic.scene_of(belief, path, config)
+             samples: int = 1, seed: int = 0, model: DriverModel | None = None) -> np.ndarray:
+    """(samples, steps, cars) along-lane positions, sampled from the belief as the planner does
+    (with the whole driver model `model`, when given)."""
+    scene = traffic.scene_of(belief, path, config) if model is None else modelled(belief, path, config, model)
     means, factors = traffic.belief_lane_states(belief)
-    drivers = config.pomcpow.drivers
+    drivers = config.pomcpow.drivers if model is None else model
     desired = np.array([drivers.desired_speed, drivers.desired_speed_dev])
     return traffic.imagine_many(scene, means, factors * 0.0, desired, ego_s, ego_v, samples, seed)
 
@@ -209,27 +216,27 @@ def test_a_cruising_follower_keeps_its_gap_when_its_desired_speed_comes_from_equ
     belief = belief_with(right, config, car_track("lead", -80.0, "east", 11.0, accel_sigma=0.05),
                          car_track("follow", -105.0, "east", 11.0, accel_sigma=0.05))
     still = np.zeros(11)
-    own = imagined(belief, right, sumo_like(config, cruise_desired="own"), still, still)[0, :, 1]
-    equilibrium = imagined(belief, right, sumo_like(config), still, still)[0, :, 1]
+    own = imagined(belief, right, config, still, still, model=sumo_like(cruise_desired="own"))[0, :, 1]
+    equilibrium = imagined(belief, right, config, still, still, model=sumo_like())[0, :, 1]
     assert abs(equilibrium[-1] - (-105.0 + 11.0 * 2.5)) < 0.3
     assert own[-1] < equilibrium[-1] - 1.5
     # a free car standing still is waiting, not cruising at 0 m/s: it gets a driver's desired speed
     waiting = belief_with(right, config, car_track("wait", -60.0, "east", 0.0, accel_sigma=0.05))
-    assert imagined(waiting, right, sumo_like(config, cruise_desired="own"), still, still)[0, -1, 0] < -60.0 + 1.5
-    assert imagined(waiting, right, sumo_like(config), still, still)[0, -1, 0] > -60.0 + 5.0
+    assert imagined(waiting, right, config, still, still, model=sumo_like(cruise_desired="own"))[0, -1, 0] < -60.0 + 1.5
+    assert imagined(waiting, right, config, still, still, model=sumo_like())[0, -1, 0] > -60.0 + 5.0
     # so is a follower standing well behind a leader that has moved off (standing_desired "drawn");
     # with IDM's equilibrium (at a standstill: none) it stays
     queue = belief_with(right, config, car_track("lead", -20.0, "east", 11.0, accel_sigma=0.05),
                         car_track("wait", -60.0, "east", 0.0, accel_sigma=0.05))
-    held = imagined(queue, right, sumo_like(config, standing_desired="equilibrium"), still, still)[0, -1, 1]
+    held = imagined(queue, right, config, still, still, model=sumo_like(standing_desired="equilibrium"))[0, -1, 1]
     assert held < -60.0 + 1.5
-    assert imagined(queue, right, sumo_like(config), still, still)[0, -1, 1] > -60.0 + 5.0
+    assert imagined(queue, right, config, still, still, model=sumo_like())[0, -1, 1] > -60.0 + 5.0
 
 
 def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:
     """traffic.equilibrium_desired against IDM itself (kinematics.idm_accel) on random followers."""
-    config = replace(EpisodeConfig(policy="pomcpow"), pomcpow=replace(EpisodeConfig().pomcpow, drivers=replace(
-        EpisodeConfig().pomcpow.drivers, cruise_desired="equilibrium")))
+    config = EpisodeConfig(policy="pomcpow")
+    d = DriverModel(cruise_desired="equilibrium")
     right = turn_path("right")
     rng = np.random.default_rng(4)
     solved = 0
@@ -237,12 +244,11 @@ def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:
         v, lead_v, gap = rng.uniform(2.0, 14.0), rng.uniform(0.0, 15.0), rng.uniform(3.0, 60.0)
         belief = belief_with(right, config, car_track("lead", -40.0, "east", lead_v),
                              car_track("follow", -40.0 - 5.0 - gap, "east", v))
-        scene = traffic.scene_of(belief, right, config)
+        scene = modelled(belief, right, config, d)
         cars = np.zeros((2, traffic.CAR_SIZE))
         cars[:, traffic.U] = (-40.0, -45.0 - gap)
         cars[:, traffic.V] = (lead_v, v)
         v0 = traffic.equilibrium_desired(scene, cars, 1)
-        d = config.pomcpow.drivers
         if v0 == np.inf:
             assert kinematics.idm_accel(v, 1e6, gap, lead_v, d.accel, d.decel, d.tau, d.min_gap, d.delta) < 1e-9
             continue
@@ -252,7 +258,7 @@ def test_the_equilibrium_desired_speed_holds_idm_at_zero() -> None:
     assert solved > 100
 
 
-def idm_twin(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, lead_v: np.ndarray, d: DriverModelConfig) -> np.ndarray:
+def idm_twin(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, lead_v: np.ndarray, d: DriverModel) -> np.ndarray:
     """IDM in numpy (the compiled kinematics.idm_accel's twin)."""
     s_star = d.min_gap + np.maximum(0.0, v * d.tau + v * (v - lead_v) / (2.0 * np.sqrt(d.accel * d.decel)))
     return d.accel * (1.0 - (v / np.maximum(v0, 0.1)) ** d.delta - (s_star / np.maximum(gap, 0.1)) ** 2)
@@ -263,10 +269,9 @@ def test_the_junction_yield_rule_agrees_with_its_numpy_twin(config: EpisodeConfi
     the stop short of the conflict and following the ego as a leader still `to go` metres before
     it; where the ego merges, the following alone."""
     left = turn_path("left")
-    model = sumo_like(config)
-    d = model.pomcpow.drivers
-    belief = belief_with(left, model, car_track("e", -30.0, "east", 10.0), car_track("w", 30.0, "west", 10.0))
-    scene = traffic.scene_of(belief, left, model)
+    d = sumo_like()
+    belief = belief_with(left, config, car_track("e", -30.0, "east", 10.0), car_track("w", 30.0, "west", 10.0))
+    scene = modelled(belief, left, config, d)
     crossing, merging = (scene.cars[i, traffic.CLEAR] < np.inf for i in range(2))
     assert crossing and not merging
     rng = np.random.default_rng(8)
@@ -295,17 +300,17 @@ def test_drivers_yield_by_the_follow_rule_and_its_mixture(config: EpisodeConfig)
     standing_s, standing_v = np.full(41, 3.0), np.zeros(41)
     going_v = np.minimum(3.0 + 2.0 * 0.25 * np.arange(21), 13.88)
     going_s = 3.0 + np.concatenate([[0.0], np.cumsum(0.25 * 0.5 * (going_v[1:] + going_v[:-1]))])
-    scene = traffic.scene_of(belief, left, sumo_like(config))
+    scene = modelled(belief, left, config, sumo_like())
     k, _ = traffic.grid_point(scene, 3.0)
     conflict = scene.lanes[traffic.REMAINING, 0, k]
-    stops = imagined(belief, left, sumo_like(config), standing_s, standing_v)[0, :, 0]
+    stops = imagined(belief, left, config, standing_s, standing_v, model=sumo_like())[0, :, 0]
     front = stops[-1] + 2.5
     assert front < conflict + 2.0 and np.ptp(stops[-3:]) < 0.02  # stood short of the ego's path
-    goes = imagined(belief, left, sumo_like(config), going_s, going_v)[0, :, 0]
+    goes = imagined(belief, left, config, going_s, going_v, model=sumo_like())[0, :, 0]
     assert goes[-1] + 2.5 > conflict + 5.0  # it went on behind the ego
-    blind = imagined(belief, left, sumo_like(config, yield_prob=0.0), standing_s, standing_v)[0, :, 0]
+    blind = imagined(belief, left, config, standing_s, standing_v, model=sumo_like(yield_prob=0.0))[0, :, 0]
     assert blind[-1] > -30.0 + 10.0 * 3.0 - 0.5
-    spread = imagined(belief, left, sumo_like(config, yield_spread=1.0), standing_s, standing_v, samples=40)
+    spread = imagined(belief, left, config, standing_s, standing_v, samples=40, model=sumo_like(yield_spread=1.0))
     assert 0.3 < spread[:, -1, 0].std() < 3.0
 
 

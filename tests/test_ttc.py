@@ -63,6 +63,5 @@ def test_a_near_car_resets_the_consecutive_count() -> None:
 
 
 def test_idm_brakes_behind_a_slow_leader() -> None:
-    cfg = EpisodeConfig().ttc
-    assert idm_accel(10.0, math.inf, 0.0, 13.88, cfg) > 0
-    assert idm_accel(10.0, 8.0, 0.0, 13.88, cfg) < -2.0
+    assert idm_accel(10.0, math.inf, 0.0, 13.88) > 0
+    assert idm_accel(10.0, 8.0, 0.0, 13.88) < -2.0

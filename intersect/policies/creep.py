@@ -83,7 +83,7 @@ class CreepPolicy(TTCPolicy):
         looking = not self.crossing and not self.view_ok(visibility) and ego.s < self.occ.creep_limit
         if self.crossing:
             gap, leader_speed = leader_on_path(self.path, ego, observation.measurements)
-            accel, phase = idm_accel(ego.speed, gap, leader_speed, self.v0, self.cfg), "crossing"
+            accel, phase = idm_accel(ego.speed, gap, leader_speed, self.v0), "crossing"
         elif looking:
             accel, phase = self.creep_accel(ego), "creeping"
         else:

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from intersect import kinematics
-from intersect.config import EpisodeConfig, TTCConfig
+from intersect.config import EpisodeConfig
 from intersect.geometry import EgoPath
 from intersect.policies.base import Decision
 from intersect.state import Belief, EgoState, Measurement, Observation
@@ -30,11 +30,16 @@ def time_to_line(ego: EgoState, car: Measurement) -> float:
     return kinematics.time_to_line(signed_distance, lateral_speed, 0.0)
 
 
-def idm_accel(speed: float, gap: float, leader_speed: float, v0: float, cfg: TTCConfig) -> float:
-    """The ego's IDM acceleration while crossing (kinematics.idm_accel with the ttc section's
-    parameters, exponent 4); gap=inf means free road."""
-    return kinematics.idm_accel(speed, v0, gap, leader_speed, cfg.idm_accel, cfg.idm_decel, cfg.idm_tau,
-                                cfg.idm_min_gap, 4.0)
+# The IDM the ego follows once it crosses (Section IV-C gives no values): maximum acceleration
+# (m/s^2, the largest action), comfortable deceleration (m/s^2), time headway (s), standstill gap
+# (m), exponent. Constants, not keys: the rule's one setting is its threshold.
+EGO_IDM = (2.0, 4.0, 1.0, 2.0, 4.0)
+
+
+def idm_accel(speed: float, gap: float, leader_speed: float, v0: float) -> float:
+    """The ego's IDM acceleration while crossing (kinematics.idm_accel with EGO_IDM); gap=inf
+    means free road."""
+    return kinematics.idm_accel(speed, v0, gap, leader_speed, *EGO_IDM)
 
 
 def leader_on_path(path: EgoPath, ego: EgoState, cars: tuple[Measurement, ...],
@@ -77,7 +82,7 @@ class TTCPolicy:
             self.crossing = self.clear_count >= self.cfg.consecutive
         if self.crossing:
             gap, leader_speed = leader_on_path(self.path, ego, observation.measurements)
-            accel = idm_accel(ego.speed, gap, leader_speed, self.v0, self.cfg)
+            accel = idm_accel(ego.speed, gap, leader_speed, self.v0)
         else:
             accel = 0.0 if ego.speed <= 0.0 else self.accel_bounds[0]
         accel = float(np.clip(accel, *self.accel_bounds))

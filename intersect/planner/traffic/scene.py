@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from intersect.config import DriverModelConfig, EpisodeConfig
+from intersect.config import DriverModel, EpisodeConfig
 from intersect.geometry import EgoPath
 from intersect.kinematics import path_poses
 from intersect.planner.model.setup import action_costs, rollout_action_indices
@@ -30,7 +30,7 @@ BODY, REMAINING = 0, 1  # Scene.lanes[0]: where the body enters each lane; [1]: 
 SAME_LANE_COS = 0.9  # cos of the largest heading difference of two cars in one lane
 FOLLOW_COS = 0.7  # the ego's body counts as a moving leader when aligned with the lane this well
 NO_OBSTACLE = 1e9  # m: a gap standing for "nothing ahead"
-STANDING = 0.5  # m/s: a car slower than this stands (DriverModelConfig.standing_desired)
+STANDING = 0.5  # m/s: a car slower than this stands (DriverModel.standing_desired)
 GRID = 0.1  # m between the tables' arc lengths
 TELLING_SPEED = 2.0  # m/s: a car slower than this tells the kinds apart no more (kind_accelerations)
 ABSENT = -1e5  # along-lane u of a hidden-car slot this particle leaves empty (far upstream, inert)
@@ -68,7 +68,7 @@ class Scene(NamedTuple):
     s_cross: float  # where the crossing reward is paid
     conflict_offset: float
     yield_margin: float  # s: a driver yields unless it reaches the conflict this long after the ego has left it
-    yield_follow: bool  # SUMO's junction leader rule (DriverModelConfig.yield_rule "follow") instead
+    yield_follow: bool  # SUMO's junction leader rule (DriverModel.yield_rule "follow") instead
     clear_offset: float  # m: the ego counts as clear of a lane this much before its body leaves it
     merge_offset: float  # m: a merging ego counts as a leader this much further back
     yield_prob: float  # each driver yields to the ego on the junction with this probability ("follow")
@@ -77,7 +77,7 @@ class Scene(NamedTuple):
     desired_cap: float  # m/s (0: none)
     distracted_ignore: float  # a distracted driver is blind at each revision with this probability
     cruise_equilibrium: bool  # a cruising follower's desired speed from IDM's equilibrium
-    standing_drawn: bool  # ... but a standing one's drawn (DriverModelConfig.standing_desired "drawn")
+    standing_drawn: bool  # ... but a standing one's drawn (DriverModel.standing_desired "drawn")
     collision: float
     crossing: float
     discount: float
@@ -195,7 +195,7 @@ def entry_points(body: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
-def driver_fields(drivers: DriverModelConfig, s_entry: float) -> dict[str, float | bool | int]:
+def driver_fields(drivers: DriverModel, s_entry: float) -> dict[str, float | bool | int]:
     """The Scene's fields set by the driver model (scene_of, and the fit's replacements)."""
     return {
         "idm_accel": drivers.accel, "idm_decel": drivers.decel, "idm_tau": drivers.tau,
@@ -242,7 +242,7 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         s0=float(s[0]),
         rollout_accelerate=int(rollout[0]), rollout_hold=int(rollout[1]), rollout_brake=int(rollout[2]),
         rollout_strong_brake=int(rollout[3]),
-        **driver_fields(p.drivers, float(path.s_entry)),
+        **driver_fields(DriverModel.of(p.drivers, world.idm), float(path.s_entry)),
         distracted_ignore=float(world.kinds.distracted_ignore),
         dt=float(config.planner.period), substeps=int(p.substeps), v_max=float(world.ego_max_speed),
         ego_length=float(ego.length), ego_width=float(ego.width),
