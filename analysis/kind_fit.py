@@ -69,7 +69,7 @@ def kind_steps(history: EpisodeHistory, run: str) -> list[KindStep]:
     kinds = drivers(history)
     dt = config.decision_period()
     sensor_sd = math.sqrt(2.0) * config.sensor.sigma_v / dt
-    reaction = config.belief.kind_reaction
+    reaction = config.world.idm.reaction_time  # a driver reacts on its next look
     before: dict[str, tuple[float, np.ndarray]] = {}  # id -> (speed measured, (a_y, a_b, told)) at the last decision
     apart_since: dict[str, float] = {}
     out = []

@@ -45,7 +45,7 @@ class CreepPolicy:
         self.settings: CreepPolicy.Config = policy_settings(config)
         self.period = self.settings.period
         self.brake, self.accel = min(config.actions), max(config.actions)
-        self.v0 = config.world.ego_max_speed
+        self.v0 = config.world.speed_limit
         self.path: EgoPath | None = None
         self.going = False
         self.gaps = 0

@@ -209,6 +209,19 @@ RETIRED: dict[str, Any] = {
     "pomcpow.drivers.cruise_desired": "own", "pomcpow.drivers.standing_desired": "equilibrium",
     "pomcpow.drivers.yield_rule": "margin", "pomcpow.drivers.clear_offset": ANY, "pomcpow.drivers.merge_offset": ANY,
     "pomcpow.drivers.yield_prob": 1.0, "pomcpow.drivers.yield_spread": 0.0, "pomcpow.drivers.yield_decel_limit": ANY,
+    # the obstacles' distribution, now the presets' alone (they acted only with world.occlusion "custom",
+    # itself retired: RETIRED_CHOICES), the older [min, max] pairs among them; what cars hid (no car did)
+    **{f"occlusion.{name}": ANY for name in (
+        "building_prob", "building_width", "building_depth", "setback_main", "setback_minor", "width_fractions",
+        "far_side", "parked_prob", "parked_bays", "building_width_min", "building_width_max", "building_depth_min",
+        "building_depth_max", "setback_main_min", "setback_main_max", "setback_minor_min", "setback_minor_max",
+        "parked_from", "parked_to")},
+    "occlusion.rays": 180, "occlusion.vehicles_occlude": False, "pomcpow.substeps": 5,
+    "belief.kind_reaction": 0.5, "world.ego_max_speed": 13.88,
+}
+# Choices a kept key no longer offers, and what a recording that made one is.
+RETIRED_CHOICES: dict[str, tuple[Any, str]] = {
+    "world.occlusion": ("custom", "obstacles drawn from the occlusion section's own distribution"),
 }
 _STRUCTURE = ("the whole driver model's structure, which `intersect fit-model` searches over and writes in its "
               "file's \"drivers\" (the planner keeps its default: docs/pomcpow.md)")
@@ -223,16 +236,14 @@ REPLACED: dict[str, str] = {
     **{f"pomcpow.drivers.{name}": _STRUCTURE
        for name in ("conflict_offset", "desired_cap", "cruise_desired", "standing_desired", "yield_rule",
                     "clear_offset", "merge_offset", "yield_prob", "yield_spread", "yield_decel_limit")},
-}
-
-
-# Pairs of keys older recordings carry that are one [low, high] key now.
-JOINED: dict[str, tuple[str, str]] = {
-    "occlusion.building_width": ("building_width_min", "building_width_max"),
-    "occlusion.building_depth": ("building_depth_min", "building_depth_max"),
-    "occlusion.setback_main": ("setback_main_min", "setback_main_max"),
-    "occlusion.setback_minor": ("setback_minor_min", "setback_minor_max"),
-    "occlusion.parked_bays": ("parked_from", "parked_to"),
+    **{key: "the obstacles are drawn from a preset's distribution: world.occlusion=icra2018|urban "
+            "(intersect.occlusion.PRESETS)" for key, kept in RETIRED.items()
+       if key.startswith("occlusion.") and kept is ANY},
+    "occlusion.rays": "a constant of the recorded visibility polygon (intersect.sight.RAYS)",
+    "pomcpow.substeps": "one collision test per world step: planner.period / world.step_length",
+    "belief.kind_reaction": "a driver reacts to the ego on its next look: world.idm.reaction_time",
+    "world.ego_max_speed": "the ego drives at most at the speed limit: world.speed_limit",
+    "occlusion.vehicles_occlude": "removed with the variant: only the obstacles block the sensor's sight",
 }
 
 
@@ -242,30 +253,19 @@ def removed_key(key: str) -> str | None:
         return f"config key {key!r} was removed: {REPLACED[key]}"
     if key in RETIRED:
         return f"config key {key!r} was removed: a variant measured and not kept (docs/pomcpow.md, docs/planner.md)"
-    for joined, pair in JOINED.items():
-        section = joined.split(".")[0]
-        if key in {f"{section}.{name}" for name in pair}:
-            return f"config key {key!r} was removed: give {joined}=[low, high]"
     return None
 
 
 def from_recorded(data: dict[str, Any]) -> EpisodeConfig:
     """A recording's config as the typed EpisodeConfig: fields it lacks at their defaults (the
-    ones that keep the behaviour from before they existed), JOINED pairs as their one key, RETIRED
-    keys left out."""
-    return from_dict(_without(_joined(data), RETIRED))
-
-
-def _joined(data: dict[str, Any]) -> dict[str, Any]:
-    out = dict(data)
-    for key, (low, high) in JOINED.items():
-        section, name = key.split(".")
-        table = out.get(section)
-        if isinstance(table, dict) and (low in table or high in table):
-            table = out[section] = dict(table)
-            default = getattr(getattr(EpisodeConfig(), section), name)
-            table[name] = [table.pop(low, default[0]), table.pop(high, default[1])]
-    return out
+    ones that keep the behaviour from before they existed), RETIRED keys left out. One that made a
+    RETIRED_CHOICES choice is refused in one line: no config of today's describes it."""
+    recorded = dotted({k: v for k, v in data.items() if k != "policy_config"})
+    for key, (choice, what) in RETIRED_CHOICES.items():
+        if recorded.get(key) == choice:
+            raise ConfigError(f"the recording's config has {key}={json.dumps(choice)} ({what}), a variant since "
+                              "removed: it cannot be read as a config of today's")
+    return from_dict(_without(data, RETIRED))
 
 
 def retired_variants(data: dict[str, Any]) -> list[str]:

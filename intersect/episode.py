@@ -174,8 +174,8 @@ class EpisodeStepper:
         if model is not None:
             self.occlusion_seeds = self.seeds.occlusion()
             self.obstacles = episode_obstacles(config, self.occlusion_seeds[0])
-            sight = LineOfSight(config, model, self.obstacles, np.random.default_rng(self.occlusion_seeds[1]))
-            coast = model.coast_sigma
+            sight = LineOfSight(config, self.obstacles, np.random.default_rng(self.occlusion_seeds[1]))
+            coast = config.occlusion.coast_sigma
         self.world = SumoWorld(config, self.seeds.sumo, self.obstacles)
         self.path = self.world.path
         self.sensor = Sensor(config.sensor, np.random.default_rng(self.seeds.sensor), sight)

@@ -120,7 +120,7 @@ def routes_xml(world: WorldConfig) -> str:
     types, flow_type = driver_types(world)
     rows = ['<routes>', *types,
             f'  <vType id="ego" length="{world.ego_length}" width="{world.ego_width}" '
-            f'maxSpeed="{world.ego_max_speed}" accel="10" decel="10" emergencyDecel="10" '
+            f'maxSpeed="{world.speed_limit}" accel="10" decel="10" emergencyDecel="10" '
             f'minGap="0" color="1,0,0"/>']
     for name, edges in ROUTES.items():
         rows.append(f'  <route id="{name}" edges="{" ".join(edges)}"/>')

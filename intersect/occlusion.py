@@ -10,26 +10,48 @@ main road) hides nothing the ego needs and is there for the picture of a street 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from intersect.config import EpisodeConfig, OcclusionConfig
+from intersect.config import EpisodeConfig
+
+
+@dataclass(frozen=True)
+class ObstacleDistribution:
+    """The distribution static occluders are drawn from, per episode (as ObstacleDistribution of
+    Bouton et al., ICRA 2018): a preset's, not config keys (`world.occlusion` names the preset).
+    Distances are from the kerb of the road they face; each (low, high) pair is the interval a
+    quantity is drawn from uniformly, per building."""
+
+    building_prob: float = 0.75  # probability a building stands at each corner
+    # m: along the main road; along the minor road; set back from the main road's kerb, and the minor road's
+    building_width: tuple[float, float] = (5.0, 20.0)
+    building_depth: tuple[float, float] = (10.0, 20.0)
+    setback_main: tuple[float, float] = (0.0, 0.0)
+    setback_minor: tuple[float, float] = (0.0, 15.0)
+    # ICRA 2018's widths: fractions of building_width's high end, drawn uniformly, each building centred
+    # in its corner's space (set-back from the minor road = its share of the space left); empty: uniform
+    width_fractions: tuple[float, ...] = ()
+    far_side: bool = False  # a building across the main road too (it hides nothing the ego needs)
+    parked_prob: float = 0.0  # probability each parking bay along the near kerb holds a car
+    # m from the junction centre to the first bay's start and to the last bay's end
+    parked_bays: tuple[float, float] = (8.0, 40.0)
+
 
 # A typical urban corner: buildings at both corners behind a 2-4 m pavement, the far side built up,
 # and half the parking bays along the near kerb taken (from 8 m out: no parking at the corner).
-URBAN = OcclusionConfig(building_prob=1.0, building_width=(15.0, 40.0), building_depth=(15.0, 30.0),
+URBAN = ObstacleDistribution(building_prob=1.0, building_width=(15.0, 40.0), building_depth=(15.0, 30.0),
                         setback_main=(2.5, 4.0), setback_minor=(2.0, 4.0), far_side=True,
                         parked_prob=0.5, parked_bays=(8.0, 50.0))
 # ICRA 2018 (AutomotivePOMDPs.jl, src/envs/obstacles.jl): each corner's obstacle present with
 # probability 0.75, reaching the main road's kerb, its width one of 1, 3/4, 1/2, 1/4 of the
 # corner's space and centred in it (so a narrower one stands further from the minor road).
-ICRA2018 = OcclusionConfig(building_prob=0.75, building_width=(20.0, 20.0), building_depth=(15.0, 15.0),
+ICRA2018 = ObstacleDistribution(building_prob=0.75, building_width=(20.0, 20.0), building_depth=(15.0, 15.0),
                            setback_main=(0.0, 0.0), setback_minor=(0.0, 0.0), far_side=True,
                            width_fractions=(1.0, 0.75, 0.5, 0.25))
-PRESETS: dict[str, OcclusionConfig] = {"icra2018": ICRA2018, "urban": URBAN}
+PRESETS: dict[str, ObstacleDistribution] = {"icra2018": ICRA2018, "urban": URBAN}
 BAY_LENGTH = 6.0  # m per parking bay
 PARKED_LENGTH, PARKED_WIDTH = 4.5, 1.8
 KERB_GAP = 0.2  # m between the kerb and a parked car
@@ -51,17 +73,9 @@ class Obstacle:
         return Obstacle(d["id"], d["kind"], tuple((float(x), float(y)) for x, y in d["corners"]))
 
 
-def occlusion_model(config: EpisodeConfig) -> OcclusionConfig | None:
-    """The distribution this episode's obstacles come from; None on the open junction. A preset
-    keeps the belief's and the line of sight's settings given in the `occlusion` section."""
-    name = config.world.occlusion
-    if name == "none":
-        return None
-    if name == "custom":
-        return config.occlusion
-    keep = {f: getattr(config.occlusion, f) for f in ("vehicles_occlude", "rays", "coast_sigma", "phantoms",
-                                                       "creep_speed", "creep_limit", "view_margin")}
-    return dataclasses.replace(PRESETS[name], **keep)
+def occlusion_model(config: EpisodeConfig) -> ObstacleDistribution | None:
+    """The distribution this episode's obstacles come from; None on the open junction."""
+    return PRESETS.get(config.world.occlusion)
 
 
 def box(x0: float, y0: float, x1: float, y1: float) -> tuple[tuple[float, float], ...]:
@@ -70,7 +84,7 @@ def box(x0: float, y0: float, x1: float, y1: float) -> tuple[tuple[float, float]
     return ((lo_x, lo_y), (hi_x, lo_y), (hi_x, hi_y), (lo_x, hi_y))
 
 
-def _width_and_setback(model: OcclusionConfig, rng: np.random.Generator) -> tuple[float, float]:
+def _width_and_setback(model: ObstacleDistribution, rng: np.random.Generator) -> tuple[float, float]:
     """A building's width along the main road and its set-back from the minor road's kerb."""
     if model.width_fractions:
         widest = model.building_width[1]
@@ -79,7 +93,7 @@ def _width_and_setback(model: OcclusionConfig, rng: np.random.Generator) -> tupl
     return float(rng.uniform(*model.building_width)), float(rng.uniform(*model.setback_minor))
 
 
-def _building(side: float, kerb: float, model: OcclusionConfig, rng: np.random.Generator) -> tuple:
+def _building(side: float, kerb: float, model: ObstacleDistribution, rng: np.random.Generator) -> tuple:
     """A corner building's polygon: `side` -1 west, +1 east of the minor road."""
     width, setback_minor = _width_and_setback(model, rng)
     depth = float(rng.uniform(*model.building_depth))
@@ -89,14 +103,14 @@ def _building(side: float, kerb: float, model: OcclusionConfig, rng: np.random.G
     return box(inner, top, inner + side * width, top - depth)
 
 
-def _far_side(kerb: float, model: OcclusionConfig, rng: np.random.Generator) -> tuple:
+def _far_side(kerb: float, model: ObstacleDistribution, rng: np.random.Generator) -> tuple:
     width = float(rng.uniform(*model.building_width))
     depth = float(rng.uniform(*model.building_depth))
     near = kerb + float(rng.uniform(*model.setback_main))
     return box(-width, near, width, near + depth)
 
 
-def _parked(kerb: float, model: OcclusionConfig, rng: np.random.Generator) -> list[Obstacle]:
+def _parked(kerb: float, model: ObstacleDistribution, rng: np.random.Generator) -> list[Obstacle]:
     """Cars in the bays along the south kerb, west and east of the minor road."""
     out = []
     start, end = model.parked_bays
@@ -111,7 +125,7 @@ def _parked(kerb: float, model: OcclusionConfig, rng: np.random.Generator) -> li
     return out
 
 
-def draw_obstacles(model: OcclusionConfig, lane_width: float, rng: np.random.Generator) -> tuple[Obstacle, ...]:
+def draw_obstacles(model: ObstacleDistribution, lane_width: float, rng: np.random.Generator) -> tuple[Obstacle, ...]:
     """This episode's obstacles: the same draws in the same order for the same stream."""
     present = rng.random(3) < model.building_prob  # south-west, south-east, far side
     out = []

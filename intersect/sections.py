@@ -78,39 +78,20 @@ class WorldConfig:
     goal_margin: float = setting(5.0, at_least(0.0, 100.0, "m"))
     ego_length: float = setting(4.5, Range(1.0, 20.0, unit="m"))
     ego_width: float = setting(1.8, Range(0.5, 5.0, unit="m"))
-    ego_max_speed: float = setting(13.88, positive(70.0, "m/s"))  # ego speed is kept in [0, ego_max_speed]
     idm: IDMConfig = field(default_factory=IDMConfig)
     kinds: DriverKindsConfig = field(default_factory=DriverKindsConfig)
     # Beyond the paper: static occluders at the junction's corners (intersect.occlusion,
-    # docs/occlusion.md). "none" is the paper's open junction; "icra2018" and "urban" are presets;
-    # "custom" draws from the `occlusion` section.
-    occlusion: Literal["none", "icra2018", "urban", "custom"] = "none"
+    # docs/occlusion.md), drawn per episode from a preset distribution; "none" is the paper's open
+    # junction.
+    occlusion: Literal["none", "icra2018", "urban"] = "none"
 
 
 @dataclass(frozen=True)
 class OcclusionConfig:
-    """The distribution static occluders are drawn from, per episode (as ObstacleDistribution of
-    Bouton et al., ICRA 2018), what the sensor's line of sight counts as an obstacle, and the belief
-    over what it cannot see. Used as given when `world.occlusion = "custom"`; the presets fill it in
-    otherwise (intersect.occlusion.PRESETS). Distances are from the kerb of the road they face; each
-    [low, high] pair is the interval a quantity is drawn from uniformly, per building."""
+    """On an occluded junction (`world.occlusion`, a preset of the obstacles' distribution,
+    intersect.occlusion.PRESETS): the belief over what the sensor cannot see, what the planners
+    imagine behind the obstacles, and the creep-and-go rule."""
 
-    building_prob: float = setting(0.75, PROBABILITY)  # probability a building stands at each corner
-    # along the main road; along the minor road; set back from the main road's kerb, and the minor road's
-    building_width: tuple[float, float] = setting((5.0, 20.0), at_least(0.0, 500.0, "m"), interval=True)
-    building_depth: tuple[float, float] = setting((10.0, 20.0), at_least(0.0, 500.0, "m"), interval=True)
-    setback_main: tuple[float, float] = setting((0.0, 0.0), at_least(0.0, 500.0, "m"), interval=True)
-    setback_minor: tuple[float, float] = setting((0.0, 15.0), at_least(0.0, 500.0, "m"), interval=True)
-    # ICRA 2018's widths: fractions of building_width's high end, drawn uniformly, each building centred
-    # in its corner's space (set-back from the minor road = its share of the space left); empty: uniform
-    width_fractions: tuple[float, ...] = setting((), Range(0.0, 1.0, low_open=True, unit=DIMENSIONLESS),
-                                                 may_be_empty=True)
-    far_side: bool = False  # a building across the main road too (it hides nothing the ego needs)
-    parked_prob: float = setting(0.0, PROBABILITY)  # probability each parking bay along the near kerb holds a car
-    # from the junction centre to the first bay's start and to the last bay's end
-    parked_bays: tuple[float, float] = setting((8.0, 40.0), at_least(0.0, 1000.0, "m"), interval=True)
-    vehicles_occlude: bool = False  # other cars hide the cars behind them
-    rays: int = setting(180, at_least(8, 10_000, "rays"))  # of the recorded visibility polygon
     # The belief: an unseen track is predicted on until its position's standard deviation exceeds
     # this; hidden cars ("phantoms") may stand wherever a lane is out of sight, at the traffic's density.
     coast_sigma: float = setting(5.0, at_least(0.0, 1000.0, "m"))
@@ -165,9 +146,6 @@ class BeliefConfig:
     kind_sigma_a: float = setting(1.0, positive(100.0, "m/s^2"))
     # per decision, the share of the posterior pulled back to the prior
     kind_forgetting: float = setting(0.02, PROBABILITY)
-    # s: a step tells the kinds apart only once they have differed this long (a driver reacts to the
-    # ego on its next look: SUMO's drivers revise their speed every world.idm.reaction_time)
-    kind_reaction: float = setting(0.5, at_least(0.0, 10.0, "s"))
 
 
 @dataclass(frozen=True)
@@ -299,8 +277,6 @@ class PomcpowConfig:
     obs_sigma_p: float = setting(1.0, positive(100.0, "m"))
     # planning observation noise of each car's speed (weights)
     obs_sigma_v: float = setting(0.5, positive(100.0, "m/s"))
-    # collision checks per planner step (0.25 s / 5 = the world's 0.05 s)
-    substeps: int = setting(5, at_least(1, 100, "per step"))
     # reward per m/s of speed the ego's presence takes from other drivers
     politeness: float = setting(2.0, at_least(0.0, 1e6, "per m/s"))
     # reward per second a driver brakes harder than the metrics' 1 m/s^2 for the ego

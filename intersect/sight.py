@@ -19,12 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from intersect.config import EpisodeConfig, OcclusionConfig
+from intersect.config import EpisodeConfig
 from intersect.geometry import rectangle_corners
 from intersect.occlusion import Obstacle, edges
 from intersect.state import Belief, CarState, EgoState, Phantom, Track, Visibility, WorldState
 
 LANE_STEP = 1.0  # m between the sample points of a lane's sight line
+RAYS = 180  # of the recorded visibility polygon's uniform fan (beside the rays past each obstacle corner)
 ANGLE_EPS = 1e-4  # rad either side of an obstacle corner
 
 
@@ -91,24 +92,12 @@ def car_points(car: CarState) -> np.ndarray:
     return np.vstack([[car.x, car.y], corners])
 
 
-def car_edges(car: CarState) -> np.ndarray:
-    c = np.asarray(rectangle_corners(car.x, car.y, car.heading, car.length, car.width), float)
-    return np.stack([c, np.roll(c, -1, axis=0)], axis=1)
-
-
-def seen_mask(origin: np.ndarray, cars: tuple[CarState, ...], segments: np.ndarray,
-              vehicles_occlude: bool) -> np.ndarray:
-    """(N,): whether a sight line reaches any of each car's five points past every obstacle (and,
-    with vehicles_occlude, past every other car's body)."""
+def seen_mask(origin: np.ndarray, cars: tuple[CarState, ...], segments: np.ndarray) -> np.ndarray:
+    """(N,): whether a sight line reaches any of each car's five points past every obstacle."""
     if not cars:
         return np.zeros(0, bool)
     points = np.concatenate([car_points(c) for c in cars])  # (5N, 2)
     hidden = blocked(origin, points, segments)
-    if vehicles_occlude and len(cars) > 1:
-        bodies = np.concatenate([car_edges(c) for c in cars])  # (4N, 2, 2)
-        pairs = blocked_pairs(origin, points, bodies)
-        own = np.repeat(np.arange(len(cars)), 5)[:, None] == np.repeat(np.arange(len(cars)), 4)[None, :]
-        hidden |= (pairs & ~own).any(axis=1)
     return (~hidden).reshape(len(cars), 5).any(axis=1)
 
 
@@ -191,9 +180,8 @@ class LineOfSight:
     """One episode's sight: its obstacles, what they hide at each measurement, and the hidden-car
     hypotheses over what they hide (drawn from the episode's phantom stream)."""
 
-    def __init__(self, config: EpisodeConfig, model: OcclusionConfig, obstacles: tuple[Obstacle, ...],
-                 rng: np.random.Generator) -> None:
-        self.model = model
+    def __init__(self, config: EpisodeConfig, obstacles: tuple[Obstacle, ...], rng: np.random.Generator) -> None:
+        self.phantoms = config.occlusion.phantoms
         self.obstacles = obstacles
         self.segments = edges(obstacles)
         self.reach = config.sensor.range
@@ -203,19 +191,12 @@ class LineOfSight:
         self.speed_dev = config.world.idm.speed_dev * self.speed
         self.rng = rng
 
-    def occluders(self, state: WorldState) -> np.ndarray:
-        """The edges that block sight now: the obstacles', and the cars' bodies when they occlude."""
-        if not (self.model.vehicles_occlude and state.cars):
-            return self.segments
-        return np.concatenate([self.segments, *(car_edges(c) for c in state.cars)])
-
     def look(self, state: WorldState, in_range: tuple[CarState, ...]) -> Visibility:
         origin = sensor_point(state.ego)
-        seen = seen_mask(origin, in_range, self.segments, self.model.vehicles_occlude)
-        blocking = self.occluders(state)
+        seen = seen_mask(origin, in_range, self.segments)
         visible, occluded, edge, stretches, phantoms = {}, {}, {}, {}, []
         for lane in self.lanes:
-            out = blocked(origin, lane.points, blocking)
+            out = blocked(origin, lane.points, self.segments)
             first = int(np.argmax(out)) if out.any() else None
             visible[lane.name] = float(lane.distances[first] - 0.5 * LANE_STEP) if first is not None else self.reach
             occluded[lane.name] = float(out.sum() * LANE_STEP)
@@ -224,7 +205,7 @@ class LineOfSight:
             phantoms.extend(self._births(lane, out))
         return Visibility(
             sensor=(float(origin[0]), float(origin[1])),
-            polygon=visibility_polygon(origin, blocking, self.reach, self.model.rays),
+            polygon=visibility_polygon(origin, self.segments, self.reach, RAYS),
             seen=tuple(c.id for c, s in zip(in_range, seen, strict=True) if s),
             hidden=tuple(c.id for c, s in zip(in_range, seen, strict=True) if not s),
             visible_distance=visible, occluded_length=occluded, occlusion_edge=edge, phantoms=tuple(phantoms),
@@ -233,7 +214,7 @@ class LineOfSight:
     def _births(self, lane: Lane, out: np.ndarray) -> list[Phantom]:
         """Hidden cars on the lane's out-of-sight samples: Poisson(rate x length) of them (at most
         `phantoms`), each uniform within a sample's metre, at a desired speed drawn as SUMO's are."""
-        count = min(int(self.rng.poisson(self.rate * out.sum() * LANE_STEP)), self.model.phantoms)
+        count = min(int(self.rng.poisson(self.rate * out.sum() * LANE_STEP)), self.phantoms)
         if count == 0:
             return []
         where = self.rng.choice(np.flatnonzero(out), size=count)

@@ -123,7 +123,7 @@ class SumoWorld:
     def step(self, accel: float) -> WorldState:
         """Apply `accel` to the ego for one SUMO step (speed kept in [0, max]) and advance SUMO."""
         v = self.sumo.vehicle.getSpeed(EGO_ID)
-        target = float(np.clip(v + accel * self.dt, 0.0, self.config.world.ego_max_speed))
+        target = float(np.clip(v + accel * self.dt, 0.0, self.config.world.speed_limit))
         self.ego_accel = (target - v) / self.dt
         self.sumo.vehicle.setSpeed(EGO_ID, target)
         self.sumo.simulationStep()

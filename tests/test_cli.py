@@ -48,14 +48,14 @@ def test_config_lists_every_key_with_its_default_unit_and_range() -> None:
         row = listed[key.name]
         assert key.range is None or (row.endswith(key.range.interval()) and key.unit in row), row
     assert listed["world.density"].split()[1:] == ["0.2", "vehicles/s", "(0,", "1]"]
-    assert listed["world.occlusion"].endswith("none | icra2018 | urban | custom")
+    assert listed["world.occlusion"].endswith("none | icra2018 | urban")
     as_json = runner.invoke(app, ["config", "--format", "json"])
     assert json.loads(as_json.stdout) == to_dict(EpisodeConfig(), full=True)
     refused = runner.invoke(app, ["config", "--format", "yaml"])
     assert refused.exit_code == 2 and "use table or json" in refused.stderr
 
 
-MAX_KEYS = 121  # `intersect config`'s keys: a key more is a choice a user must understand
+MAX_KEYS = 85  # `intersect config`'s keys: a key more is a choice a user must understand
 
 
 def test_the_config_stays_small_and_every_key_says_its_unit_and_range() -> None:

@@ -38,7 +38,7 @@ from recordings.format.history import read_history
 from recordings.format.mcap_writer import McapRecorder
 from recordings.format.memory import MemoryRecorder
 
-CONFIG = with_overrides(EpisodeConfig(), {"world.occlusion": "custom", "world.density": 0.6, "policy": "pomcpow",
+CONFIG = with_overrides(EpisodeConfig(), {"world.occlusion": "urban", "world.density": 0.6, "policy": "pomcpow",
                                           "occlusion.phantoms": 8})
 # a long wall along the south kerb west of the minor road: from the stop line the eastbound lane is
 # out of sight from about 10 m out; from 2 m further on the sensor sees its near part
@@ -58,7 +58,7 @@ def draw_particles(scene: Scene, means: np.ndarray, factors: np.ndarray, desired
 
 def look_from(s: float) -> tuple[Belief, Visibility]:
     ego = ego_at(PATH, s, 0.0, CONFIG.world.ego_length, CONFIG.world.ego_width)
-    sight = LineOfSight(CONFIG, CONFIG.occlusion, WALL, np.random.default_rng(1))
+    sight = LineOfSight(CONFIG, WALL, np.random.default_rng(1))
     return Belief(0.0, ego, ()), sight.look(WorldState(0.0, 0, ego, ()), ())
 
 

@@ -5,8 +5,8 @@ of creeping and committing, and the open junction left as it was."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -74,14 +74,7 @@ def test_the_visibility_polygon_has_the_wall_cut_out_of_the_sensor_disc() -> Non
 def test_a_car_partly_out_of_the_shadow_is_seen() -> None:
     hidden = car("hidden", 20.0, 0.0)
     peeking = car("peeking", 20.0, 4.5, width=2.0)  # its left corners at y = 5.5, above the shadow's 5.0
-    assert seen_mask(ORIGIN, (hidden, peeking), edges(WALL), vehicles_occlude=False).tolist() == [False, True]
-
-
-def test_other_cars_hide_a_car_only_when_vehicles_occlude() -> None:
-    near, far = car("near", 10.0, 0.0, width=3.0), car("far", 30.0, 0.0, width=1.0)
-    no_walls = np.empty((0, 2, 2))
-    assert seen_mask(ORIGIN, (near, far), no_walls, vehicles_occlude=False).tolist() == [True, True]
-    assert seen_mask(ORIGIN, (near, far), no_walls, vehicles_occlude=True).tolist() == [True, False]
+    assert seen_mask(ORIGIN, (hidden, peeking), edges(WALL)).tolist() == [False, True]
 
 
 # --- obstacles ------------------------------------------------------------------------------------
@@ -128,44 +121,54 @@ def test_the_open_junction_is_left_as_it_was() -> None:
 def test_bad_occlusion_settings_are_refused_with_one_line() -> None:
     with pytest.raises(ConfigError, match="unknown occlusion 'suburb'"):
         with_overrides(EpisodeConfig(), {"world.occlusion": "suburb"})
-    with pytest.raises(ConfigError, match=r"occlusion.building_width=\[30.0, 20.0\] has its low end above"):
+    with pytest.raises(ConfigError, match="unknown occlusion 'custom'"):
+        with_overrides(EpisodeConfig(), {"world.occlusion": "custom"})
+    with pytest.raises(ConfigError, match=r"^config key 'occlusion.building_width' was removed: the obstacles are "
+                                          r"drawn from a preset's distribution: world.occlusion=icra2018\|urban"):
         with_overrides(EpisodeConfig(), {"occlusion.building_width": [30.0, 20.0]})
 
 
-@pytest.mark.parametrize(("text", "refusal"), [
-    ("[30, 20]", r"=\[30.0, 20.0\] has its low end above its high end"),
-    ("[5]", r"=\[5.0\] is not an interval: give two numbers \[low, high\]"),
-    ("[5, 20, 30]", r"=\[5.0, 20.0, 30.0\] is not an interval"),
-    ("5", r"=5 is not an interval"),
-    ("[-1, 5]", r"=-1.0 is outside the allowed range \[0, 500\] m"),
-    ("[5, inf]", r"=inf is not a finite number"),
-    ("[5, nan]", r"=nan is not a finite number"),
+@pytest.mark.parametrize(("value", "refusal"), [
+    ((30.0, 20.0), r"=\[30.0, 20.0\] has its low end above its high end"),
+    ((5.0,), r"=\[5.0\] is not an interval: give two numbers \[low, high\]"),
+    ((5.0, 20.0, 30.0), r"=\[5.0, 20.0, 30.0\] is not an interval"),
+    (5.0, r"=5.0 is not an interval"),
+    ((-1.0, 5.0), r"=-1.0 is outside the allowed range \[0, 500\] m"),
+    ((5.0, math.inf), r"=inf is not a finite number"),
+    ((5.0, math.nan), r"=nan is not a finite number"),
 ])
-def test_an_interval_key_takes_two_finite_numbers_in_range_low_first(text: str, refusal: str) -> None:
-    """`--set occlusion.building_width=[low,high]`: both ends in the key's range, low <= high."""
-    from intersect.config import parse_overrides
+def test_an_interval_field_takes_two_finite_numbers_in_range_low_first(value: object, refusal: str) -> None:
+    """A [low, high] field (`setting(..., interval=True)`, as an external policy may declare one):
+    both ends in the field's range, low <= high."""
+    from dataclasses import dataclass
 
-    given = parse_overrides([f"occlusion.building_width={text}"])
-    with pytest.raises(ConfigError, match=f"^occlusion.building_width{refusal}"):
-        with_overrides(EpisodeConfig(), given)
-    wide = with_overrides(EpisodeConfig(), parse_overrides(["occlusion.building_width=[5, 30]"]))
-    assert wide.occlusion.building_width == (5.0, 30.0)
+    from intersect.schema import at_least, field_problems, setting
+
+    @dataclass(frozen=True)
+    class Planted:
+        span: tuple[float, float] = setting((5.0, 20.0), at_least(0.0, 500.0, "m"), interval=True)
+
+    problems = list(field_problems(Planted(span=value)))  # type: ignore[arg-type]
+    assert len(problems) == 1 and re.match(f"^span{refusal}", problems[0]), problems
+    assert list(field_problems(Planted(span=(5.0, 30.0)))) == []
 
 
-def test_a_recording_made_with_the_min_and_max_keys_reads_as_one_interval() -> None:
-    """Occluded recordings from before the intervals carry `building_width_min`/`_max` and
-    `parked_from`/`_to`: they read as the one [low, high] key (intersect.config.JOINED)."""
-    from intersect.config import JOINED, from_recorded
+def test_a_recording_with_the_obstacle_distributions_keys_reads_without_them() -> None:
+    """Occluded recordings from before the presets held the distribution carry its keys (some as
+    `_min`/`_max` pairs): a preset's recording reads without them (intersect.config.RETIRED); one of
+    the retired "custom" distribution is refused in one line."""
+    from intersect.config import ConfigError, from_recorded
 
-    config = to_dict(with_overrides(EpisodeConfig(), {"world.occlusion": "custom"}), full=True)
-    occlusion = config["occlusion"]
-    for key, (low, high) in JOINED.items():
-        name = key.split(".")[1]
-        occlusion[low], occlusion[high] = occlusion.pop(name)
-    occlusion["building_width_min"], occlusion["parked_to"] = 7.5, 44.0
-    read = from_recorded(config).occlusion
-    assert read.building_width == (7.5, 20.0) and read.parked_bays == (8.0, 44.0)
-    assert read.setback_minor == (0.0, 15.0) and read.building_depth == (10.0, 20.0)
+    config = to_dict(with_overrides(EpisodeConfig(), {"world.occlusion": "urban"}), full=True)
+    config["occlusion"].update({"building_prob": 0.75, "building_width": [5.0, 20.0], "far_side": False,
+                                "building_width_min": 7.5, "parked_to": 44.0, "rays": 180,
+                                "vehicles_occlude": False})
+    read = from_recorded(config)
+    assert read == with_overrides(EpisodeConfig(), {"world.occlusion": "urban"})
+    config["world"]["occlusion"] = "custom"
+    with pytest.raises(ConfigError, match=r'world.occlusion="custom" \(obstacles drawn from the occlusion '
+                                          r"section's own distribution\), a variant since removed"):
+        from_recorded(config)
 
 
 # --- the belief over what cannot be seen ------------------------------------------------------------
@@ -175,12 +178,11 @@ def ego_at(y: float) -> EgoState:
 
 
 def test_hidden_cars_are_born_at_the_traffics_density_over_the_occluded_stretch() -> None:
-    config = with_overrides(EpisodeConfig(), {"world.occlusion": "custom", "world.density": 0.6,
+    config = with_overrides(EpisodeConfig(), {"world.occlusion": "urban", "world.density": 0.6,
                                               "occlusion.phantoms": 1000})
-    model = dataclasses.replace(config.occlusion, phantoms=1000)
     # a long wall along the south kerb west of the minor road hides the eastbound lane from 6 m out
     wall = (Obstacle("kerb", "building", box(-100.0, -3.4, -6.0, -3.3)),)
-    sight = LineOfSight(config, model, wall, np.random.default_rng(5))
+    sight = LineOfSight(config, wall, np.random.default_rng(5))
     state = WorldState(0.0, 0, ego_at(-7.0), ())
     draws = [sight.look(state, ()) for _ in range(400)]
     occluded = draws[0].occluded_length["eastbound"]

@@ -231,7 +231,7 @@ def twin_returns(belief: Belief, path: EgoPath, config: EpisodeConfig, count: in
     through the dense noise factor."""
     gen = np.random.default_rng(seed)
     p, reward, ego = config.planner, config.reward, belief.ego
-    dt, v_max = p.period, config.world.ego_max_speed
+    dt, v_max = p.period, config.world.speed_limit
     f_cv, _, f_ca, _ = imm.transition_matrices(dt, config.belief)
     transition = np.stack([f_cv, f_ca])
     stay = np.diag(imm.switching_matrix(dt, config.belief))

@@ -46,7 +46,7 @@ def nominal_collides(path: EgoPath, belief: Belief, accels: list[float], config:
     dt = config.planner.period
     model = pm.model_of(belief, path, config)
     for k, a in enumerate(accels):
-        s, v = pm.step_ego(s, v, a, dt, config.world.ego_max_speed)
+        s, v = pm.step_ego(s, v, a, dt, config.world.speed_limit)
         ex, ey, eh = pm.ego_box(model.path, s, model.ego_length)
         t = (k + 1) * dt
         cx, cy = track.mean[0] + track.mean[1] * t, track.mean[3] + track.mean[4] * t
@@ -148,7 +148,7 @@ def test_plan_reproduces_a_policy_decision(config: EpisodeConfig, right: EgoPath
 
 
 def test_ego_kinematics_clamp_speed(config: EpisodeConfig) -> None:
-    v_max = config.world.ego_max_speed
+    v_max = config.world.speed_limit
     assert pm.step_ego(0.0, 1.0, -4.0, 0.25, v_max) == pytest.approx((0.125, 0.0))  # stops at 0.25 s
     assert pm.step_ego(0.0, 0.0, -4.0, 0.25, v_max) == (0.0, 0.0)
     s, v = pm.step_ego(0.0, v_max - 0.25, 2.0, 0.25, v_max)

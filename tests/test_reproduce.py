@@ -87,8 +87,8 @@ def test_a_recording_of_a_retired_variant_is_refused_by_name_and_one_of_retired_
         recorded: tuple[Path, MemoryRecorder], tmp_path: Path) -> None:
     """A recording whose config switched on a variant since removed (intersect.config.RETIRED) is
     not re-run as something else: one line naming the variant, exit 2. The same recording with the
-    retired keys at today's behaviour, and with an occlusion pair written as the two keys it once
-    was (intersect.config.JOINED), reproduces step for step."""
+    retired keys at today's behaviour, and with obstacle distribution keys the config once had
+    (they acted only with a retired choice), reproduces step for step."""
     from tests.mcap_edit import rewrite_mcap
 
     path, _ = recorded

@@ -15,7 +15,7 @@ s^2 = belief.kind_sigma_a^2 (the driver model's miss) + 2 sigma_v^2 / dt^2 (the 
 measurements' noise). A step counts only while the kinds can differ: the ego on the junction and
 still in the car's lane when the car, going on, would reach its path, the car able to stop short
 of it and not yet creeping (traffic.kind_accelerations), and only once that has held for
-`belief.kind_reaction` seconds (a driver reacts on its next look); at other times the posterior
+`world.idm.reaction_time` seconds (a driver reacts on its next look); at other times the posterior
 does not move. The likelihood has a share of wide tails (OUTLIER), so that no one step decides,
 and after each update a share `belief.kind_forgetting` of the posterior returns to the prior, so
 that no run of the model's misses makes a kind certain for good.
@@ -97,7 +97,7 @@ class KindTracker:
             p = self._posterior.get(track.id, self.prior)
             before = self._expected.get(track.id)
             since = self._apart_since.get(track.id, math.inf)
-            told = belief.t - dt - since >= b.kind_reaction - 1e-9
+            told = belief.t - dt - since >= self.config.world.idm.reaction_time - 1e-9
             if before is not None and track.id in speeds and math.isfinite(sd) and told:
                 accel = (speeds[track.id] - before[0]) / dt
                 p = bayes_step(p, kind_likelihoods(accel, before[1], sd, kinds.distracted_ignore), self.prior,

@@ -61,7 +61,7 @@ class TTCPolicy:
     def __init__(self, config: EpisodeConfig) -> None:
         self.cfg = config.ttc
         self.period = config.ttc.period
-        self.v0 = config.world.ego_max_speed
+        self.v0 = config.world.speed_limit
         self.accel_bounds = (min(config.actions), max(config.actions))
         self.path: EgoPath | None = None
         self.crossing = False

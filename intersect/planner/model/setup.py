@@ -106,7 +106,7 @@ def model_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Model:
         stay_ca=float(switching[CA, CA]),
         rollout_accelerate=accelerate, rollout_hold=hold, rollout_brake=brake, rollout_strong_brake=strong_brake,
         dt=dt,
-        v_max=float(world.ego_max_speed),
+        v_max=float(world.speed_limit),
         ego_length=float(belief.ego.length),
         ego_width=float(belief.ego.width),
         ego_reach=0.5 * math.hypot(belief.ego.length, belief.ego.width),

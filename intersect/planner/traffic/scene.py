@@ -244,7 +244,7 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         rollout_strong_brake=int(rollout[3]),
         **driver_fields(DriverModel.of(p.drivers, world.idm), float(path.s_entry)),
         distracted_ignore=float(world.kinds.distracted_ignore),
-        dt=float(config.planner.period), substeps=int(p.substeps), v_max=float(world.ego_max_speed),
+        dt=float(config.planner.period), substeps=collision_checks(config), v_max=float(world.speed_limit),
         ego_length=float(ego.length), ego_width=float(ego.width),
         ego_radius=0.5 * math.hypot(ego.length, ego.width),
         s_entry=float(path.s_entry), s_exit=float(path.s_exit),
@@ -255,6 +255,11 @@ def scene_of(belief: Belief, path: EgoPath, config: EpisodeConfig) -> Scene:
         waiting_cost=float(p.waiting_cost), ttc_threshold=float(p.rollout_threshold),
         obs_sigma_p=float(p.obs_sigma_p),
         obs_sigma_v=float(p.obs_sigma_v))
+
+
+def collision_checks(config: EpisodeConfig) -> int:
+    """Collision tests per planner step: one per world step, as SUMO tests (0.25 s / 0.05 s = 5)."""
+    return max(1, round(config.planner.period / config.world.step_length))
 
 
 def kind_columns(belief: Belief, kind_belief: bool) -> np.ndarray:
