@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -26,12 +26,24 @@ EPISODES = 3
 RUN = ["run", "--policy", "pomcpow", "--episodes", str(EPISODES), "--seed", "5", "--quiet", "--set", "world.timeout=20"]
 
 
+@pytest.fixture(autouse=True)
+def pythons_own_handlers() -> Iterator[None]:
+    """Each test starts from Python's own handlers, whatever an earlier test in this process left
+    (a Ray driver, started in-process by the sweep tests, installs its own)."""
+    previous = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for s, h in previous.items():
+        signal.signal(s, h)
+
+
 def test_a_signal_inside_a_compiled_decision_waits_for_it_to_return() -> None:
     finished = []
 
     @interrupts.compiled_decision
     def decision() -> None:
-        os.kill(os.getpid(), signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)  # to this thread: handled before the next bytecode
         for _ in range(1000):  # bytecode runs: an undeferred handler would raise here
             pass
         finished.append(True)
@@ -49,7 +61,7 @@ def test_a_signal_while_numba_compiles_a_decision_stops_the_compilation() -> Non
 
     class SignalOnCompile(event.Listener):
         def on_start(self, ev: event.Event) -> None:
-            os.kill(os.getpid(), signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)  # to this thread: handled before the next bytecode
 
         def on_end(self, ev: event.Event) -> None:
             pass
@@ -59,6 +71,8 @@ def test_a_signal_while_numba_compiles_a_decision_stops_the_compilation() -> Non
         return 2.0 * x
 
     after_compiled = []
+    with interrupts.deferred():  # its count of compilations listens first: the test's signal comes after it
+        pass
 
     @interrupts.compiled_decision
     def decision() -> None:
@@ -81,7 +95,7 @@ def test_outside_a_decision_the_handler_raises_at_once() -> None:
     interrupts.install()
     try:
         with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGTERM)
+            signal.raise_signal(signal.SIGTERM)
             for _ in range(1000):
                 pass
     finally:
@@ -253,3 +267,38 @@ def test_bench_planner_interrupted_in_its_search_loop_stops_in_one_line(policy: 
         lines = [line for line in stderr.splitlines() if line.strip()]
         assert process.returncode == 130, f"{cpu} s: exit {process.returncode}: {stderr[-2000:]}"
         assert len(lines) == 1 and lines[0].startswith("error: interrupted") and not stdout.strip(), stderr
+
+
+class Finalized:
+    """An object whose finalizer is where the signal lands (as llvmlite's do, run by the collector)."""
+
+    def __init__(self, ran: list[bool]) -> None:
+        self.ran = ran
+
+    def __del__(self) -> None:
+        signal.raise_signal(signal.SIGTERM)
+        for _ in range(1000):  # bytecode inside the finalizer: the handler raises here
+            pass
+        self.ran.append(True)
+
+
+def test_a_signal_that_lands_in_a_finalizer_is_answered_after_it(capsys: pytest.CaptureFixture[str]) -> None:
+    """Python swallows an exception raised in a finalizer ("Exception ignored"): the signal is then
+    delivered again and raised outside it, and nothing is printed."""
+    previous = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    interrupts.install()
+    ran: list[bool] = []
+    deleted = stopped = 0.0
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            obj = Finalized(ran)
+            del obj
+            deleted = time.monotonic()
+            while time.monotonic() < deleted + 30:  # the code after it runs until the signal comes again
+                stopped = time.monotonic()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    assert ran == [] and deleted > 0.0  # the finalizer stopped; the code after it ran, then stopped
+    assert stopped < deleted + 10  # within moments (a millisecond, unloaded), not the loop's 30 s
+    assert "Exception ignored" not in capsys.readouterr().err
