@@ -3,7 +3,7 @@
 The tree is the shared core's (tree.Tree: N(h), depth, the ego's s and v, siblings; N(h, a),
 Q(h, a), children), preallocated for `queries + 1` observation ("history") nodes: every query adds
 at most one observation node (the leaf it creates), so the bound is exact. What POMCP-DPW adds
-beside it (`Histories`, grown by `add_child`, read by `pick_child`), per observation node h:
+beside it (`Histories`, written by `keep_state`, read by `pick_child`), per observation node h:
     node_generated[h]  M(hao): how many times the transition generated this child's observation
     node_reward[h]     reward of the transition (parent state, action, this child's state)
     node_terminal[h]   the transition ended the episode (collision or crossing)
@@ -53,6 +53,7 @@ from intersect.planner.tree import (
     EGO_V,
     Tree,
     add_node,
+    add_root,
     back_up,
     best_tried,
     new_tree,
@@ -92,11 +93,12 @@ def new_histories(nodes: int, n_actions: int, n_cars: int) -> Histories:
 
 
 @njit(cache=True, inline="always")
-def add_child(tree: Tree, histories: Histories, ha: int, depth: int, ego_s: float, ego_v: float, reward: float,
-              terminal: bool, cars: np.ndarray, models: np.ndarray) -> int:
-    """A new observation child of action node ha (generated once), holding the successor state and
-    the transition's reward; its observation is left for the caller to draw."""
-    child = add_node(tree, ha, depth, ego_s, ego_v)
+def keep_state(histories: Histories, child: int, ha: int, reward: float, terminal: bool, cars: np.ndarray,
+               models: np.ndarray) -> None:
+    """What the new observation child of action node ha (generated once) holds: the successor state
+    and the transition's reward; its observation is left for the caller to draw. It takes the
+    histories alone (the tree's node is tree.add_node's): handed both structs, the inlined code
+    reference-counted every array of both at every new node."""
     histories.node_generated[child] = 1
     histories.node_reward[child] = reward
     histories.node_terminal[child] = terminal
@@ -105,7 +107,6 @@ def add_child(tree: Tree, histories: Histories, ha: int, depth: int, ego_s: floa
         for r in range(STATE_SIZE):
             histories.node_cars[child, i, r] = cars[i, r]
     histories.action_generated[ha] += 1
-    return child
 
 
 @njit(cache=True, inline="always")
@@ -143,7 +144,7 @@ def search(model: Model, root: RootBelief, budget: Budget) -> tuple[Tree, Histor
     depth = budget.depth
     tree = new_tree(budget.queries + 1, n_actions)
     histories = new_histories(budget.queries + 1, n_actions, n_cars)
-    add_node(tree, NO_NODE, 0, root.ego_s, root.ego_v)
+    add_root(tree, root.ego_s, root.ego_v)
 
     cars = np.empty((n_cars, STATE_SIZE))
     models = np.empty(n_cars, dtype=np.int64)
@@ -169,7 +170,8 @@ def search(model: Model, root: RootBelief, budget: Budget) -> tuple[Tree, Histor
                 # widen: a new observation child from this state
                 pose = ego_pose(model.path, s, model.ego_length) if d > 0 else start
                 pose, v, reward, terminal, rng = simulate(model, cars, models, pose, v, 1, a, rng)
-                child = add_child(tree, histories, ha, d + 1, pose.s, v, reward, terminal, cars, models)
+                child = add_node(tree, ha, d + 1, pose.s, v)
+                keep_state(histories, child, ha, reward, terminal, cars, models)
                 rng = observe(model, cars, histories.node_observation[child], rng)
                 path_rewards[steps] = reward
                 steps += 1
@@ -183,7 +185,7 @@ def search(model: Model, root: RootBelief, budget: Budget) -> tuple[Tree, Histor
                 break
             s = tree.node_ego[child, EGO_S]
             v = tree.node_ego[child, EGO_V]
-            for i in range(n_cars):  # element by element, as in add_child
+            for i in range(n_cars):  # element by element, as in keep_state
                 models[i] = histories.node_models[child, i]
                 for r in range(STATE_SIZE):
                     cars[i, r] = histories.node_cars[child, i, r]
@@ -200,12 +202,18 @@ class SearchTree:
 
     q: np.ndarray  # Q(h, a)
     n: np.ndarray  # N(h, a)
-    se: np.ndarray  # the standard error of each Q (inf below two visits)
+    spread: np.ndarray  # the returns' sum of squared deviations from Q(h, a)
     children: np.ndarray  # observation children of (h, a)
     node_visits: np.ndarray  # N(h)
     node_depth: np.ndarray
     nodes: int
     max_depth: int
+
+    @property
+    def se(self) -> np.ndarray:
+        """The standard error of each Q (inf below two visits), computed when asked: no decision
+        reads it, and over every node it cost more than the rest of `run_search`'s cut."""
+        return standard_errors(self.n, self.spread)
 
     @property
     def root_q(self) -> np.ndarray:
@@ -233,7 +241,7 @@ def run_search(model: Model, root: RootBelief, budget: Budget) -> SearchTree:
     n = per_action(tree.action_visits, nodes, n_actions)
     depth = tree.node_depth[:nodes].copy()
     return SearchTree(q=per_action(tree.action_value, nodes, n_actions), n=n,
-                      se=standard_errors(n, per_action(tree.action_spread, nodes, n_actions)),
+                      spread=per_action(tree.action_spread, nodes, n_actions),
                       children=per_action(tree.action_children, nodes, n_actions),
                       node_visits=tree.node_visits[:nodes].copy(), node_depth=depth, nodes=nodes,
                       max_depth=int(depth.max()))

@@ -55,6 +55,7 @@ from intersect.planner.tree import (
     EGO_V,
     Tree,
     add_node,
+    add_root,
     back_up,
     best_tried,
     new_tree,
@@ -177,7 +178,7 @@ def search(scene: Scene, root: RootBelief, budget: Budget, rest: int, cruise: in
     n_actions, n_cars, depth = scene.actions.shape[0], root.means.shape[0], budget.depth
     tree = new_tree(budget.queries + 1, n_actions)
     particles = new_particles(budget.queries + 1, budget.queries * depth + 1, n_cars)
-    add_node(tree, NO_NODE, 0, root.ego_s, root.ego_v)
+    add_root(tree, root.ego_s, root.ego_v)
     cars = np.empty((n_cars, CAR_SIZE))
     path_nodes = np.empty(depth + 1, dtype=np.int64)
     path_actions = np.empty(depth + 1, dtype=np.int64)

@@ -2,7 +2,7 @@
 UCB1 selection, the progressive-widening test, the back-up and the root's action choice.
 
 The shape follows POMCPOW.jl's solver2.jl: an observation ("history") node h and its action nodes
-h * n_actions + a, grown only by `add_node`; a simulation descends by UCB1, widens an action node's
+h * n_actions + a, grown only by `add_root` and `add_node`; a simulation descends by UCB1, widens an action node's
 observation children while children <= k N(h, a)^alpha, and backs its discounted return up the
 path. What each search keeps beside this tree (POMCP-DPW: the one state a child holds;
 POMCPOW: a child's weighted particles), how it picks an existing child, and which random numbers
@@ -72,17 +72,29 @@ def new_tree(nodes: int, n_actions: int) -> Tree:
 
 
 @njit(cache=True, inline="always")
+def add_root(tree: Tree, ego_s: float, ego_v: float) -> int:
+    """The root, node 0: the current belief, the ego at s, v."""
+    tree.count[0] = 1
+    tree.node_depth[0] = 0
+    tree.node_ego[0, EGO_S] = ego_s
+    tree.node_ego[0, EGO_V] = ego_v
+    return 0
+
+
+@njit(cache=True, inline="always")
 def add_node(tree: Tree, parent_action: int, depth: int, ego_s: float, ego_v: float) -> int:
-    """A new observation node, the newest child of action node `parent_action` (NO_NODE: the root)."""
+    """A new observation node, the newest child of action node `parent_action`.
+
+    Straight-line code (the root has its own `add_root`): numba then drops the reference counting
+    of the tree's arrays that inlining it would otherwise add at every new node."""
     h = tree.count[0]
     tree.count[0] += 1
     tree.node_depth[h] = depth
     tree.node_ego[h, EGO_S] = ego_s
     tree.node_ego[h, EGO_V] = ego_v
-    if parent_action != NO_NODE:
-        tree.node_next_sibling[h] = tree.action_first_child[parent_action]
-        tree.action_first_child[parent_action] = h
-        tree.action_children[parent_action] += 1
+    tree.node_next_sibling[h] = tree.action_first_child[parent_action]
+    tree.action_first_child[parent_action] = h
+    tree.action_children[parent_action] += 1
     return h
 
 
