@@ -81,6 +81,8 @@ def user_errors() -> Iterator[None]:
     except (typer.Exit, typer.Abort, ClickException, SystemExit):
         raise
     except Exception as err:  # noqa: BLE001 - a bug: one line unless asked for the traceback
+        if interrupts.cut_short(err):
+            fail(f"interrupted{startup.resume_hint()}", INTERRUPTED_EXIT)
         if os.environ.get("INTERSECT_DEBUG"):
             raise
         fail(f"unexpected {type(err).__name__}: {err} (set INTERSECT_DEBUG=1 for the traceback)", ENVIRONMENT_EXIT)

@@ -16,6 +16,7 @@ import typer
 warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
 from cli.errors import INTERRUPTED_EXIT, OneLineGroup, fail, guarded  # noqa: E402
+from intersect import interrupts  # noqa: E402
 from intersect.config import (  # noqa: E402
     POLICIES,
     SCENARIOS,
@@ -109,7 +110,9 @@ def _run(scenario: str | None, policy: str | None, episodes: int, seed: int, den
             _run_with_progress(cfg, out, planned, workers, quiet, rrd)
         except KeyboardInterrupt:
             _interrupted(run_dir, episodes)
-        except Exception:
+        except Exception as err:
+            if interrupts.cut_short(err):
+                _interrupted(run_dir, episodes)
             if not resuming:
                 run_dir.discard_if_unstarted()  # a policy that fails at once: the corrected command must not be refused
             raise

@@ -13,6 +13,7 @@ from typing import Annotated, Any
 import typer
 
 from cli.errors import INTERRUPTED_EXIT, fail, guarded, say
+from intersect import interrupts
 
 OUTCOMES = ("success", "collision", "timeout")
 
@@ -158,6 +159,8 @@ def _run(outcomes: Any, tallies: dict[int, PointTally], total: int, quiet: bool)
         try:
             for task, outcome in outcomes:
                 tally = tallies[task.key]
+                if isinstance(outcome, BaseException) and interrupts.cut_short(outcome):
+                    raise KeyboardInterrupt  # an episode in this process, cut short by the signal
                 if isinstance(outcome, BaseException):
                     tally.outcomes["error"] += 1
                     counts["error"] += 1

@@ -86,6 +86,13 @@ def _unraisable(unraisable: Any) -> None:
     (_State.previous_hook or sys.__unraisablehook__)(unraisable)
 
 
+def cut_short(err: BaseException) -> bool:
+    """Whether `err` ends a command because of Ctrl-C or SIGTERM: a KeyboardInterrupt, or another
+    exception raised after a signal reached this handler, out of code the interrupt cut short
+    (numba's compiler stopped midway raises "no compiled object yet")."""
+    return isinstance(err, KeyboardInterrupt) or (isinstance(err, Exception) and signalled())
+
+
 def signalled() -> bool:
     """Whether Ctrl-C or SIGTERM reached this handler: a KeyboardInterrupt is then the user's, not
     one that some code raised itself."""

@@ -302,3 +302,28 @@ def test_a_signal_that_lands_in_a_finalizer_is_answered_after_it(capsys: pytest.
     assert ran == [] and deleted > 0.0  # the finalizer stopped; the code after it ran, then stopped
     assert stopped < deleted + 10  # within moments (a millisecond, unloaded), not the loop's 30 s
     assert "Exception ignored" not in capsys.readouterr().err
+
+
+def test_an_error_raised_while_a_signal_cuts_code_short_is_the_interruption(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Code stopped midway by the signal can raise its own error instead of the KeyboardInterrupt
+    (numba's compiler: "no compiled object yet"): the command answers it as the interruption,
+    exit 130 and one line, not as an unexpected error."""
+    import typer
+
+    from cli.errors import user_errors
+
+    interrupts.install()
+    with pytest.raises(typer.Exit) as ended, user_errors():
+        try:
+            signal.raise_signal(signal.SIGTERM)
+            for _ in range(1000):
+                pass
+        except KeyboardInterrupt:
+            raise RuntimeError("no compiled object yet") from None  # as a library cut short would
+    assert ended.value.exit_code == 130
+    assert capsys.readouterr().err.startswith("error: interrupted")
+    interrupts.install()  # no signal since: the same error is a bug, reported as such
+    with pytest.raises(typer.Exit) as bug, user_errors():
+        raise RuntimeError("no compiled object yet")
+    assert bug.value.exit_code == 1 and "unexpected RuntimeError" in capsys.readouterr().err
