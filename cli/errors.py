@@ -68,6 +68,7 @@ def check_output_file(option: str, path: Path) -> None:
 def user_errors() -> Iterator[None]:
     try:
         yield
+        startup.command_finished()
     except USER_ERRORS as err:
         text = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
         fail(str(text))
@@ -123,9 +124,12 @@ class OneLineGroup(TyperGroup):
 
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
              complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
+        startup.command_starts()
         try:
             with interruptible():
                 code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except KeyboardInterrupt:  # after the command, before the handlers were swapped back
+            code = INTERRUPTED_EXIT
         except NoArgsIsHelpError as err:
             err.show()  # no arguments at all: the help, as before
             code = err.exit_code
@@ -133,9 +137,12 @@ class OneLineGroup(TyperGroup):
             command = f"{err.ctx.command_path}: " if getattr(err, "ctx", None) is not None else ""
             say(f"{command}{err.format_message()}")
             code = err.exit_code
-        except typer.Abort:  # Click's answer to a KeyboardInterrupt before any command ran
+        except typer.Abort:  # a prompt's Ctrl-C or end of input (a bare KeyboardInterrupt is Typer's exit 130)
             say(startup.interrupted_line())
             code = INTERRUPTED_EXIT
+        unanswered = startup.unanswered_line() if code == INTERRUPTED_EXIT else None
+        if unanswered is not None:
+            say(unanswered)
         if not standalone_mode:
             return code
         startup.leave(code if isinstance(code, int) else 0)

@@ -189,6 +189,7 @@ def metrics(
 
 
 @app.command("config")
+@guarded
 def show_config(
     format: Annotated[str, typer.Option(help="table: key, default, unit, allowed; json: the defaults as "
                                              "recorded")] = "table",

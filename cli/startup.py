@@ -5,8 +5,10 @@ installs a handler that ends the process at once with one line (while the module
 been written) and lets them through: a signal that came in between is answered by it. While a
 command runs, `intersect.interrupts` turns a signal into a KeyboardInterrupt, deferred out of
 compiled planner code, that the command answers; a second signal while it answers the first ends
-the program at once (`repeated`), and no signal adds a line to one the command has written. Once it
-has finished, `leave` ends the program:
+the program at once (`repeated`), and no signal adds a line to one the command has written. Typer
+answers a KeyboardInterrupt outside the command's code (while it parses the options, or as the
+command's context closes) with a bare exit 130; the command group then says the line
+(`unanswered_line`). Once it has finished, `leave` ends the program:
 the interpreter's exit hooks run, then the process exits without the interpreter's own teardown,
 which first resets both handlers to the system's defaults (a signal in the seconds it then takes,
 freeing every module, would end the process silently) and which ends a process whose
@@ -31,6 +33,7 @@ RUN_DIR_DEFAULT = "runs/latest"  # `intersect run --out`'s default
 class _Program:
     active = False  # this process is the `intersect` program
     said = False  # the command has written its error line: a later signal ends the program without another
+    finished = False  # the command's own code has returned
 
 
 def is_program() -> bool:
@@ -116,6 +119,26 @@ def said() -> None:
     """The command has written its `error:` line (cli.errors.say): whatever signal comes later ends
     the program without a second one."""
     _Program.said = True
+
+
+def command_starts() -> None:
+    """A command line is about to be parsed: nothing said, nothing finished (the app may run many
+    command lines inside one process: a test's CliRunner)."""
+    _Program.said = _Program.finished = False
+
+
+def command_finished() -> None:
+    """The command's own code has returned: an interruption from now on comes after its work."""
+    _Program.finished = True
+
+
+def unanswered_line() -> str | None:
+    """The line for an interruption nobody has answered yet (Typer turns a KeyboardInterrupt outside
+    the command, while it parses the options or closes its context, into a bare exit 130); None once
+    the command has written its line."""
+    if _Program.said:
+        return None
+    return "interrupted while exiting: the command had finished" if _Program.finished else interrupted_line()
 
 
 def _exit_now(message: str) -> None:

@@ -327,3 +327,34 @@ def test_an_error_raised_while_a_signal_cuts_code_short_is_the_interruption(
     with pytest.raises(typer.Exit) as bug, user_errors():
         raise RuntimeError("no compiled object yet")
     assert bug.value.exit_code == 1 and "unexpected RuntimeError" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("where", "line", "printed"), [
+    ("parse_args", "error: interrupted while starting: nothing was written; run the command again", False),
+    ("invoke", "error: interrupted while exiting: the command had finished", True),
+])
+def test_a_signal_outside_the_command_itself_gets_its_one_line(
+        monkeypatch: pytest.MonkeyPatch, where: str, line: str, printed: bool) -> None:
+    """Typer answers a KeyboardInterrupt raised outside the command's code (while it parses the
+    options, which imports pydantic for a second on first use, or once the command has returned)
+    with a bare exit 130: the program still says one line, the right one."""
+    from typer.core import TyperGroup
+    from typer.testing import CliRunner
+
+    from cli.errors import OneLineGroup
+    from cli.main import app
+
+    def signalled(self: OneLineGroup, *args: object) -> object:
+        if where == "parse_args":
+            signal.raise_signal(signal.SIGTERM)
+        result = getattr(TyperGroup, where)(self, *args)
+        signal.raise_signal(signal.SIGTERM)  # invoke: once the command has returned
+        return result
+
+    monkeypatch.setattr(OneLineGroup, where, signalled)
+    result = CliRunner().invoke(app, ["config", "--format", "json"])
+    assert result.exit_code == 130
+    assert result.stderr.splitlines() == [line]
+    assert bool(result.stdout.strip()) == printed  # the finished command's output is whole
+    if printed:
+        assert json.loads(result.stdout)["policy"]
