@@ -236,14 +236,14 @@ REPLACED: dict[str, str] = {
     **{f"pomcpow.drivers.{name}": _STRUCTURE
        for name in ("conflict_offset", "desired_cap", "cruise_desired", "standing_desired", "yield_rule",
                     "clear_offset", "merge_offset", "yield_prob", "yield_spread", "yield_decel_limit")},
-    **{key: "the obstacles are drawn from a preset's distribution: world.occlusion=icra2018|urban "
+    **{key: "the obstacles are drawn from a preset's distribution: world.occlusion=icra2018|urban|urban_traffic "
             "(intersect.occlusion.PRESETS)" for key, kept in RETIRED.items()
        if key.startswith("occlusion.") and kept is ANY},
     "occlusion.rays": "a constant of the recorded visibility polygon (intersect.sight.RAYS)",
     "pomcpow.substeps": "one collision test per world step: planner.period / world.step_length",
     "belief.kind_reaction": "a driver reacts to the ego on its next look: world.idm.reaction_time",
     "world.ego_max_speed": "the ego drives at most at the speed limit: world.speed_limit",
-    "occlusion.vehicles_occlude": "removed with the variant: only the obstacles block the sensor's sight",
+    "occlusion.vehicles_occlude": "other cars hide what is behind them in a preset: world.occlusion=urban_traffic",
 }
 
 

@@ -10,6 +10,7 @@ main road) hides nothing the ego needs and is there for the picture of a street 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +39,7 @@ class ObstacleDistribution:
     parked_prob: float = 0.0  # probability each parking bay along the near kerb holds a car
     # m from the junction centre to the first bay's start and to the last bay's end
     parked_bays: tuple[float, float] = (8.0, 40.0)
+    vehicles_occlude: bool = False  # the other cars' bodies hide what is behind them from the sensor
 
 
 # A typical urban corner: buildings at both corners behind a 2-4 m pavement, the far side built up,
@@ -51,7 +53,10 @@ URBAN = ObstacleDistribution(building_prob=1.0, building_width=(15.0, 40.0), bui
 ICRA2018 = ObstacleDistribution(building_prob=0.75, building_width=(20.0, 20.0), building_depth=(15.0, 15.0),
                            setback_main=(0.0, 0.0), setback_minor=(0.0, 0.0), far_side=True,
                            width_fractions=(1.0, 0.75, 0.5, 0.25))
-PRESETS: dict[str, ObstacleDistribution] = {"icra2018": ICRA2018, "urban": URBAN}
+# The urban corner (the same draws, so the same obstacles for the same seed) with traffic on the
+# road: every other car's body hides what stands behind it.
+URBAN_TRAFFIC = dataclasses.replace(URBAN, vehicles_occlude=True)
+PRESETS: dict[str, ObstacleDistribution] = {"icra2018": ICRA2018, "urban": URBAN, "urban_traffic": URBAN_TRAFFIC}
 BAY_LENGTH = 6.0  # m per parking bay
 PARKED_LENGTH, PARKED_WIDTH = 4.5, 1.8
 KERB_GAP = 0.2  # m between the kerb and a parked car

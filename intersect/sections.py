@@ -82,8 +82,8 @@ class WorldConfig:
     kinds: DriverKindsConfig = field(default_factory=DriverKindsConfig)
     # Beyond the paper: static occluders at the junction's corners (intersect.occlusion,
     # docs/occlusion.md), drawn per episode from a preset distribution; "none" is the paper's open
-    # junction.
-    occlusion: Literal["none", "icra2018", "urban"] = "none"
+    # junction; "urban_traffic" is "urban" with the other cars' bodies hiding what is behind them.
+    occlusion: Literal["none", "icra2018", "urban", "urban_traffic"] = "none"
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ import numpy as np
 
 from intersect.config import EpisodeConfig
 from intersect.geometry import rectangle_corners
-from intersect.occlusion import Obstacle, edges
+from intersect.occlusion import Obstacle, edges, occlusion_model
 from intersect.state import Belief, CarState, EgoState, Phantom, Track, Visibility, WorldState
 
 LANE_STEP = 1.0  # m between the sample points of a lane's sight line
@@ -92,12 +92,30 @@ def car_points(car: CarState) -> np.ndarray:
     return np.vstack([[car.x, car.y], corners])
 
 
-def seen_mask(origin: np.ndarray, cars: tuple[CarState, ...], segments: np.ndarray) -> np.ndarray:
-    """(N,): whether a sight line reaches any of each car's five points past every obstacle."""
+def car_edges(car: CarState) -> np.ndarray:
+    """(4, 2, 2): a car body's edges, as `edges` gives an obstacle's."""
+    c = np.asarray(rectangle_corners(car.x, car.y, car.heading, car.length, car.width), float)
+    return np.stack([c, np.roll(c, -1, axis=0)], axis=1)
+
+
+def body_edges(cars: tuple[CarState, ...]) -> np.ndarray:
+    """Every car body's edges as (4N, 2, 2)."""
+    return np.concatenate([car_edges(c) for c in cars]) if cars else np.empty((0, 2, 2))
+
+
+def seen_mask(origin: np.ndarray, cars: tuple[CarState, ...], segments: np.ndarray,
+              occluding: tuple[CarState, ...] = ()) -> np.ndarray:
+    """(N,): whether a sight line reaches any of each car's five points past every obstacle and past
+    the body of every `occluding` car other than itself."""
     if not cars:
         return np.zeros(0, bool)
     points = np.concatenate([car_points(c) for c in cars])  # (5N, 2)
     hidden = blocked(origin, points, segments)
+    if occluding:
+        pairs = blocked_pairs(origin, points, body_edges(occluding))  # (5N, 4M)
+        target = np.repeat([c.id for c in cars], 5)[:, None]
+        body = np.repeat([c.id for c in occluding], 4)[None, :]
+        hidden |= (pairs & (target != body)).any(axis=1)
     return (~hidden).reshape(len(cars), 5).any(axis=1)
 
 
@@ -177,11 +195,14 @@ def birth_rate(config: EpisodeConfig) -> float:
 
 
 class LineOfSight:
-    """One episode's sight: its obstacles, what they hide at each measurement, and the hidden-car
-    hypotheses over what they hide (drawn from the episode's phantom stream)."""
+    """One episode's sight: its obstacles (and, where the preset says so, the other cars' bodies),
+    what they hide at each measurement, and the hidden-car hypotheses over what they hide (drawn
+    from the episode's phantom stream)."""
 
     def __init__(self, config: EpisodeConfig, obstacles: tuple[Obstacle, ...], rng: np.random.Generator) -> None:
         self.phantoms = config.occlusion.phantoms
+        model = occlusion_model(config)
+        self.vehicles_occlude = model is not None and model.vehicles_occlude
         self.obstacles = obstacles
         self.segments = edges(obstacles)
         self.reach = config.sensor.range
@@ -191,12 +212,20 @@ class LineOfSight:
         self.speed_dev = config.world.idm.speed_dev * self.speed
         self.rng = rng
 
+    def blocking(self, state: WorldState) -> np.ndarray:
+        """The edges that block sight now: the obstacles', and the cars' bodies where they occlude."""
+        if not (self.vehicles_occlude and state.cars):
+            return self.segments
+        return np.concatenate([self.segments, body_edges(state.cars)])
+
     def look(self, state: WorldState, in_range: tuple[CarState, ...]) -> Visibility:
         origin = sensor_point(state.ego)
-        seen = seen_mask(origin, in_range, self.segments)
+        occluding = state.cars if self.vehicles_occlude else ()
+        seen = seen_mask(origin, in_range, self.segments, occluding)
+        blocking = self.blocking(state)
         visible, occluded, edge, stretches, phantoms = {}, {}, {}, {}, []
         for lane in self.lanes:
-            out = blocked(origin, lane.points, self.segments)
+            out = blocked(origin, lane.points, blocking)
             first = int(np.argmax(out)) if out.any() else None
             visible[lane.name] = float(lane.distances[first] - 0.5 * LANE_STEP) if first is not None else self.reach
             occluded[lane.name] = float(out.sum() * LANE_STEP)
@@ -205,11 +234,11 @@ class LineOfSight:
             phantoms.extend(self._births(lane, out))
         return Visibility(
             sensor=(float(origin[0]), float(origin[1])),
-            polygon=visibility_polygon(origin, self.segments, self.reach, RAYS),
+            polygon=visibility_polygon(origin, blocking, self.reach, RAYS),
             seen=tuple(c.id for c, s in zip(in_range, seen, strict=True) if s),
             hidden=tuple(c.id for c, s in zip(in_range, seen, strict=True) if not s),
             visible_distance=visible, occluded_length=occluded, occlusion_edge=edge, phantoms=tuple(phantoms),
-            stretches=stretches, occluders=self.segments)
+            stretches=stretches, occluders=self.segments)  # the static ones: the planner's sight test
 
     def _births(self, lane: Lane, out: np.ndarray) -> list[Phantom]:
         """Hidden cars on the lane's out-of-sight samples: Poisson(rate x length) of them (at most

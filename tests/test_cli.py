@@ -48,7 +48,7 @@ def test_config_lists_every_key_with_its_default_unit_and_range() -> None:
         row = listed[key.name]
         assert key.range is None or (row.endswith(key.range.interval()) and key.unit in row), row
     assert listed["world.density"].split()[1:] == ["0.2", "vehicles/s", "(0,", "1]"]
-    assert listed["world.occlusion"].endswith("none | icra2018 | urban")
+    assert listed["world.occlusion"].endswith("none | icra2018 | urban | urban_traffic")
     as_json = runner.invoke(app, ["config", "--format", "json"])
     assert json.loads(as_json.stdout) == to_dict(EpisodeConfig(), full=True)
     refused = runner.invoke(app, ["config", "--format", "yaml"])

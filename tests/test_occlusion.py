@@ -77,6 +77,59 @@ def test_a_car_partly_out_of_the_shadow_is_seen() -> None:
     assert seen_mask(ORIGIN, (hidden, peeking), edges(WALL)).tolist() == [False, True]
 
 
+# --- cars that hide cars (world.occlusion = "urban_traffic") ----------------------------------------
+
+def ego_at(y: float) -> EgoState:
+    return EgoState(0.0, 1.6, y - 2.25, math.pi / 2, 0.0, 0.0, 4.5, 1.8)
+
+
+def on_ray(cid: str, sensor: tuple[float, float], angle: float, distance: float) -> CarState:
+    """A car `distance` m from the sensor along the ray at `angle`, heading along it."""
+    return car(cid, sensor[0] + distance * math.cos(angle), sensor[1] + distance * math.sin(angle), angle)
+
+
+SENSOR = (1.6, -7.0)  # ego_at(-7.0)'s front bumper
+WEST_NORTH_WEST = math.radians(160.0)
+NEAR, FAR = on_ray("near", SENSOR, WEST_NORTH_WEST, 15.0), on_ray("far", SENSOR, WEST_NORTH_WEST, 30.0)
+
+
+def look(occlusion: str, cars: tuple[CarState, ...]):  # noqa: ANN201 (a Visibility)
+    config = with_overrides(EpisodeConfig(), {"world.occlusion": occlusion})
+    return LineOfSight(config, (), np.random.default_rng(1)).look(WorldState(0.0, 0, ego_at(-7.0), cars), cars)
+
+
+def test_a_car_straight_behind_another_is_hidden_only_where_cars_occlude() -> None:
+    # the near car's body (13-17 m out, 0.9 m either side of the ray) covers every ray to the far
+    # car's centre and corners (28-32 m out, also 0.9 m either side): their angles are smaller
+    assert seen_mask(np.array(SENSOR), (NEAR, FAR), np.empty((0, 2, 2)), (NEAR, FAR)).tolist() == [True, False]
+    assert seen_mask(np.array(SENSOR), (NEAR, FAR), np.empty((0, 2, 2))).tolist() == [True, True]
+    traffic, urban = look("urban_traffic", (NEAR, FAR)), look("urban", (NEAR, FAR))
+    assert traffic.seen == ("near",) and traffic.hidden == ("far",)
+    assert urban.seen == ("near", "far") and urban.hidden == ()
+    beside = on_ray("beside", SENSOR, WEST_NORTH_WEST + math.radians(10.0), 30.0)  # out of the near car's shadow
+    assert look("urban_traffic", (NEAR, beside)).hidden == ()
+
+
+def test_the_visibility_polygon_and_the_lanes_sight_are_cut_by_a_cars_body() -> None:
+    traffic, urban = look("urban_traffic", (NEAR,)), look("urban", (NEAR,))
+    reach = EpisodeConfig().sensor.range
+    sensor = np.array(SENSOR)
+    r_traffic = np.hypot(*(traffic.polygon - sensor).T)
+    angles = np.arctan2(*(traffic.polygon - sensor).T[::-1])
+    through = np.abs(angles - WEST_NORTH_WEST) < 0.5 * math.atan2(0.9, 13.0)  # rays that meet its near face
+    assert through.any() and np.all(r_traffic[through] < 13.1) and np.all(r_traffic[through] > 12.9)
+    assert np.allclose(np.hypot(*(urban.polygon - sensor).T), reach)  # no obstacle, no cut: the disc
+    # a car on the eastbound lane, 18-22 m west of the junction centre, hides the lane beyond its east end
+    queued = car("queued", -20.0, -1.6)
+    lane_traffic, lane_urban = look("urban_traffic", (queued,)), look("urban", (queued,))
+    assert lane_traffic.visible_distance["eastbound"] == pytest.approx(18.0)  # the first sample behind: 18.5 m
+    # the shadow ends where the line past its far corner (-22, -2.5) meets the lane, 26.7 m out: 9 samples
+    assert lane_traffic.occluded_length["eastbound"] == 9.0 and lane_traffic.occluded_length["westbound"] == 0.0
+    assert lane_urban.visible_distance["eastbound"] == reach and lane_urban.occluded_length["eastbound"] == 0.0
+    assert lane_traffic.seen == ("queued",)  # its own body does not hide it
+    assert traffic.occluders is not None and len(traffic.occluders) == 0  # the planner's: the static ones
+
+
 # --- obstacles ------------------------------------------------------------------------------------
 
 def test_obstacles_come_from_the_episodes_seed_and_the_presets_hold_their_shapes() -> None:
@@ -173,10 +226,6 @@ def test_a_recording_with_the_obstacle_distributions_keys_reads_without_them() -
 
 # --- the belief over what cannot be seen ------------------------------------------------------------
 
-def ego_at(y: float) -> EgoState:
-    return EgoState(0.0, 1.6, y - 2.25, math.pi / 2, 0.0, 0.0, 4.5, 1.8)
-
-
 def test_hidden_cars_are_born_at_the_traffics_density_over_the_occluded_stretch() -> None:
     config = with_overrides(EpisodeConfig(), {"world.occlusion": "urban", "world.density": 0.6,
                                               "occlusion.phantoms": 1000})
@@ -246,6 +295,30 @@ def test_visibility_and_obstacles_round_trip_the_mcap(occluded_episode: tuple[Me
         assert {m.id for m in history.observations[step].measurements} == set(v.seen)
     assert any(v.hidden for v in looked.values())  # the buildings hid someone
     assert history.steps()[0].observation is not None and history.steps()[0].observation.visibility is not None
+
+
+def test_an_urban_traffic_episode_records_cars_hidden_by_cars_and_reads_back(tmp_path: Path) -> None:
+    """A real SUMO episode on urban_traffic: the same obstacles as urban's for the same seed, its
+    /visibility round-trips the .mcap, and some car out of sight is one the obstacles alone leave in sight."""
+    config = with_overrides(EpisodeConfig(), {"world.occlusion": "urban_traffic", "policy": "creep",
+                                              "scenario": "left", "world.timeout": 15.0, "world.density": 0.6})
+    memory, mcap = MemoryRecorder(), tmp_path / "ep.mcap"
+    run_episode(config, 21, [memory, McapRecorder(mcap)])
+    history = read_history(mcap)
+    assert memory.header is not None and history.occlusion_seeds is not None
+    urban = with_overrides(config, {"world.occlusion": "urban"})
+    assert history.obstacles == episode_obstacles(urban, history.occlusion_seeds[0]) and history.obstacles
+    looked = {r.truth.step: (r.truth, r.observation.visibility) for r in memory.records if r.observation is not None}
+    assert set(history.visibility) == set(looked) and looked
+    behind_cars = 0
+    for step, (truth, v) in looked.items():
+        got = history.visibility[step]
+        assert v is not None and got.seen == v.seen and got.hidden == v.hidden
+        assert np.allclose(got.polygon, v.polygon, atol=1e-3) and got.visible_distance == v.visible_distance
+        hidden = tuple(c for c in truth.cars if c.id in v.hidden)
+        by_obstacles = seen_mask(np.asarray(v.sensor), hidden, edges(history.obstacles))
+        behind_cars += int(by_obstacles.sum())  # out of sight only because a car stood in the way
+    assert behind_cars > 0
 
 
 def test_the_rrd_draws_obstacles_the_visible_region_and_the_phantoms(
