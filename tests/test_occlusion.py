@@ -172,13 +172,17 @@ def test_the_open_junction_is_left_as_it_was() -> None:
 
 
 def test_bad_occlusion_settings_are_refused_with_one_line() -> None:
-    with pytest.raises(ConfigError, match="unknown occlusion 'suburb'"):
+    with pytest.raises(ConfigError, match="unknown occlusion 'suburb': use one of none, icra2018, urban, "
+                                          "urban_traffic$"):
         with_overrides(EpisodeConfig(), {"world.occlusion": "suburb"})
     with pytest.raises(ConfigError, match="unknown occlusion 'custom'"):
         with_overrides(EpisodeConfig(), {"world.occlusion": "custom"})
     with pytest.raises(ConfigError, match=r"^config key 'occlusion.building_width' was removed: the obstacles are "
                                           r"drawn from a preset's distribution: world.occlusion=icra2018\|urban"):
         with_overrides(EpisodeConfig(), {"occlusion.building_width": [30.0, 20.0]})
+    with pytest.raises(ConfigError, match=r"^config key 'occlusion.vehicles_occlude' was removed: .*"
+                                          r"world.occlusion=urban_traffic$"):
+        with_overrides(EpisodeConfig(), {"occlusion.vehicles_occlude": True})
 
 
 @pytest.mark.parametrize(("value", "refusal"), [
