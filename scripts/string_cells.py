@@ -27,7 +27,7 @@ import rerun as rr  # noqa: E402
 from rerun.blueprint.table import Column, TableBlueprint, TableLayout  # noqa: E402
 
 from analysis.browse import episode_table  # noqa: E402
-from recordings.rerun import private_api  # noqa: E402
+from recordings.rerun import catalog  # noqa: E402
 from recordings.rerun.catalog import METRICS_LAYER, metric_column  # noqa: E402
 from recordings.rerun.properties import APP_ID, recording_id  # noqa: E402
 from recordings.rerun.viewer import rrd_for, screenshot_url  # noqa: E402
@@ -75,17 +75,7 @@ def shown_as(column_type: Any) -> str:
 
 def write_layer(rrd_id: str, word: str, folder: Path) -> Path:
     """A metrics layer holding the episode's outcome once per candidate."""
-    path = folder / f"{rrd_id}.metrics.rrd"
-    rec = rr.RecordingStream(APP_ID, recording_id=rrd_id, send_properties=False)
-    try:
-        rec.save(path)
-        rec.send_property(METRICS_LAYER, rr.AnyValues(**{name: c.array for name, c in candidates(word).items()}))
-        rec.flush()
-        rec.disconnect()
-    finally:
-        del rec
-        private_api.cleanup_recordings()
-    return path
+    return catalog.write_layer(rrd_id, {name: c.array for name, c in candidates(word).items()}, folder)
 
 
 def blueprint(all_columns: list[str]) -> TableBlueprint:

@@ -79,11 +79,17 @@ def layer_values(metrics: dict[str, Any], valued: set[str]) -> dict[str, Any]:
 def write_metrics_layer(episode: CatalogEpisode, folder: Path, valued: set[str]) -> Path:
     """A .rrd holding only the episode's `metrics` property group (`layer_values`), under its
     recording id."""
-    path = folder / f"{episode.recording_id}.metrics.rrd"
-    rec = rr.RecordingStream(APP_ID, recording_id=episode.recording_id, send_properties=False)
+    return write_layer(episode.recording_id, layer_values(episode.metrics, valued), folder)
+
+
+def write_layer(recording_id: str, values: dict[str, Any], folder: Path) -> Path:
+    """`folder/<recording_id>.metrics.rrd`: a recording holding only the `metrics` property group,
+    which the catalog's table layers onto the episode's own recording of that id."""
+    path = folder / f"{recording_id}.metrics.rrd"
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id, send_properties=False)
     try:
         rec.save(path)
-        rec.send_property(METRICS_LAYER, rr.AnyValues(**layer_values(episode.metrics, valued)))
+        rec.send_property(METRICS_LAYER, rr.AnyValues(**values))
         rec.flush()
         rec.disconnect()
     finally:
