@@ -55,6 +55,23 @@ def with_defaults(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
     return episodes.with_columns(fills) if fills else episodes
 
 
+def without_retired(episodes: pl.DataFrame, keys: Sequence[str]) -> pl.DataFrame:
+    """Config columns `keys` null where they hold a removed key at the behaviour that was kept
+    (intersect.config.RETIRED: a recording made while `world.idm.sigma` existed, at 0.0, ran as
+    today's code runs): such a value neither names nor splits a group, as `intersect compare`
+    pairs such runs. A retired variant's other value still splits."""
+    from intersect.config import ANY, RETIRED
+
+    cleared = []
+    for key in keys:
+        kept = RETIRED.get(key.removeprefix("config."), None) if key.startswith("config.") else None
+        if kept is None or key not in episodes.columns:
+            continue
+        same = pl.lit(True) if kept is ANY else pl.col(key) == pl.lit(kept)
+        cleared.append(pl.when(same).then(None).otherwise(pl.col(key)).alias(key))
+    return episodes.with_columns(cleared) if cleared else episodes
+
+
 # occlusion holds creep's settings but also the world's occluders and pomcpow's hidden cars: every
 # policy's episodes depend on it.
 SHARED_SECTIONS = ("occlusion",)
@@ -151,7 +168,7 @@ def split_keys(episodes: pl.DataFrame, by: Sequence[str]) -> tuple[list[str], li
     episodes = with_run(episodes)
     keys = group_columns(episodes, by)
     columns = list(dict.fromkeys(config_columns(episodes) + keys))
-    episodes = without_foreign(with_defaults(episodes, columns), columns)
+    episodes = without_retired(without_foreign(with_defaults(episodes, columns), columns), columns)
     added = differing_fields(episodes, keys)
     return keys + added, added
 
@@ -167,7 +184,7 @@ def group_metrics(episodes: pl.DataFrame, by: Sequence[str] = DEFAULT_GROUPS,
     episodes = with_run(episodes)
     keys = split_keys(episodes, by)[0] if split else group_columns(episodes, by)
     columns = list(dict.fromkeys(config_columns(episodes) + keys)) if split else keys
-    episodes = without_foreign(with_defaults(episodes, columns), columns)
+    episodes = without_retired(without_foreign(with_defaults(episodes, columns), columns), columns)
     out = []
     for group_key, group in episodes.sort(keys).group_by(keys, maintain_order=True):
         n = group.height

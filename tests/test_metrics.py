@@ -162,3 +162,17 @@ def test_markdown_shows_the_columns_asked_for(ttc_run: Path) -> None:
     by_kind = runner.invoke(app, ["metrics", str(ttc_run), "--format", "markdown", "--by",
                                   "policy,pomcpow.kind_belief", "--columns", "success"])
     assert by_kind.stdout.splitlines()[2].startswith("| ttc | - | right | 0.2 | 3 |"), by_kind.stdout  # not pomcpow's
+
+
+def test_a_removed_key_at_the_kept_behaviour_pools_and_a_retired_variant_splits() -> None:
+    """Runs recorded while `world.idm.sigma` existed (at 0.0, today's behaviour) pool with runs made
+    since (which lack it); one that set another value ran a variant whose code is gone: its own row."""
+    frame = pl.DataFrame({
+        "policy": ["ttc"] * 5, "scenario": ["left"] * 5, "density": [0.2] * 5,
+        "collision": [False] * 5, "success": [True] * 5, "timeout": [False] * 5, "ego_at_fault": [False] * 5,
+        "config.world.idm.sigma": [0.0, 0.0, None, None, 0.5],
+        "config.occlusion.parked_prob": [0.5, None, None, 0.25, None],  # kept whatever it held (ANY)
+    })
+    rows = group_metrics(frame, by=["policy"], split=True)
+    assert {r.get("world.idm.sigma"): r["episodes"] for r in rows} == {None: 4, 0.5: 1}
+    assert all("occlusion.parked_prob" not in r for r in rows)
