@@ -20,6 +20,7 @@ import polars as pl
 
 from analysis.statistics import t95
 from intersect.config import dotted, from_recorded, retired_variants, to_dict
+from intersect.occlusion import scene_of
 from recordings.format.run import RunDirectory
 
 DIFF_METRICS = ("time_to_cross", "braking_time", "waiting_time", "duration", "braking_near", "traffic_max_decel")
@@ -163,10 +164,13 @@ def _discordant(pairs: pl.DataFrame, flag: str) -> dict[str, int]:
 
 def recorded_world(run: Path) -> dict[str, Any]:
     """A run's `world` fields as this code reads its config (a field recorded before it existed at
-    the default that keeps the old behaviour, a retired key at the behaviour kept), and every
-    retired variant it set (which no field of today's can say)."""
+    the default that keeps the old behaviour, a retired key at the behaviour kept, an occlusion
+    preset as the junction it draws: `scene_of`), and every retired variant it set (which no field
+    of today's can say)."""
     data = RunDirectory(run).manifest()["config"]
     world = dotted(to_dict(from_recorded(data))["world"])
+    if "occlusion" in world:  # urban_traffic's junction and traffic are urban's
+        world["occlusion"] = scene_of(world["occlusion"])
     return {**world, **{f"retired {v}": True for v in retired_variants(data) if v.startswith("world.")}}
 
 

@@ -83,6 +83,17 @@ def occlusion_model(config: EpisodeConfig) -> ObstacleDistribution | None:
     return PRESETS.get(config.world.occlusion)
 
 
+def scene_of(preset: str) -> str:
+    """The preset whose obstacles this one's are (the same distribution, so the same draws for the
+    same seed): a variant that changes only what hides what from the sensor (`vehicles_occlude`)
+    shares its scene; runs of the two are on the same junction and the same traffic."""
+    model = PRESETS.get(preset)
+    if model is None or not model.vehicles_occlude:
+        return preset
+    scene = dataclasses.replace(model, vehicles_occlude=False)
+    return next((name for name, other in PRESETS.items() if other == scene), preset)
+
+
 def box(x0: float, y0: float, x1: float, y1: float) -> tuple[tuple[float, float], ...]:
     """The axis-aligned rectangle between two corners, counter-clockwise."""
     lo_x, hi_x, lo_y, hi_y = float(min(x0, x1)), float(max(x0, x1)), float(min(y0, y1)), float(max(y0, y1))

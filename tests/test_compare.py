@@ -163,3 +163,30 @@ def test_a_run_recorded_with_a_since_retired_world_key_pairs_when_it_kept_todays
         assert result.exit_code == 0, result.stderr
     else:
         assert result.exit_code == 2 and "world.idm.sigma=0.5" in result.stderr
+
+
+def test_cars_that_hide_cars_pair_with_the_same_corner_and_no_other() -> None:
+    """urban_traffic draws urban's obstacles and arrivals (only what the sensor sees differs): its
+    runs pair with urban's; the other presets are other junctions."""
+    from intersect.occlusion import scene_of
+
+    assert scene_of("urban_traffic") == "urban"
+    assert [scene_of(p) for p in ("urban", "icra2018", "none")] == ["urban", "icra2018", "none"]
+
+
+def test_compare_pairs_an_urban_run_with_its_urban_traffic_twin_and_refuses_icra2018(tmp_path: Path) -> None:
+    from intersect.config import with_overrides
+
+    def occluded(name: str, preset: str) -> Path:
+        config = with_overrides(EpisodeConfig(scenario="left", policy="ttc").validate(), {"world.occlusion": preset})
+        root = tmp_path / name
+        run_batch(config, root, RunDirectory(root).create(config, run_seed=11, episodes=2, rrd=False), rrd=False)
+        return root
+
+    urban, traffic = occluded("urban", "urban"), occluded("traffic", "urban_traffic")
+    icra = occluded("icra", "icra2018")
+    paired = CliRunner().invoke(app, ["compare", str(urban), str(traffic), "--format", "json"])
+    assert paired.exit_code == 0, paired.stderr
+    assert json.loads(paired.stdout)["pairs"] == 2
+    refused = CliRunner().invoke(app, ["compare", str(urban), str(icra)])
+    assert refused.exit_code == 2 and "world.occlusion is 'urban' in A and 'icra2018' in B" in refused.stderr
